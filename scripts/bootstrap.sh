@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Idempotent set-up of the flapwing workspace on a machine with only Python 3.11, pip and apt:
+#   1. a venv in .venv with the pinned ROS 2 Jazzy wheels and tools (requirements/jazzy.txt);
+#   2. the one CMake-export patch the interface wheels need (docs: ../shared/docs/environment.md);
+#   3. colcon build --symlink-install of src/ into install/.
+# Each step is skipped when its inputs have not changed, so a second run on an up-to-date tree
+# takes about a second. On a bench PC with ROS 2 from apt, do not use this script: see README.
+set -euo pipefail
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$here"
+venv="$here/.venv"
+stamps="$here/.stamps"
+mkdir -p "$stamps"
+log() { printf '[bootstrap] %s\n' "$*"; }
+py=${FLAPWING_PYTHON:-python3.11}
+
+# 1. venv + pinned wheels (keyed on the requirements file's hash).
+req_hash=$(sha256sum requirements/jazzy.txt | cut -c1-16)
+if [[ ! -x "$venv/bin/python" || "$(cat "$stamps/venv" 2>/dev/null)" != "$req_hash" ]]; then
+  log "creating venv and installing pinned wheels (about a minute on a fresh machine)"
+  [[ -x "$venv/bin/python" ]] || "$py" -m venv "$venv"
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements/jazzy.txt
+  echo "$req_hash" > "$stamps/venv"
+  rm -f "$stamps/patch" "$stamps/build"
+else
+  log "venv up to date"
+fi
+
+# 2. CMake-export patch: the interface wheels' exported targets name the build machine's
+#    /opt/python prefix; point them at this venv's Python include dir and site-packages.
+if [[ ! -f "$stamps/patch" ]]; then
+  inc=$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
+  site=$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+  mapfile -t files < <(grep -l '/opt/python/cp311-cp311' "$venv"/share/*/cmake/*.cmake 2>/dev/null || true)
+  if ((${#files[@]})); then
+    sed -i -e "s#/opt/python/cp311-cp311/include/python3.11#$inc#g" \
+           -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages#$site#g" "${files[@]}"
+    log "patched ${#files[@]} CMake export files"
+  fi
+  touch "$stamps/patch"
+fi
+
+# 3. colcon build, only when something under src/ changed since the last successful build.
+if [[ ! -f "$stamps/build" || ! -d install ]] || [[ -n "$(find src -newer "$stamps/build" -print -quit)" ]]; then
+  log "colcon build"
+  export AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv"
+  export PATH="$venv/bin:$PATH"
+  # rclpy's wheels need their libraries on the loader path for the generators run at build time.
+  export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+  "$venv/bin/colcon" --log-base log build --symlink-install \
+    --event-handlers console_cohesion- status- summary+ \
+    --cmake-args -DPython3_EXECUTABLE="$venv/bin/python" -DBUILD_TESTING=OFF -Wno-dev
+  touch "$stamps/build"
+else
+  log "workspace build up to date"
+fi
+log "ready: source scripts/env.sh"

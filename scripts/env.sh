@@ -1,0 +1,19 @@
+# Source this file (bash) to use the flapwing workspace: `source scripts/env.sh`.
+# It activates the venv with the ROS 2 wheels and overlays the colcon install space.
+#
+# DDS discovery: LOCALHOST by default, so no discovery traffic leaves this machine. On a bench
+# with several PCs, widen it deliberately after sourcing, e.g.
+#   export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET      # or keep LOCALHOST and list ROS_STATIC_PEERS
+# and pick a lab-wide ROS_DOMAIN_ID.
+_fw_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}
+export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
+# shellcheck disable=SC1091
+source "$_fw_root/.venv/bin/activate"
+export AMENT_PREFIX_PATH="$_fw_root/.venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+if [[ -f "$_fw_root/install/setup.bash" ]]; then
+  # shellcheck disable=SC1091
+  source "$_fw_root/install/setup.bash"
+fi
+unset _fw_root

@@ -1,0 +1,1 @@
+"""flapwing_rig.tools."""
