@@ -1,0 +1,172 @@
+"""Small ROS helpers shared by the flapwing nodes (simulator, estimator, rig, recorder).
+
+Kept here because ``flapwing_rig`` already depends on ``flapwing_sim``. Nothing in this module
+knows the model; it only deals with QoS, parameters and diagnostics plumbing.
+
+* QoS: sample streams are RELIABLE with a KEEP_LAST depth of a few flapping cycles, so a
+  subscriber or recorder that keeps up on average receives every sample (architecture.md,
+  "Time, rates and data integrity"); per-cycle topics are RELIABLE with depth 50.
+* Parameters: :func:`declare_typed` declares one parameter with a descriptor that carries its
+  unit and range, so ``ros2 param describe`` shows them.
+* Diagnostics: :class:`DiagnosticsPublisher` publishes ``diagnostic_msgs/DiagnosticArray`` on the
+  absolute topic ``/diagnostics`` like ``diagnostic_updater`` does (which is not on PyPI).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# Depth of the sample-stream queues, in samples. 4 cycles at 64 samples/cycle: enough for a
+# subscriber to ride out a scheduling hiccup of several hundred milliseconds at 10 Hz flapping.
+SAMPLE_QUEUE_DEPTH = 256
+
+
+def sample_qos(depth: int = SAMPLE_QUEUE_DEPTH) -> QoSProfile:
+    """QoS of the high-rate sample streams (twist, wrench, power, flap state).
+
+    RELIABLE + KEEP_LAST(depth): a subscriber that keeps up on average loses nothing, and a
+    subscriber that cannot keep up does not stall the publisher forever.
+    """
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def cycle_qos() -> QoSProfile:
+    """QoS of the once-per-cycle and report topics (reliable, depth 50)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=50,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def declare_typed(
+    node: Node,
+    name: str,
+    default: Any,
+    description: str,
+    *,
+    unit: str = '',
+    min_value: float | None = None,
+    max_value: float | None = None,
+    choices: Sequence[str] = (),
+    read_only: bool = False,
+) -> Any:
+    """Declare one parameter with description, unit and range; return its value.
+
+    The range is also put in the descriptor (``floating_point_range`` / ``integer_range``) when
+    both bounds are finite, so rclpy itself rejects out-of-range ``set_parameters`` calls; the
+    node's own validation still runs for one-sided ranges and cross-parameter rules.
+    """
+    text = description
+    if unit:
+        text += f' [{unit}]'
+    if min_value is not None or max_value is not None:
+        lo = '-inf' if min_value is None else f'{min_value:g}'
+        hi = 'inf' if max_value is None else f'{max_value:g}'
+        text += f' (range {lo} .. {hi})'
+    if choices:
+        text += f' (one of: {", ".join(choices)})'
+    desc = ParameterDescriptor(description=text, read_only=read_only)
+    lo_v = -math.inf if min_value is None else float(min_value)
+    hi_v = math.inf if max_value is None else float(max_value)
+    finite = math.isfinite(lo_v) and math.isfinite(hi_v)
+    if isinstance(default, bool):
+        desc.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(default, int):
+        desc.type = ParameterType.PARAMETER_INTEGER
+        if finite:
+            desc.integer_range = [IntegerRange(from_value=int(lo_v), to_value=int(hi_v), step=0)]
+    elif isinstance(default, float):
+        desc.type = ParameterType.PARAMETER_DOUBLE
+        if finite:
+            desc.floating_point_range = [FloatingPointRange(from_value=lo_v, to_value=hi_v)]
+    elif isinstance(default, str):
+        desc.type = ParameterType.PARAMETER_STRING
+    elif isinstance(default, list):
+        desc.type = ParameterType.PARAMETER_STRING_ARRAY
+    return node.declare_parameter(name, default, desc).value
+
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+STALE = DiagnosticStatus.STALE
+
+
+@dataclass
+class StatusReport:
+    """One diagnostic task's result: level (OK/WARN/ERROR/STALE), message, key/values."""
+
+    level: bytes = OK
+    message: str = 'ok'
+    values: dict[str, str] = field(default_factory=dict)
+
+    def add(self, key: str, value: object) -> None:
+        """Attach a key/value (stringified) to the status."""
+        self.values[key] = f'{value:.6g}' if isinstance(value, float) else str(value)
+
+
+class DiagnosticsPublisher:
+    """Publish ``DiagnosticArray`` on ``/diagnostics`` from registered task functions.
+
+    Args:
+        node: the owning node (its clock stamps the array, its FQN names the statuses).
+        hardware_id: hardware id of every status ('none' when there is no device).
+        period_s: publishing period [s].
+    """
+
+    def __init__(self, node: Node, hardware_id: str = 'none', period_s: float = 1.0) -> None:
+        self._node = node
+        self._hardware_id = hardware_id
+        self._tasks: list[tuple[str, Callable[[StatusReport], StatusReport]]] = []
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._timer = node.create_timer(period_s, self.publish)
+
+    def add(self, name: str, task: Callable[[StatusReport], StatusReport]) -> None:
+        """Register a task: ``task(report) -> report`` fills level, message and values."""
+        self._tasks.append((name, task))
+
+    def publish(self) -> None:
+        """Run every task once and publish the array (also called by the timer)."""
+        arr = DiagnosticArray()
+        arr.header.stamp = self._node.get_clock().now().to_msg()
+        base = self._node.get_fully_qualified_name()
+        for name, task in self._tasks:
+            try:
+                rep = task(StatusReport())
+            except Exception as err:
+                rep = StatusReport(ERROR, f'diagnostic task failed: {err}')
+            arr.status.append(
+                DiagnosticStatus(
+                    level=rep.level,
+                    name=f'{base}: {name}',
+                    message=rep.message,
+                    hardware_id=self._hardware_id,
+                    values=[KeyValue(key=k, value=v) for k, v in rep.values.items()],
+                )
+            )
+        self._pub.publish(arr)
+
+    def destroy(self) -> None:
+        """Stop the timer and destroy the publisher."""
+        self._node.destroy_timer(self._timer)
+        self._node.destroy_publisher(self._pub)
