@@ -1,0 +1,332 @@
+"""Run a graph of ROS 2 executables as separate processes (``launch`` is not installable here).
+
+A :class:`GraphRunner` starts each :class:`ProcessSpec` the way ``ros2 run PKG EXE`` does (the
+executable ``<prefix>/lib/<pkg>/<exe>`` found through the ament index), prefixes every output line
+with the process name, watches the processes, and stops the whole graph when one dies: the
+processes marked ``stop_first`` (the rig node, which owns the motor) get SIGINT first and are
+waited for, then the rest in reverse start order. It imports no ROS Python module, so it also
+supervises a graph on a bench PC with ROS 2 from apt.
+
+Graph files are YAML::
+
+    namespace: /flapwing          # passed to every node as  --ros-args -r __ns:=...
+    processes:
+      - name: rig
+        package: flapwing_rig
+        executable: rig
+        params_file: config/rig.yaml      # optional, relative to the graph file
+        parameters: {autostart: true}     # optional, become -p name:=value
+        args: []                          # optional, before --ros-args
+        ready: 'activated'                # optional regex awaited in the output before the next
+        stop_first: true                  # optional: stopped before everything else
+        required: true                    # default: the graph stops if it exits
+        ends_graph: false                 # a programme whose clean exit ends the run
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
+
+
+class GraphError(RuntimeError):
+    """Raised when a graph cannot be started (bad file, missing executable, not ready in time)."""
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of the graph (see the module docstring for the YAML keys)."""
+
+    name: str
+    package: str
+    executable: str
+    args: tuple[str, ...] = ()
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    params_file: str | None = None
+    ready: str | None = None
+    ready_timeout_s: float = 30.0
+    stop_first: bool = False
+    required: bool = True
+    ends_graph: bool = False
+    is_node: bool = True
+
+
+def resolve_executable(package: str, executable: str) -> Path:
+    """``<prefix>/lib/<package>/<executable>`` through the ament index, exactly as ``ros2 run``.
+
+    Raises:
+        GraphError: the package is unknown or has no such executable.
+    """
+    from ament_index_python.packages import (
+        PackageNotFoundError,
+        get_package_prefix,
+    )
+
+    try:
+        prefix = Path(get_package_prefix(package))
+    except PackageNotFoundError:
+        msg = (
+            f'package {package!r} not found on AMENT_PREFIX_PATH (did you source scripts/env.sh?)'
+        )
+        raise GraphError(msg) from None
+    path = prefix / 'lib' / package / executable
+    if not (path.is_file() and os.access(path, os.X_OK)):
+        msg = f'package {package!r} has no executable {executable!r} (looked at {path})'
+        raise GraphError(msg)
+    return path
+
+
+def _ros_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, list | tuple):
+        return '[' + ','.join(_ros_value(v) for v in value) + ']'
+    return str(value)
+
+
+def command_line(spec: ProcessSpec, namespace: str | None, base_dir: Path | None) -> list[str]:
+    """The argv of one process: executable, args, then ``--ros-args`` for nodes."""
+    cmd = [str(resolve_executable(spec.package, spec.executable)), *spec.args]
+    if spec.is_node:
+        ros = ['-r', f'__node:={spec.name}']
+        if namespace:
+            ros += ['-r', f'__ns:={namespace}']
+        if spec.params_file:
+            pf = Path(spec.params_file)
+            if base_dir is not None and not pf.is_absolute():
+                pf = base_dir / pf
+            ros += ['--params-file', str(pf)]
+        for key, value in spec.parameters.items():
+            ros += ['-p', f'{key}:={_ros_value(value)}']
+        cmd += ['--ros-args', *ros]
+    return cmd
+
+
+def load_graph(path: Path) -> tuple[str | None, list[ProcessSpec]]:
+    """Read a graph YAML file into (namespace, process specs).
+
+    Raises:
+        GraphError: the file is malformed (names the offending entry).
+    """
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        msg = f'cannot read graph file {path}: {err}'
+        raise GraphError(msg) from None
+    if not isinstance(data, dict) or not isinstance(data.get('processes'), list):
+        msg = f'{path}: expected a mapping with a "processes" list'
+        raise GraphError(msg)
+    known = set(ProcessSpec.__dataclass_fields__)
+    specs = []
+    for i, entry in enumerate(data['processes']):
+        unknown = set(entry) - known
+        if unknown or not {'name', 'package', 'executable'} <= set(entry):
+            msg = f'{path}: process #{i} needs name/package/executable; unknown keys {unknown}'
+            raise GraphError(msg)
+        entry = dict(entry)
+        entry['args'] = tuple(str(a) for a in entry.get('args', ()))
+        specs.append(ProcessSpec(**entry))
+    return data.get('namespace'), specs
+
+
+@dataclass
+class _Running:
+    spec: ProcessSpec
+    proc: subprocess.Popen[str]
+    lines: list[str] = field(default_factory=list)
+    ready: threading.Event = field(default_factory=threading.Event)
+
+
+class GraphRunner:
+    """Start, watch and stop a graph of processes.
+
+    Args:
+        specs: processes in start order.
+        namespace: ROS namespace for every node (``None``: the nodes' defaults).
+        base_dir: directory that relative ``params_file`` paths are resolved against.
+        env: extra environment for the children (on top of this process's environment).
+        log: where prefixed output lines go (default stdout); ``None`` keeps them only in memory.
+        on_line: optional callback ``(process_name, line)`` for every output line.
+    """
+
+    def __init__(
+        self,
+        specs: Sequence[ProcessSpec],
+        *,
+        namespace: str | None = None,
+        base_dir: Path | None = None,
+        env: Mapping[str, str] | None = None,
+        log: TextIO | None = sys.stdout,
+        on_line: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self._specs = list(specs)
+        self._namespace = namespace
+        self._base_dir = base_dir
+        self._env = {
+            **os.environ,
+            # LOCALHOST unless the user widened discovery deliberately before starting us.
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get(
+                'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'
+            ),
+            'PYTHONUNBUFFERED': '1',
+            **(env or {}),
+        }
+        self._log = log
+        self._on_line = on_line
+        self._running: list[_Running] = []
+        self._lock = threading.Lock()
+        self.failure: str | None = None
+
+    # -- start -------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start every process in order, waiting for each ``ready`` pattern.
+
+        Raises:
+            GraphError: an executable is missing, a process exits early or is not ready in time
+                (the processes already started are stopped first).
+        """
+        try:
+            for spec in self._specs:
+                self._start_one(spec)
+        except GraphError:
+            self.stop()
+            raise
+
+    def _start_one(self, spec: ProcessSpec) -> None:
+        cmd = command_line(spec, self._namespace, self._base_dir)
+        proc = subprocess.Popen(
+            cmd,
+            env=self._env,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # Ctrl-C in the terminal reaches the runner only
+        )
+        run = _Running(spec, proc)
+        pattern = re.compile(spec.ready) if spec.ready else None
+        if pattern is None:
+            run.ready.set()
+        threading.Thread(target=self._pump, args=(run, pattern), daemon=True).start()
+        with self._lock:
+            self._running.append(run)
+        deadline = time.monotonic() + spec.ready_timeout_s
+        while not run.ready.wait(0.05):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                tail = '\n'.join(run.lines[-15:])
+                why = (
+                    f'exited with status {proc.returncode}'
+                    if proc.poll() is not None
+                    else (f'was not ready within {spec.ready_timeout_s} s')
+                )
+                msg = f'{spec.name} {why}:\n{tail}'
+                raise GraphError(msg)
+
+    def _pump(self, run: _Running, pattern: re.Pattern[str] | None) -> None:
+        assert run.proc.stdout is not None
+        width = max(len(s.name) for s in self._specs)
+        for raw in run.proc.stdout:
+            line = raw.rstrip('\n')
+            run.lines.append(line)
+            if len(run.lines) > 2000:
+                del run.lines[:1000]
+            if pattern is not None and not run.ready.is_set() and pattern.search(line):
+                run.ready.set()
+            if self._log is not None:
+                self._log.write(f'{"[" + run.spec.name + "]":<{width + 2}} {line}\n')
+                self._log.flush()
+            if self._on_line is not None:
+                self._on_line(run.spec.name, line)
+
+    # -- watch -------------------------------------------------------------------------------
+    def poll(self) -> str | None:
+        """Check the processes once.
+
+        Returns:
+            ``None`` while the graph should keep running; ``'done'`` when a process marked
+            ``ends_graph`` exited with status 0; otherwise a failure description (a required
+            process died), which is also stored in :attr:`failure`.
+        """
+        with self._lock:
+            running = list(self._running)
+        for run in running:
+            rc = run.proc.poll()
+            if rc is None:
+                continue
+            if run.spec.ends_graph and rc == 0:
+                return 'done'
+            if run.spec.required or run.spec.ends_graph:
+                tail = '\n'.join(run.lines[-10:])
+                self.failure = f'{run.spec.name} exited with status {rc}:\n{tail}'
+                return self.failure
+        return None
+
+    def wait(self, timeout_s: float | None = None, period_s: float = 0.1) -> str:
+        """Block until the graph is done, fails, or ``timeout_s`` passes ('timeout')."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            state = self.poll()
+            if state is not None:
+                return state
+            if deadline is not None and time.monotonic() > deadline:
+                return 'timeout'
+            time.sleep(period_s)
+
+    def output(self, name: str) -> list[str]:
+        """The captured output lines of one process (the most recent ~1000-2000)."""
+        for run in self._running:
+            if run.spec.name == name:
+                return list(run.lines)
+        msg = f'no process named {name!r}'
+        raise KeyError(msg)
+
+    def returncodes(self) -> dict[str, int | None]:
+        """Exit status of every started process (``None`` while running)."""
+        return {run.spec.name: run.proc.poll() for run in self._running}
+
+    # -- stop --------------------------------------------------------------------------------
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int | None]:
+        """Stop the graph: ``stop_first`` processes, then the rest in reverse start order.
+
+        Each gets SIGINT (what Ctrl-C sends to a ``ros2 run`` node), then SIGTERM and SIGKILL if
+        it does not exit within ``timeout_s``. Returns the exit status of every process.
+        """
+        with self._lock:
+            running = list(self._running)
+        first = [r for r in running if r.spec.stop_first]
+        rest = [r for r in reversed(running) if not r.spec.stop_first]
+        for group in (first, rest):
+            for run in group:
+                if run.proc.poll() is None:
+                    run.proc.send_signal(signal.SIGINT)
+            for run in group:
+                self._reap(run, timeout_s)
+        return self.returncodes()
+
+    @staticmethod
+    def _reap(run: _Running, timeout_s: float) -> None:
+        for sig in (None, signal.SIGTERM, signal.SIGKILL):
+            if sig is not None and run.proc.poll() is None:
+                run.proc.send_signal(sig)
+            try:
+                run.proc.wait(timeout=timeout_s if sig is None else 3.0)
+                return
+            except subprocess.TimeoutExpired:
+                continue
+
+    def __enter__(self) -> GraphRunner:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
