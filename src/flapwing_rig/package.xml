@@ -20,6 +20,7 @@
   <exec_depend>flapwing_msgs</exec_depend>
   <exec_depend>flapwing_sim</exec_depend>
   <exec_depend>python3-serial</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 

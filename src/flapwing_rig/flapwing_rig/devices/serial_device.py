@@ -1,0 +1,161 @@
+"""Serial backend (``device.backend: serial``): the rig's microcontroller on a serial port.
+
+Uses pyserial on a real device path (``/dev/ttyUSB0``, ``/dev/ttyACM0``) or on a pseudo-terminal
+slave (the virtual rig), which is how the tests exercise this exact code path.
+"""
+
+from __future__ import annotations
+
+import errno
+from typing import TYPE_CHECKING, Any
+
+import serial
+
+from flapwing_rig.devices.base import StreamingDevice
+from flapwing_rig.errors import DeviceLostError, DeviceOpenError, DeviceTimeoutError
+
+if TYPE_CHECKING:
+    from flapwing_rig.devices.config import DeviceConfig
+
+__all__ = ['SerialDevice', 'SerialTransport']
+
+
+class SerialTransport:
+    """A pyserial port as a :class:`~flapwing_rig.devices.base.Transport`.
+
+    Args:
+        port: Device path.
+        baud: Baud rate (ignored by USB-CDC devices and pseudo-terminals).
+        read_timeout_s: Longest wait of one read [s]; bounds the reader's batching latency.
+        write_timeout_s: Longest wait of one write [s].
+        exclusive: Take an exclusive lock on the port (two nodes must not drive one rig).
+
+    Raises:
+        DeviceOpenError: The port does not exist, is busy, or cannot be opened.
+    """
+
+    def __init__(
+        self,
+        port: str,
+        baud: int = 921600,
+        *,
+        read_timeout_s: float = 0.005,
+        write_timeout_s: float = 0.05,
+        exclusive: bool = True,
+    ) -> None:
+        self.port = port
+        try:
+            self._serial: Any = serial.Serial(
+                port,
+                baud,
+                timeout=read_timeout_s,
+                write_timeout=write_timeout_s,
+                exclusive=exclusive,
+            )
+        except serial.SerialException as err:
+            code = err.errno  # pyserial passes the OSError's errno through
+            if code == errno.ENOENT:
+                msg = (
+                    f'device.port={port!r} does not exist: is the rig plugged in and powered? '
+                    '(list ports with `ls /dev/ttyUSB* /dev/ttyACM*`, or use device.backend: '
+                    'virtual)'
+                )
+            elif code in (errno.EAGAIN, errno.EWOULDBLOCK):
+                msg = f'device.port={port!r} is in use by another process (exclusive lock)'
+            elif code in (errno.EACCES, errno.EPERM):
+                msg = (
+                    f'device.port={port!r}: permission denied (add the user to the dialout group)'
+                )
+            else:
+                msg = f'device.port={port!r} cannot be opened at device.baud={baud}: {err}'
+            raise DeviceOpenError(msg) from err
+        except (ValueError, OSError) as err:
+            msg = f'device.port={port!r} cannot be opened at device.baud={baud}: {err}'
+            raise DeviceOpenError(msg) from err
+
+    def read(self, max_bytes: int) -> bytes:
+        """See :meth:`Transport.read`."""
+        try:
+            data: bytes = self._serial.read(max_bytes)
+        except (serial.SerialException, OSError, TypeError, AttributeError) as err:
+            # TypeError/AttributeError: pyserial's fd vanished under a concurrent close.
+            msg = f'{self.port}: {err}'
+            raise DeviceLostError(msg) from err
+        return data
+
+    def write(self, data: bytes) -> None:
+        """See :meth:`Transport.write`."""
+        try:
+            self._serial.write(data)
+        except serial.SerialTimeoutException as err:
+            msg = f'{self.port}: write of {len(data)} bytes timed out'
+            raise DeviceTimeoutError(msg) from err
+        except (serial.SerialException, OSError, TypeError, AttributeError) as err:
+            msg = f'{self.port}: {err}'
+            raise DeviceLostError(msg) from err
+
+    def cancel_read(self) -> None:
+        """See :meth:`Transport.cancel_read`."""
+        self._serial.cancel_read()
+
+    def close(self) -> None:
+        """See :meth:`Transport.close`."""
+        self._serial.close()
+
+
+class SerialDevice(StreamingDevice):
+    """The rig on a serial port.
+
+    Args:
+        port: Device path (``device.port``).
+        baud: Baud rate (``device.baud``); 2 kHz SAMPLE frames need >= 921600 on a real UART.
+        read_timeout_s: Reader batching latency bound [s].
+        write_timeout_s: Write timeout [s].
+        exclusive: Lock the port exclusively.
+        queue_size: Frame queue bound.
+    """
+
+    BACKEND = 'serial'
+
+    def __init__(
+        self,
+        port: str,
+        baud: int = 921600,
+        *,
+        read_timeout_s: float = 0.005,
+        write_timeout_s: float = 0.05,
+        exclusive: bool = True,
+        queue_size: int = 8192,
+    ) -> None:
+        super().__init__(queue_size=queue_size)
+        self._port = port
+        self.baud = baud
+        self.read_timeout_s = read_timeout_s
+        self.write_timeout_s = write_timeout_s
+        self.exclusive = exclusive
+
+    @classmethod
+    def from_config(cls, config: DeviceConfig, **_: object) -> SerialDevice:
+        """Build from the ``device.*`` configuration."""
+        return cls(
+            config.port,
+            config.baud,
+            read_timeout_s=config.read_timeout_s,
+            write_timeout_s=config.write_timeout_s,
+            exclusive=config.exclusive,
+            queue_size=config.queue_size,
+        )
+
+    @property
+    def port(self) -> str:
+        """Device path."""
+        return self._port
+
+    def _open_transport(self) -> SerialTransport:
+        return SerialTransport(
+            self._port,
+            self.baud,
+            read_timeout_s=self.read_timeout_s,
+            write_timeout_s=self.write_timeout_s,
+            exclusive=self.exclusive,
+        )

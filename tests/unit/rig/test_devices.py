@@ -1,0 +1,275 @@
+"""Device backends through real byte pipes: the virtual rig behind a pty, read by pyserial.
+
+These tests run the rig thread in real time (2 kHz) and keep each scenario to a few seconds.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from flapwing_rig.devices import (
+    DEVICE_BACKENDS,
+    DeviceConfig,
+    DeviceState,
+    ReplayDevice,
+    SerialDevice,
+    VirtualDevice,
+    VirtualRig,
+    VirtualRigConfig,
+    make_device,
+)
+from flapwing_rig.errors import ConfigError, DeviceError, DeviceLostError, DeviceOpenError
+from flapwing_rig.protocol import (
+    Ack,
+    DeviceFrame,
+    FrameType,
+    Heartbeat,
+    Hello,
+    MotorCommand,
+    MotorMode,
+    Nack,
+    NackReason,
+    Sample,
+    Status,
+)
+
+REPO = Path(__file__).resolve().parents[3]
+FS = 2000
+
+
+@pytest.fixture
+def device() -> Iterator[VirtualDevice]:
+    dev = VirtualDevice(VirtualRig(VirtualRigConfig(seed=1)))
+    dev.open()
+    try:
+        yield dev
+    finally:
+        dev.close()
+
+
+def pump(
+    dev: VirtualDevice, seconds: float, heartbeat_s: float | None = 0.05
+) -> list[DeviceFrame]:
+    """Poll like a node timer (every 10 ms), sending heartbeats; returns the frames."""
+    frames: list[DeviceFrame] = []
+    deadline = time.monotonic() + seconds
+    next_hb = 0.0
+    while time.monotonic() < deadline:
+        if heartbeat_s is not None and time.monotonic() >= next_hb:
+            dev.send(Heartbeat())
+            next_hb = time.monotonic() + heartbeat_s
+        frames += dev.poll()
+        time.sleep(0.01)
+    return frames + dev.poll()
+
+
+def poll_until_lost(
+    dev: SerialDevice | VirtualDevice, timeout_s: float, *, beat: bool = False
+) -> None:
+    """Poll (and optionally send heartbeats) until DeviceLostError propagates or time is up."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if beat:
+            dev.send(Heartbeat())
+        dev.poll()
+        time.sleep(0.001)
+
+
+def test_the_virtual_backend_goes_through_a_pty_and_pyserial(device: VirtualDevice) -> None:
+    assert device.port.startswith('/dev/pts/')
+    assert os.path.realpath(device.port) == device.port
+    assert type(device._transport).__name__ == 'SerialTransport'
+
+
+def test_four_seconds_at_2khz_through_the_pty_lose_no_frame(device: VirtualDevice) -> None:
+    hello = device.handshake(1.0)
+    assert (hello.sample_rate_hz, hello.watchdog_ms) == (FS, 200)
+    device.send(MotorCommand(MotorMode.VOLTAGE, 6.0, ramp_rate=20.0))
+    t0 = time.monotonic()
+    frames = pump(device, 4.0)
+    elapsed = time.monotonic() - t0
+    samples = [f for f in frames if isinstance(f, Sample)]
+    stats = device.stats()
+    # Sequence numbers run over all device frames: no gap anywhere in the stream.
+    assert stats.decoder.seq_gaps == 0
+    assert stats.decoder.frames_lost == 0
+    assert stats.decoder.rejected == 0
+    assert stats.frames_dropped == 0
+    # Consecutive samples are one sample period apart in device time.
+    dts = {b.device_time_us - a.device_time_us for a, b in itertools.pairwise(samples)}
+    assert dts == {1_000_000 // FS}
+    # Real-time pacing: the rig produced its sample rate of frames (batching jitter < 2 %).
+    assert len(samples) == pytest.approx(FS * elapsed, rel=0.02)
+    bridge = device.bridge
+    assert bridge is not None
+    assert bridge.stats.bytes_dropped == 0
+    assert device.rig.stats.overruns == 0
+    assert samples[-1].status & Status.MOTOR_ENABLED
+
+
+def test_a_pulled_cable_is_detected_within_100_ms(device: VirtualDevice) -> None:
+    device.handshake(1.0)
+    device.send(MotorCommand(MotorMode.VOLTAGE, 6.0, ramp_rate=20.0))
+    pump(device, 0.5)
+    pulled_at = device.disconnect()
+    with pytest.raises(DeviceLostError, match='lost'):
+        poll_until_lost(device, 1.0)
+    stats = device.stats()
+    assert stats.state is DeviceState.LOST
+    assert stats.lost_monotonic - pulled_at < 0.1  # issue 5: within 100 ms
+    # The firmware stopped the motor itself on the link loss.
+    assert not device.rig.state.motor_enabled
+    with pytest.raises(DeviceLostError):
+        device.send(Heartbeat())
+
+
+def test_reopening_after_a_loss_resumes_streaming_but_not_the_motor(
+    device: VirtualDevice,
+) -> None:
+    device.handshake(1.0)
+    device.send(MotorCommand(MotorMode.VOLTAGE, 6.0, ramp_rate=20.0))
+    pump(device, 0.3)
+    device.disconnect()
+    time.sleep(0.05)
+    with pytest.raises(DeviceError):
+        device.open()  # a lost device must be closed first
+    device.close()
+    device.open()
+    hello = device.handshake(1.0)
+    assert isinstance(hello, Hello)
+    samples = [f for f in pump(device, 0.3) if isinstance(f, Sample)]
+    assert len(samples) > 0.2 * FS
+    assert not any(s.status & Status.MOTOR_ENABLED for s in samples)
+    assert all(s.status & Status.WATCHDOG_TRIPPED for s in samples)  # latched by the loss
+    assert device.stats().opens == 2
+
+
+def test_the_device_watchdog_stops_the_motor_when_heartbeats_stop(device: VirtualDevice) -> None:
+    device.handshake(1.0)
+    device.send(MotorCommand(MotorMode.VOLTAGE, 6.0, ramp_rate=20.0))
+    before = [f for f in pump(device, 0.6) if isinstance(f, Sample)]
+    assert before[-1].status & Status.MOTOR_ENABLED
+    assert not any(s.status & Status.WATCHDOG_TRIPPED for s in before)
+    device.send(Heartbeat())
+    last_sent = time.monotonic()
+    tripped_at = None
+    while time.monotonic() - last_sent < 1.0 and tripped_at is None:
+        for f in device.poll():
+            if isinstance(f, Sample) and f.status & Status.WATCHDOG_TRIPPED:
+                tripped_at = time.monotonic()
+                assert not f.status & Status.MOTOR_ENABLED
+                break
+        time.sleep(0.001)
+    assert tripped_at is not None
+    watchdog = device.hello.watchdog_ms * 1e-3 if device.hello else 0.2
+    # Issue 5: within the watchdog period plus 50 ms, end to end through the pty.
+    assert watchdog - 0.01 < tripped_at - last_sent < watchdog + 0.05
+
+
+def test_out_of_range_commands_are_nacked_over_the_wire(device: VirtualDevice) -> None:
+    device.handshake(1.0)
+    ok = device.send(MotorCommand(MotorMode.VOLTAGE, 5.0, ramp_rate=20.0))
+    bad = device.send(MotorCommand(MotorMode.FREQUENCY, 50.0, ramp_rate=1.0))
+    frames = pump(device, 0.3)
+    assert Ack(FrameType.MOTOR, ok) in [
+        Ack(f.acked_type, f.acked_seq) for f in frames if isinstance(f, Ack)
+    ]
+    nacks = [f for f in frames if isinstance(f, Nack)]
+    assert [(n.nacked_seq, n.reason) for n in nacks] == [(bad, NackReason.OUT_OF_RANGE)]
+    assert device.rig.state.voltage_v == pytest.approx(5.0)
+
+
+def test_the_queue_is_bounded_and_overflow_is_counted() -> None:
+    dev = VirtualDevice(queue_size=100)
+    with dev:
+        dev.handshake(1.0)
+        time.sleep(0.3)  # ~600 frames arrive, nobody polls
+        stats = dev.stats()
+        assert stats.queued == 100
+        assert stats.frames_dropped == stats.frames_received - 100
+        assert len(dev.poll()) == 100
+
+
+def test_socketpair_transport_streams_in_process() -> None:
+    with VirtualDevice(transport='socketpair') as dev:
+        assert dev.port == 'socketpair'
+        dev.handshake(1.0)
+        samples = [f for f in pump(dev, 0.5) if isinstance(f, Sample)]
+        assert len(samples) == pytest.approx(0.5 * FS, rel=0.1)
+        assert dev.stats().decoder.frames_lost == 0
+        pulled = dev.disconnect()
+        with pytest.raises(DeviceLostError):
+            poll_until_lost(dev, 1.0)
+        assert dev.stats().lost_monotonic - pulled < 0.1
+
+
+def test_a_missing_serial_port_raises_a_clear_error() -> None:
+    dev = SerialDevice('/dev/ttyUSB_flapwing_missing')
+    with pytest.raises(
+        DeviceOpenError, match=r"device.port='/dev/ttyUSB_flapwing_missing'.*exist"
+    ):
+        dev.open()
+    assert dev.state is DeviceState.CLOSED
+    with pytest.raises(DeviceError, match='not open'):
+        dev.send(Heartbeat())
+
+
+def test_backends_are_chosen_by_device_backend(tmp_path: Path) -> None:
+    assert set(DEVICE_BACKENDS) == {'serial', 'virtual', 'replay'}
+    serial = make_device(DeviceConfig.from_mapping({'backend': 'serial', 'port': '/dev/ttyS9'}))
+    assert isinstance(serial, SerialDevice)
+    assert serial.port == '/dev/ttyS9'
+    replay = make_device(DeviceConfig(backend='replay', port=str(tmp_path / 'x.bin')))
+    assert isinstance(replay, ReplayDevice)
+    virtual = make_device(DeviceConfig.from_mapping({'virtual.seed': 4, 'virtual.noise_scale': 0}))
+    assert isinstance(virtual, VirtualDevice)
+    assert virtual.rig.config.seed == 4
+    with pytest.raises(ConfigError, match=r'device\.backend'):
+        DeviceConfig(backend='can')
+
+
+def test_serial_backend_on_the_standalone_virtual_rig_tool(tmp_path: Path) -> None:
+    # The console script in its own process, the serial backend on its stable symlink; the
+    # tool pulls the cable at 1.0 s and plugs it back 0.3 s later.
+    link = tmp_path / 'rig'
+    env = {**os.environ, 'PYTHONPATH': os.pathsep.join(sys.path)}
+    cmd = [sys.executable, '-m', 'flapwing_rig.tools.virtual_rig', '--link', str(link),
+           '--duration', '6', '--disconnect-at', '1.0', '--reconnect-after', '0.3']  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert proc.stdout is not None
+        path = proc.stdout.readline().strip()
+        assert path == str(link)
+        assert os.path.realpath(link).startswith('/dev/pts/')
+        dev = SerialDevice(str(link))
+        dev.open()
+        assert dev.handshake(2.0).model == 'flapwing-virtual'
+        with pytest.raises(DeviceLostError):
+            poll_until_lost(dev, 3.0, beat=True)
+        dev.close()
+        # Reconnect with back-off until the tool offers a new pty behind the same path.
+        for _ in range(50):
+            try:
+                dev.open()
+                dev.handshake(0.5)
+                break
+            except DeviceError:
+                dev.close()
+                time.sleep(0.1)
+        assert dev.state is DeviceState.OPEN
+        assert dev.stats().opens == 2
+        dev.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert proc.returncode == 0
