@@ -5,8 +5,11 @@ set -euo pipefail
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$here"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# install/setup.bash (colcon) reads unset variables: source it without `set -u`.
+set +u
 # shellcheck disable=SC1091
 source scripts/env.sh
+set -u
 export MPLBACKEND=Agg
 
 echo "== ruff check"; ruff check src tests benchmarks scripts

@@ -637,6 +637,28 @@ class BagWriter:
             pending, self._pending = self._pending, PendingSync()
         self._run_sync(pending)
 
+    def split(self) -> bool:
+        """Close the open file now and continue in a new one (rosbag2's ``~/split_bagfile``).
+
+        Returns:
+            True if a new file was started; False if the open file has no message yet (an
+            empty file is never closed, so repeated requests do not litter the bag).
+
+        Raises:
+            BagError: The bag is not open, or a background flush failed.
+        """
+        with self._lock:
+            seg = self._segment
+            if seg is None:
+                raise self._not_open_error()
+            self._raise_background_error()
+            if not seg.message_count:
+                return False
+            self._rotate()
+            pending, self._pending = self._pending, PendingSync()
+        self._run_sync(pending)
+        return True
+
     def set_custom_data(self, key: str, value: str) -> None:
         """Set a ``custom_data`` entry of metadata.yaml (strings only)."""
         if not isinstance(key, str) or not isinstance(value, str):
