@@ -1,0 +1,109 @@
+"""The live stepping object used by the simulator node and the virtual rig."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flapwing_sim.core import ModelParams, ParameterError, WingSimulation, run
+
+P = ModelParams().with_values({'vehicle.torsional_stiffness': 0.05})
+F = P.kinematics.frequency
+AMP = P.kinematics.amplitude
+DT = 1.0 / (64 * F)  # the simulator's default 64 samples per cycle
+
+
+def test_advance_follows_the_integrated_phase():
+    sim = WingSimulation(P)
+    s0 = sim.sample()
+    assert s0.time == 0.0
+    assert s0.phase == 0.0
+    assert s0.flap_angle == 0.0
+    for _ in range(100):
+        s = sim.advance(DT)
+    assert s.time == pytest.approx(100 * DT)
+    assert s.phase == pytest.approx((2 * math.pi * F * s.time) % (2 * math.pi))
+    assert s.flap_angle == pytest.approx(AMP * math.sin(s.phase), abs=1e-12)
+    assert s.span_stations.shape == s.twist.shape == s.angle_of_attack.shape == (9,)
+    assert s.twist[0] == 0.0  # clamped root
+    with pytest.raises(ValueError, match='duration'):
+        sim.advance(-1.0)
+
+
+def test_frequency_change_is_phase_continuous():
+    sim = WingSimulation(P)
+    for _ in range(21):
+        sim.advance(DT)
+    before = sim.sample()
+    sim.set_operating_point(frequency=8.0)
+    after = sim.sample()
+    assert after.flap_angle == before.flap_angle  # no jump: the phase is the state
+    assert after.phase == before.phase
+    assert after.flap_rate == pytest.approx(before.flap_rate * 8.0 / F)
+    nxt = sim.advance(DT)
+    # Taylor bound at the new frequency: |rate| dt + A omega^2 dt^2 / 2.
+    omega = 2 * math.pi * 8.0
+    assert abs(nxt.flap_angle - after.flap_angle) <= (
+        abs(after.flap_rate) * DT + AMP * omega**2 * DT**2 / 2
+    )
+    assert sim.params.kinematics.frequency == 8.0
+
+
+def test_invalid_operating_point_keeps_running():
+    sim = WingSimulation(P)
+    sim.advance(0.05)
+    with pytest.raises(ParameterError, match=r'kinematics\.frequency'):
+        sim.set_operating_point(frequency=-3.0)
+    assert sim.params == P
+    assert np.isfinite(sim.advance(DT).thrust)
+
+
+def test_set_phase_follows_a_measured_phase():
+    sim = WingSimulation(P)
+    for _ in range(100):
+        sim.advance(DT)
+    cycles = sim.sample().cycle_index
+    sim.set_phase(1.0)
+    s = sim.sample()
+    assert s.phase == pytest.approx(1.0)
+    assert s.flap_angle == pytest.approx(AMP * math.sin(1.0))
+    assert abs(s.cycle_index - cycles) <= 1  # nearest unwrapped phase: the count continues
+    assert np.isfinite(sim.advance(DT).thrust)
+
+
+def test_live_cycles_match_run_and_resettle_after_a_change():
+    sim = WingSimulation(P)
+    done = []
+    for _ in range(64 * 12):
+        s = sim.advance(DT)
+        if s.completed_cycle is not None:
+            done.append(s.completed_cycle)
+    assert len(done) >= 11
+    assert done[-1].settled
+    ref = run(P).final
+    # Live steps are T/64 vs T/32 in run(): both within ~5e-4 of converged (3rd order).
+    assert done[-1].mean_thrust == pytest.approx(ref.mean_thrust, rel=2e-3)
+    assert done[-1].tip_twist_max == pytest.approx(ref.tip_twist_max, rel=2e-3)
+    assert done[-1].samples == 64
+    # A live stiffness change: not settled right after, settles on the new state.
+    sim.set_operating_point(torsional_stiffness=0.1)
+    after = []
+    for _ in range(64 * 12):
+        s = sim.advance(DT)
+        if s.completed_cycle is not None:
+            after.append(s.completed_cycle)
+    assert not after[0].settled
+    assert after[-1].settled
+    new_ref = run(P.with_values({'vehicle.torsional_stiffness': 0.1})).final
+    assert after[-1].mean_thrust == pytest.approx(new_ref.mean_thrust, rel=2e-3)
+
+
+def test_long_advance_reports_every_cycle():
+    sim = WingSimulation(P)
+    sim.advance(3.5 / F)  # one call spanning several cycles
+    cycles = sim.pop_cycles()
+    assert [c.cycle_index for c in cycles] == [0, 1, 2]
+    assert sim.pop_cycles() == []
+    assert sim.time == pytest.approx(3.5 / F)
