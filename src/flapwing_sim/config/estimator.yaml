@@ -1,0 +1,18 @@
+# Parameters of the estimator node (ros2 run flapwing_sim estimator --ros-args --params-file THIS).
+# `/**` applies to the node under any name and namespace. `ros2 param describe` shows each
+# parameter's description, unit and range. Floats must be written as floats (2.0, not 2): ROS
+# parameters are typed. params_file, buffer_samples and diagnostics_period are read at start only.
+/**:
+  ros__parameters:
+    window_cycles: 10             # [cycles] one estimator/report per window of this many cycles
+    estimate_shift: true          # estimate the bench time shift per window (cross-correlation)
+    fixed_shift: 0.0              # [s] bench delay removed when estimate_shift is false
+    frequency_source: auto        # rig | sim | auto (rig/flap_state while it publishes, else sim/twist)
+    buffer_samples: 32768         # [samples] ring buffer per stream (> (window_cycles + 2) cycles)
+    trim_enabled: true            # fit the forward speed per window in a worker thread
+    trim_max_cycles: 10.0         # [cycles] cycles of each window used by the fit
+    push_trim: false              # set the simulator's flight.forward_speed to each good fit
+    simulator_node: simulator     # node whose parameter push_trim sets (relative to this namespace)
+    params_file: ''               # model YAML used by the fits ('' = reference vehicle)
+    stale_timeout: 2.0            # [s] a stream silent this long is reported in /diagnostics
+    diagnostics_period: 1.0       # [s] period of /diagnostics

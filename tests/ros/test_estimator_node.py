@@ -1,0 +1,234 @@
+"""The estimator node in-process: reports with the shift recovered, parameters, trim and push.
+
+A probe node publishes synthetic ``sim/wrench``, ``rig/wrench`` and ``rig/flap_state`` streams
+with epoch stamps (the bench delayed by a known shift), a few dozen samples at a time, spinning
+in between so the reliable queues (depth 256) never overflow.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from flapwing_msgs.msg import FlapState, ValidationReport
+from geometry_msgs.msg import WrenchStamped
+from rclpy.parameter import Parameter
+
+from flapwing_sim import conversions as conv
+from flapwing_sim.core.params import ModelParams
+from flapwing_sim.core.trim import model_simulator
+from flapwing_sim.errors import ParameterError
+from flapwing_sim.nodes.estimator import EstimatorNode
+from flapwing_sim.ros_common import cycle_qos, sample_qos
+from support import spin_until
+
+NS = '/est_test'
+F = 5.0  # flapping frequency [Hz]
+SPC = 64  # samples per cycle
+DT = 1.0 / (F * SPC)  # sample period [s]
+T0_NS = 1_700_000_000 * 1_000_000_000  # epoch stamps: float seconds would lose ~0.2 µs
+GJ = 0.0025  # reference GJ [N m^2], Table 1
+
+Loads = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def analytic(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Thrust dominated by 2f and lift by f, like the model's (paper Figs. 16-17) [N]."""
+    return 0.4 + 0.5 * np.sin(2 * theta + 0.3), 2.0 * np.sin(theta) + 0.3 * np.sin(3 * theta)
+
+
+def offset_by(offset: float) -> Loads:
+    def loads(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        thrust, lift = analytic(theta)
+        return thrust + offset, lift + offset
+
+    return loads
+
+
+class Bench:
+    """Publishes simulated and delayed measured loads plus the flap state, chunk by chunk."""
+
+    def __init__(self, ctx: Any, executor: Any, *, delay: float, sim: Loads, rig: Loads) -> None:
+        self.node = rclpy.create_node('bench_probe', namespace=NS, context=ctx)
+        executor.add_node(self.node)
+        qos = sample_qos()
+        self.pub_sim = self.node.create_publisher(WrenchStamped, 'sim/wrench', qos)
+        self.pub_rig = self.node.create_publisher(WrenchStamped, 'rig/wrench', qos)
+        self.pub_flap = self.node.create_publisher(FlapState, 'rig/flap_state', qos)
+        self.reports: list[ValidationReport] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.node.create_subscription(
+            ValidationReport, 'estimator/report', self.reports.append, cycle_qos()
+        )
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
+        self.executor = executor
+        self.delay = delay
+        self.sim, self.rig = sim, rig
+        self.k = 0
+
+    def wrench(self, t_ns: int, thrust: float, lift: float) -> WrenchStamped:
+        m = WrenchStamped()
+        conv.ns_to_time(t_ns, m.header.stamp)
+        m.header.frame_id = 'base_link'
+        m.wrench.force.x, m.wrench.force.z = float(thrust), float(lift)
+        return m
+
+    def publish(self, n: int, estimator: EstimatorNode) -> None:
+        """Publish the next ``n`` samples of each stream and spin until the estimator has them."""
+        k = self.k + np.arange(n)
+        t = k * DT
+        theta = 2 * np.pi * F * t
+        sim_x, sim_z = self.sim(theta)
+        rig_x, rig_z = self.rig(theta - 2 * np.pi * F * self.delay)
+        for i in range(n):
+            t_ns = T0_NS + round(t[i] * 1e9)
+            self.pub_sim.publish(self.wrench(t_ns, sim_x[i], sim_z[i]))
+            self.pub_rig.publish(self.wrench(t_ns, rig_x[i], rig_z[i]))
+            fs = FlapState()
+            conv.ns_to_time(t_ns, fs.header.stamp)
+            fs.flap_phase = float(theta[i] % (2 * np.pi))
+            fs.frequency = F
+            fs.flap_angle = 0.5 * math.sin(theta[i])
+            self.pub_flap.publish(fs)
+        self.k += n
+        want = self.k
+        got = spin_until(
+            self.executor,
+            lambda: (
+                estimator._stats['rig/wrench'].count >= want
+                and estimator._stats['sim/wrench'].count >= want
+            ),
+            timeout=10.0,
+        )
+        assert got, 'estimator did not receive the published samples'
+
+
+def make_estimator(ctx: Any, executor: Any, **values: Any) -> EstimatorNode:
+    node = EstimatorNode(
+        namespace=NS,
+        context=ctx,
+        parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
+    )
+    executor.add_node(node)
+    return node
+
+
+def test_reports_recover_the_shift(ros_context: Any, executor: Any) -> None:
+    delay = 1.7 * DT
+    est = make_estimator(
+        ros_context, executor, window_cycles=2, trim_enabled=False, diagnostics_period=0.2
+    )
+    bench = Bench(
+        ros_context,
+        executor,
+        delay=delay,
+        sim=analytic,
+        rig=offset_by(0.05),  # bench offset 0.05 N on both channels
+    )
+    for _ in range(12):  # 12 x 48 samples = 9 cycles: at least 3 windows of 2 cycles
+        bench.publish(48, est)
+    assert spin_until(executor, lambda: len(bench.reports) >= 3, timeout=5.0)
+    for r in bench.reports:
+        assert r.status.startswith('ok'), r.status
+        # Issue 6 target: the shift within 1 % of a sample period (64 samples/cycle).
+        assert r.time_shift == pytest.approx(delay, abs=0.01 * DT)
+        assert r.cycles == 2
+        assert r.frequency == pytest.approx(F)
+        # Offset 0.05 N on both channels; linear-interpolation error adds < 2 mN (core tests).
+        assert r.thrust_rmse == pytest.approx(0.05, abs=2e-3)
+        assert r.lift_rmse == pytest.approx(0.05, abs=2e-3)
+        assert r.mean_thrust_measured - r.mean_thrust_simulated == pytest.approx(0.05, abs=1e-3)
+        assert r.thrust_correlation > 0.999
+        assert math.isnan(r.trimmed_forward_speed)  # trim off
+        span = conv.time_to_ns(r.window_end) - conv.time_to_ns(r.window_start)
+        assert span * 1e-9 == pytest.approx(2 / F, abs=DT)
+        assert conv.time_to_ns(r.header.stamp) == conv.time_to_ns(r.window_end)
+    starts = [conv.time_to_ns(r.window_start) for r in bench.reports]
+    assert all(b > a for a, b in itertools.pairwise(starts))
+    assert spin_until(
+        executor,
+        lambda: any(
+            s.name.endswith('estimator: comparison') for d in bench.diagnostics for s in d.status
+        ),
+        timeout=3.0,
+    )
+
+
+@pytest.mark.parametrize(
+    ('name', 'value', 'match'),
+    [
+        ('window_cycles', 0, 'window_cycles'),
+        ('frequency_source', 'tachometer', 'frequency_source'),
+        ('fixed_shift', 5.0, 'fixed_shift'),
+        ('params_file', '/nonexistent/model.yaml', 'params_file'),
+    ],
+)
+def test_invalid_parameters_refuse_to_start(
+    ros_context: Any, name: str, value: Any, match: str
+) -> None:
+    with pytest.raises(ParameterError, match=match):
+        EstimatorNode(
+            namespace=NS, context=ros_context, parameter_overrides=[Parameter(name, value=value)]
+        )
+
+
+def test_live_parameter_changes_are_validated(ros_context: Any, executor: Any) -> None:
+    est = make_estimator(ros_context, executor, trim_enabled=False)
+    (bad,) = est.set_parameters([Parameter('window_cycles', value=-3)])
+    assert not bad.successful
+    (ro,) = est.set_parameters([Parameter('buffer_samples', value=1024)])
+    assert not ro.successful
+    assert est.config.window_cycles == 10
+    (ok,) = est.set_parameters([Parameter('window_cycles', value=4)])
+    assert ok.successful
+    assert est.config.window_cycles == 4
+    assert est.comparator.window_cycles == 4
+
+
+@pytest.mark.slow  # ~6 s: one scan and fit of the model core in the worker thread
+def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -> None:
+    """Bench data from the model at U = 4 m/s: the fit finds it and sets the simulator's U."""
+    model = model_simulator(ModelParams())
+    truth, wrong = model(4.0, GJ, F), model(3.0, GJ, F)
+    fake_sim = rclpy.create_node('fake_sim', namespace=NS, context=ros_context)
+    fake_sim.declare_parameter('flight.forward_speed', 3.0)
+    executor.add_node(fake_sim)
+    est = make_estimator(
+        ros_context, executor, window_cycles=4, push_trim=True, simulator_node='fake_sim'
+    )
+
+    def wave(w: Any) -> Loads:
+        def loads(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            x = w.evaluate(theta)
+            return x[:, 0], x[:, 1]
+
+        return loads
+
+    bench = Bench(ros_context, executor, delay=2.3 * DT, sim=wave(wrong), rig=wave(truth))
+
+    def pushed() -> float:
+        return float(fake_sim.get_parameter('flight.forward_speed').value)
+
+    def trimmed_report() -> bool:
+        return bool(bench.reports) and math.isfinite(bench.reports[-1].trimmed_forward_speed)
+
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and (pushed() == 3.0 or not trimmed_report()):
+        bench.publish(32, est)  # 0.1 s of data: a window every 8 chunks
+        executor.spin_once(timeout_sec=0.01)
+    # Noise-free data at the model's own U: the 2 % target of issue 6 holds with margin.
+    assert pushed() == pytest.approx(4.0, rel=0.02)
+    # The service reply is collected at the estimator's next poll (50 ms timer).
+    assert spin_until(executor, lambda: est.pushes_ok >= 1, timeout=2.0)
+    assert math.isnan(bench.reports[0].trimmed_forward_speed)  # reports never wait for a fit
+    last = bench.reports[-1]
+    assert last.trimmed_forward_speed == pytest.approx(4.0, rel=0.02)
+    assert last.trimmed_forward_speed_std < 0.05
+    assert 'trim from window' in last.status
