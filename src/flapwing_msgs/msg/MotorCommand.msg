@@ -1,5 +1,12 @@
 # Command to the flapping motor (rig/motor_command). The rig node validates every command
 # against its configured limits and rejects (does not apply) a command that exceeds them.
+#
+# Refresh contract: a running motor is stopped by the rig node's watchdog when no command
+# arrives for watchdog_timeout_s (default 0.2 s), so a controller re-sends its current command
+# at least every watchdog_timeout_s (e.g. at 20 Hz). An identical command only refreshes the
+# watchdog. After the rig stops the motor by itself (watchdog, over-force, lost device,
+# rig/stop, deactivation), refreshes of the same command are refused: send STOP or a different
+# command to start again. The rig never resumes the motor after a reconnect on its own.
 
 uint8 STOP=0                     # stop the motor (value and ramp_rate ignored)
 uint8 VOLTAGE=1                  # value is the motor voltage set-point [V]

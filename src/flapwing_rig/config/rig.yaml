@@ -57,7 +57,40 @@
       frequency_max_hz: 10.0
       ramp_rate_max_v_per_s: 20.0
       ramp_rate_max_hz_per_s: 10.0
+      default_ramp_v_per_s: 5.0     # used when a MotorCommand has ramp_rate 0
+      default_ramp_hz_per_s: 2.0
       over_force_n: 5.0             # |thrust| or |lift| above this stops the motor
 
-    watchdog_timeout_s: 0.2         # node-side: no command/heartbeat for this long stops the motor
+    watchdog_timeout_s: 0.2         # node-side: no motor command for this long stops the motor;
+                                    # controllers re-send their command at >= 1/this (e.g. 20 Hz)
     heartbeat_period_s: 0.05        # node -> device heartbeats, well inside the device watchdog
+    ack_timeout_s: 0.5              # a motor command the device does not ACK stops the motor
+    link_timeout_s: 0.5             # no bytes from an open device for this long = device lost
+    reconnect:
+      backoff_initial_s: 0.1        # first reopen after a lost device; doubles per failure
+      backoff_max_s: 2.0
+
+    # Node (docs/rig-node.md)
+    autostart: false                # configure + activate on start (unattended use)
+    frame_id: base_link             # header.frame_id of rig/wrench, rig/flap_state, rig/power, rig/cycle
+    poll_rate_hz: 100.0             # device queue drained this often (2 kHz: ~20 samples per poll)
+    publish_decimation: 1           # rig/wrench: 1 = every sample (2 kHz); N = block means of N
+    state_decimation: 4             # rig/flap_state and rig/power every N samples (500 Hz)
+    sample_queue_depth: 1024        # reliable KEEP_LAST depth of the sample topics (0.5 s at 2 kHz)
+    diagnostics_period_s: 1.0
+    clock:
+      resync_threshold_s: 0.05      # device->node time offset error tolerated before re-estimation
+    flap:
+      phase_offset_rad: 0.0         # crank phase at the cycle-start tachometer pulse
+      rate_window_samples: 4        # flap rate = difference over this many samples
+    cycle:
+      settle_rel_tol: 0.02          # "settled": cycle-to-cycle change of f and mean thrust
+      settle_abs_tol_n: 0.005
+    tare:
+      mode: auto                    # auto (device if capable) | device | host
+      samples: 1000                 # 0.5 s at 2 kHz
+      timeout_s: 3.0
+    power:
+      estimate_mechanical: false    # true: mechanical = efficiency * (V I - friction), else NaN
+      friction_w: 4.8               # paper Sec. 6
+      mechanism_efficiency: 0.8

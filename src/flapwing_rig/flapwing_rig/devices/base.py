@@ -246,6 +246,15 @@ class StreamingDevice:
         return self._hello
 
     @property
+    def last_rx_monotonic(self) -> float:
+        """``time.monotonic()`` of the last bytes the reader received (NaN: none yet).
+
+        A lock-free read of one float (atomic in CPython), cheap enough for every poll, unlike
+        :meth:`stats`, which waits for the reader's lock.
+        """
+        return self._last_rx
+
+    @property
     def lost_reason(self) -> str:
         """Why the device was lost ('' if it was not)."""
         return self._lost_reason

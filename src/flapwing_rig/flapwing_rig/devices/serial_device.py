@@ -7,6 +7,9 @@ slave (the virtual rig), which is how the tests exercise this exact code path.
 from __future__ import annotations
 
 import errno
+import os
+import select
+import time
 from typing import TYPE_CHECKING, Any
 
 import serial
@@ -44,6 +47,7 @@ class SerialTransport:
         exclusive: bool = True,
     ) -> None:
         self.port = port
+        self._write_timeout = write_timeout_s
         try:
             self._serial: Any = serial.Serial(
                 port,
@@ -84,7 +88,45 @@ class SerialTransport:
         return data
 
     def write(self, data: bytes) -> None:
-        """See :meth:`Transport.write`."""
+        """See :meth:`Transport.write`.
+
+        pyserial's timed ``write`` checks its deadline after ``os.write`` returns, so a thread
+        that waited for the GIL meanwhile gets ``SerialTimeoutException`` although every byte
+        was written (seen at 2 kHz with the rig node's threads). On POSIX the port's descriptor
+        is non-blocking (pyserial opens it with O_NONBLOCK), so this writes to it directly and
+        times out only when the port stays unwritable for ``write_timeout_s``.
+        """
+        try:
+            fd = self._serial.fileno()
+        except (AttributeError, OSError, ValueError, serial.SerialException):
+            fd = None
+        if fd is None:
+            self._write_pyserial(data)
+            return
+        deadline = time.monotonic() + self._write_timeout
+        view = memoryview(data)
+        while view:
+            try:
+                n = os.write(fd, view)
+            except BlockingIOError:
+                n = 0
+            except OSError as err:
+                msg = f'{self.port}: {err}'
+                raise DeviceLostError(msg) from err
+            view = view[n:]
+            if not view:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                msg = f'{self.port}: write of {len(data)} bytes timed out'
+                raise DeviceTimeoutError(msg)
+            try:
+                select.select([], [fd], [], left)
+            except (OSError, ValueError) as err:
+                msg = f'{self.port}: {err}'
+                raise DeviceLostError(msg) from err
+
+    def _write_pyserial(self, data: bytes) -> None:
         try:
             self._serial.write(data)
         except serial.SerialTimeoutException as err:

@@ -1,0 +1,1427 @@
+"""The ``rig`` node: lifecycle bridge between ROS and the bench (load cell, motor, tachometer).
+
+``ros2 run flapwing_rig rig --ros-args --params-file config/rig.yaml -p autostart:=true``
+
+Lifecycle (docs/rig-node.md has the full reference):
+
+* unconfigured: parameters read and validated (invalid values refuse to start); no device I/O.
+* ``configure``: build the device (``device.backend`` serial | virtual | replay), open it, run
+  the handshake (HELLO, protocol version check), start polling (``poll_rate_hz``) and
+  heartbeats (``heartbeat_period_s``); create publishers, the ``rig/motor_command`` subscription
+  and the ``rig/tare`` / ``rig/stop`` services.
+* inactive: connected and reading (stamps, cycles, diagnostics), nothing published, motor
+  commands rejected (STOP excepted).
+* ``activate``: publish ``rig/wrench``, ``rig/flap_state``, ``rig/power``, ``rig/cycle``; accept
+  motor commands.
+* ``deactivate``: stop the motor. ``cleanup`` / ``shutdown``: stop the motor, close the device.
+  ``on_error``: stop the motor, close the device, back to unconfigured.
+
+Safety (flapwing_rig.safety): commands outside ``limits.*`` are rejected with a reason (logged,
+counted on /diagnostics, motor state unchanged); the node-side watchdog stops the motor when
+motor commands stop arriving for ``watchdog_timeout_s`` (controllers re-send their command at
+least every ``watchdog_timeout_s``, e.g. at 20 Hz for the default 0.2 s); over-force stops it; a
+lost device is reopened with exponential back-off without restarting the node, and the motor is
+never resumed without a new command.
+
+Nothing blocks in a callback except the configure transition (open + handshake, bounded by
+``device.handshake_timeout_s``); reconnect handshakes run in a worker thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import enum
+import inspect
+import math
+import re
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+import rclpy
+from flapwing_msgs.msg import CycleMetrics, FlapState, MotorCommand, Power
+from geometry_msgs.msg import WrenchStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidParameterValueException, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import Node as LifecycleNode
+from rclpy.lifecycle import State, TransitionCallbackReturn
+from rclpy.task import Future
+from std_srvs.srv import Trigger
+
+from flapwing_rig.conversions import (
+    cycle_metrics,
+    fill_flap_state,
+    fill_power,
+    fill_wrench,
+    motor_command_fields,
+)
+from flapwing_rig.devices import DeviceConfig, StreamingDevice, make_device
+from flapwing_rig.devices.config import VirtualDeviceConfig
+from flapwing_rig.devices.virtual_rig import VirtualRigConfig
+from flapwing_rig.errors import ConfigError, DeviceError, DeviceLostError
+from flapwing_rig.protocol import (
+    Ack,
+    Capability,
+    FrameType,
+    Heartbeat,
+    Hello,
+    MotorMode,
+    Nack,
+    RejectReason,
+    Sample,
+    Status,
+    Tare,
+)
+from flapwing_rig.protocol import MotorCommand as DeviceMotorCommand
+from flapwing_rig.safety import CommandLimits, MotorSupervisor
+from flapwing_rig.signal_chain import Calibration, CycleTracker, DeviceClock, FlapTracker, HostTare
+from flapwing_sim.ros_common import (
+    ERROR,
+    OK,
+    WARN,
+    DiagnosticsPublisher,
+    StatusReport,
+    cycle_qos,
+    declare_typed,
+    sample_qos,
+)
+
+__all__ = ['LinkState', 'RigNode', 'RigNodeConfig', 'main']
+
+_NS: Final = 1_000_000_000
+_TWO_PI: Final = 2.0 * math.pi
+_RCL_PARAMETERS: Final = ('use_sim_time', 'start_type_description_service')
+_SATURATION: Final = int(Status.SATURATION_X | Status.SATURATION_Z)
+_TARED: Final = int(Status.TARED)
+_RAMPING: Final = int(Status.RAMPING)
+_TARE_ACTIVE: Final = int(Status.TARE_ACTIVE)
+
+
+class LinkState(enum.StrEnum):
+    """Connection state of the node's device."""
+
+    CLOSED = 'closed'
+    UP = 'up'
+    RECONNECTING = 'reconnecting'
+    ENDED = 'ended'  # replay finished: no reconnect
+
+
+@dataclass(frozen=True)
+class RigNodeConfig:
+    """Every parameter of the rig node, validated (built once at start; read-only parameters).
+
+    Attributes:
+        device: Device backend and connection (``device.*``).
+        calibration: Host calibration (``calibration.*``).
+        limits: Motor command limits (``limits.*``).
+        autostart: Configure and activate on start.
+        frame_id: Header frame_id of the wrench and cycle messages (the vehicle body frame).
+        poll_rate_hz: Rate of the device poll timer [Hz].
+        heartbeat_period_s: Period of HEARTBEAT frames to the device [s].
+        watchdog_timeout_s: Node-side command watchdog [s].
+        ack_timeout_s: A motor command not ACKed within this trips ``no_ack`` [s].
+        link_timeout_s: No data from an open device for this long counts as a lost device [s].
+        reconnect_backoff_initial_s: First reconnect delay [s] (doubles per failed attempt).
+        reconnect_backoff_max_s: Largest reconnect delay [s].
+        publish_decimation: rig/wrench carries block means of N samples (1: every sample).
+        state_decimation: rig/flap_state and rig/power every N samples (power: block means).
+        sample_queue_depth: KEEP_LAST depth of the sample topics (reliable) [messages].
+        diagnostics_period_s: /diagnostics period [s].
+        clock_resync_threshold_s: Device-clock offset error tolerated before re-estimation [s]
+            (see :class:`~flapwing_rig.signal_chain.DeviceClock`).
+        flap_phase_offset_rad: Crank phase at the cycle-start tachometer pulse [rad].
+        flap_rate_window: Samples spanned by the flap-rate difference.
+        settle_rel_tol: Relative settling tolerance of cycle metrics [-].
+        settle_abs_tol_n: Absolute thrust settling tolerance [N].
+        tare_mode: ``'auto'``, ``'device'`` or ``'host'``.
+        tare_samples: Samples averaged per tare.
+        tare_timeout_s: A tare not finished within this fails [s].
+        estimate_mechanical_power: Publish an estimate of the mechanical power.
+        friction_power_w: Frictional power subtracted for the estimate [W].
+        mechanism_efficiency: Mechanism efficiency of the estimate [-].
+    """
+
+    device: DeviceConfig
+    calibration: Calibration
+    limits: CommandLimits
+    autostart: bool = False
+    frame_id: str = 'base_link'
+    poll_rate_hz: float = 100.0
+    heartbeat_period_s: float = 0.05
+    watchdog_timeout_s: float = 0.2
+    ack_timeout_s: float = 0.5
+    link_timeout_s: float = 0.5
+    reconnect_backoff_initial_s: float = 0.1
+    reconnect_backoff_max_s: float = 2.0
+    publish_decimation: int = 1
+    state_decimation: int = 4
+    sample_queue_depth: int = 1024
+    diagnostics_period_s: float = 1.0
+    clock_resync_threshold_s: float = 0.05
+    flap_phase_offset_rad: float = 0.0
+    flap_rate_window: int = 4
+    settle_rel_tol: float = 0.02
+    settle_abs_tol_n: float = 0.005
+    tare_mode: str = 'auto'
+    tare_samples: int = 1000
+    tare_timeout_s: float = 3.0
+    estimate_mechanical_power: bool = False
+    friction_power_w: float = 4.8
+    mechanism_efficiency: float = 0.8
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """``name -> description`` from the Google-style ``Attributes:`` section of a docstring."""
+    out: dict[str, str] = {}
+    current = ''
+    inside = False
+    for line in (inspect.getdoc(cls) or '').splitlines():
+        if line.strip() == 'Attributes:':
+            inside = True
+            continue
+        if not inside:
+            continue
+        m = re.match(r'^ {4}(\w+): (.*)$', line)
+        if m:
+            current = m[1]
+            out[current] = m[2].strip()
+        elif line.startswith(' ' * 8) and current:
+            out[current] += ' ' + line.strip()
+        elif line.strip():
+            break
+    return out
+
+
+def _default(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    msg = f'field {f.name} has no default'
+    raise TypeError(msg)
+
+
+def _device_leaves() -> Iterator[tuple[str, Any, str]]:
+    """``(dotted key under device., default, description)`` of every device parameter.
+
+    The tree is the one :meth:`DeviceConfig.from_mapping` reads: DeviceConfig's fields, then
+    ``virtual.*`` (VirtualDeviceConfig without ``rig``, and VirtualRigConfig's fields at the same
+    level, recursing into motor/mechanism/sensor/firmware/faults).
+    """
+
+    def walk(cls: type, prefix: str, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, Any, str]]:
+        docs = _attribute_docs(cls)
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            if not f.init or f.name in skip:
+                continue
+            default = _default(f)
+            if dataclasses.is_dataclass(default):
+                yield from walk(type(default), f'{prefix}{f.name}.')
+                continue
+            if isinstance(default, tuple):
+                default = list(default)
+            if default is None:
+                default = -1
+            yield f'{prefix}{f.name}', default, docs.get(f.name, f.name)
+
+    yield from walk(DeviceConfig, '', skip=('virtual',))
+    yield from walk(VirtualDeviceConfig, 'virtual.', skip=('rig',))
+    yield from walk(VirtualRigConfig, 'virtual.')
+
+
+_DEVICE_CHOICES: Final = {
+    'backend': ('serial', 'virtual', 'replay'),
+    'virtual.transport': ('pty', 'socketpair'),
+    'virtual.faults.saturate_axis': ('x', 'z', 'both'),
+}
+
+
+class _Declarer:
+    """Declares parameters once, read-only, and turns every failure into a ConfigError."""
+
+    def __init__(self, node: LifecycleNode) -> None:
+        self.node = node
+        self.names: list[str] = []
+
+    def _override(self, name: str) -> Any:
+        overrides = getattr(self.node, '_parameter_overrides', {}) or {}
+        param = overrides.get(name)
+        return param.value if param is not None else '?'
+
+    def __call__(
+        self,
+        name: str,
+        default: Any,
+        description: str,
+        *,
+        unit: str = '',
+        lo: float | None = None,
+        hi: float | None = None,
+        choices: Sequence[str] = (),
+    ) -> Any:
+        self.names.append(name)
+        rng = ''
+        if lo is not None or hi is not None:
+            rng = f' [{"-inf" if lo is None else f"{lo:g}"}, {"inf" if hi is None else f"{hi:g}"}]'
+        try:
+            value = declare_typed(
+                self.node,
+                name,
+                default,
+                description,
+                unit=unit,
+                min_value=lo,
+                max_value=hi,
+                choices=choices,
+                read_only=True,
+            )
+        except InvalidParameterValueException:
+            # rclpy's own range check (declare_typed puts finite ranges in the descriptor).
+            value = self._override(name)
+            msg = f'parameter {name}={value!r} is outside{rng}{" " + unit if unit else ""}'
+            raise ConfigError(msg) from None
+        except ParameterException as err:
+            kind = type(default).__name__
+            if isinstance(default, list) and default:
+                kind = f'list of {type(default[0]).__name__}'
+            msg = (
+                f'parameter {name}: {err} (expected {kind}{rng}'
+                f'{" " + unit if unit else ""}; write floats with a decimal point, e.g. 12.0)'
+            )
+            raise ConfigError(msg) from None
+        numeric = isinstance(value, int | float) and not isinstance(value, bool)
+        if numeric and ((lo is not None and value < lo) or (hi is not None and value > hi)):
+            msg = f'parameter {name}={value!r} is outside{rng}{" " + unit if unit else ""}'
+            raise ConfigError(msg)
+        if choices and value not in choices:
+            msg = f'parameter {name}={value!r} is not one of {list(choices)}'
+            raise ConfigError(msg)
+        return value
+
+
+def declare_rig_parameters(node: LifecycleNode) -> RigNodeConfig:
+    """Declare every parameter of the rig node (read-only) and build the frozen config.
+
+    Raises:
+        ConfigError: A value is invalid; the message names the parameter and its valid range.
+    """
+    p = _Declarer(node)
+    # Device: one parameter per field of the device dataclasses (descriptions from their docs).
+    device: dict[str, Any] = {}
+    for key, default, doc in _device_leaves():
+        device[key] = p(f'device.{key}', default, doc, choices=_DEVICE_CHOICES.get(key, ()))
+    try:
+        device_config = DeviceConfig.from_mapping(device)
+    except ConfigError as err:
+        msg = f'parameter {err}'
+        raise ConfigError(msg) from None
+    d = Calibration()
+    try:
+        calibration = Calibration(
+            load_scale_n_per_count=tuple(
+                p(
+                    'calibration.load_scale_n_per_count',
+                    list(d.load_scale_n_per_count),
+                    'Load scale (x thrust, z lift)',
+                    unit='N/count',
+                )
+            ),  # type: ignore[arg-type]
+            load_offset_counts=tuple(
+                p(
+                    'calibration.load_offset_counts',
+                    list(d.load_offset_counts),
+                    'Zero-load readings (x, z); not used while the device reports TARED',
+                    unit='counts',
+                )
+            ),  # type: ignore[arg-type]
+            crosstalk_matrix=tuple(
+                p(
+                    'calibration.crosstalk_matrix',
+                    list(d.crosstalk_matrix),
+                    'Cross-talk decoupling matrix M, row-major (xx, xz, zx, zz): F = M @ scaled',
+                )
+            ),  # type: ignore[arg-type]
+            flap_scale_rad_per_count=p(
+                'calibration.flap_scale_rad_per_count',
+                d.flap_scale_rad_per_count,
+                'Flap sensor scale',
+                unit='rad/count',
+            ),
+            flap_offset_counts=p(
+                'calibration.flap_offset_counts',
+                d.flap_offset_counts,
+                'Flap sensor reading at zero flap angle',
+                unit='counts',
+            ),
+            tach_pulses_per_cycle=p(
+                'calibration.tach_pulses_per_cycle',
+                d.tach_pulses_per_cycle,
+                'Tachometer pulses per flapping cycle',
+                lo=1,
+                hi=255,
+            ),
+        )
+        lim = CommandLimits()
+        limits = CommandLimits(
+            voltage_max_v=p(
+                'limits.voltage_max_v',
+                lim.voltage_max_v,
+                'Largest voltage set-point',
+                unit='V',
+                lo=0.0,
+                hi=48.0,
+            ),
+            frequency_max_hz=p(
+                'limits.frequency_max_hz',
+                lim.frequency_max_hz,
+                'Largest frequency set-point',
+                unit='Hz',
+                lo=0.0,
+                hi=100.0,
+            ),
+            ramp_rate_max_v_per_s=p(
+                'limits.ramp_rate_max_v_per_s',
+                lim.ramp_rate_max_v_per_s,
+                'Largest voltage ramp rate',
+                unit='V/s',
+                lo=1e-3,
+                hi=1e4,
+            ),
+            ramp_rate_max_hz_per_s=p(
+                'limits.ramp_rate_max_hz_per_s',
+                lim.ramp_rate_max_hz_per_s,
+                'Largest frequency ramp rate',
+                unit='Hz/s',
+                lo=1e-3,
+                hi=1e4,
+            ),
+            default_ramp_v_per_s=p(
+                'limits.default_ramp_v_per_s',
+                lim.default_ramp_v_per_s,
+                'Voltage ramp used for ramp_rate 0 (<= ramp_rate_max_v_per_s)',
+                unit='V/s',
+                lo=1e-3,
+                hi=1e4,
+            ),
+            default_ramp_hz_per_s=p(
+                'limits.default_ramp_hz_per_s',
+                lim.default_ramp_hz_per_s,
+                'Frequency ramp used for ramp_rate 0 (<= ramp_rate_max_hz_per_s)',
+                unit='Hz/s',
+                lo=1e-3,
+                hi=1e4,
+            ),
+            over_force_n=p(
+                'limits.over_force_n',
+                lim.over_force_n,
+                '|thrust| or |lift| above this stops the motor',
+                unit='N',
+                lo=1e-3,
+                hi=1e4,
+            ),
+        )
+    except ConfigError as err:
+        text = str(err)
+        msg = text if text.startswith('parameter ') else f'parameter {text}'
+        raise ConfigError(msg) from None
+    c = RigNodeConfig(device=device_config, calibration=calibration, limits=limits)
+    config = dataclasses.replace(
+        c,
+        autostart=p('autostart', c.autostart, 'Configure and activate on start (unattended use)'),
+        frame_id=p('frame_id', c.frame_id, 'frame_id of rig/wrench and rig/cycle (body frame)'),
+        poll_rate_hz=p(
+            'poll_rate_hz', c.poll_rate_hz, 'Device poll timer rate', unit='Hz', lo=20.0, hi=2000.0
+        ),
+        heartbeat_period_s=p(
+            'heartbeat_period_s',
+            c.heartbeat_period_s,
+            'Heartbeat period to the device (<= device watchdog / 4)',
+            unit='s',
+            lo=0.005,
+            hi=1.0,
+        ),
+        watchdog_timeout_s=p(
+            'watchdog_timeout_s',
+            c.watchdog_timeout_s,
+            'Node-side watchdog: no motor command for this long stops the motor',
+            unit='s',
+            lo=0.02,
+            hi=10.0,
+        ),
+        ack_timeout_s=p(
+            'ack_timeout_s',
+            c.ack_timeout_s,
+            'A motor command the device does not ACK within this stops the motor',
+            unit='s',
+            lo=0.01,
+            hi=10.0,
+        ),
+        link_timeout_s=p(
+            'link_timeout_s',
+            c.link_timeout_s,
+            'No data from the device for this long counts as a lost device',
+            unit='s',
+            lo=0.02,
+            hi=60.0,
+        ),
+        reconnect_backoff_initial_s=p(
+            'reconnect.backoff_initial_s',
+            c.reconnect_backoff_initial_s,
+            'First reconnect delay after a lost device (doubles per failed attempt)',
+            unit='s',
+            lo=0.0,
+            hi=60.0,
+        ),
+        reconnect_backoff_max_s=p(
+            'reconnect.backoff_max_s',
+            c.reconnect_backoff_max_s,
+            'Largest reconnect delay',
+            unit='s',
+            lo=0.01,
+            hi=600.0,
+        ),
+        publish_decimation=p(
+            'publish_decimation',
+            c.publish_decimation,
+            'rig/wrench carries block means of N samples (1: every sample)',
+            lo=1,
+            hi=10000,
+        ),
+        state_decimation=p(
+            'state_decimation',
+            c.state_decimation,
+            'rig/flap_state and rig/power every N samples (power: block means)',
+            lo=1,
+            hi=10000,
+        ),
+        sample_queue_depth=p(
+            'sample_queue_depth',
+            c.sample_queue_depth,
+            'Reliable KEEP_LAST depth of rig/wrench, rig/flap_state, rig/power (0.5 s at 2 kHz)',
+            lo=1,
+            hi=100000,
+        ),
+        diagnostics_period_s=p(
+            'diagnostics_period_s',
+            c.diagnostics_period_s,
+            'Period of /diagnostics',
+            unit='s',
+            lo=0.05,
+            hi=60.0,
+        ),
+        clock_resync_threshold_s=p(
+            'clock.resync_threshold_s',
+            c.clock_resync_threshold_s,
+            'Device-clock offset error tolerated before it is re-estimated',
+            unit='s',
+            lo=1e-3,
+            hi=60.0,
+        ),
+        flap_phase_offset_rad=p(
+            'flap.phase_offset_rad',
+            c.flap_phase_offset_rad,
+            'Crank phase of the cycle-start tachometer pulse',
+            unit='rad',
+            lo=-_TWO_PI,
+            hi=_TWO_PI,
+        ),
+        flap_rate_window=p(
+            'flap.rate_window_samples',
+            c.flap_rate_window,
+            'Samples spanned by the flap-rate difference',
+            lo=1,
+            hi=1000,
+        ),
+        settle_rel_tol=p(
+            'cycle.settle_rel_tol',
+            c.settle_rel_tol,
+            'Relative cycle-to-cycle change of frequency and mean thrust for "settled"',
+            lo=0.0,
+            hi=1.0,
+        ),
+        settle_abs_tol_n=p(
+            'cycle.settle_abs_tol_n',
+            c.settle_abs_tol_n,
+            'Absolute cycle-to-cycle change of mean thrust for "settled"',
+            unit='N',
+            lo=0.0,
+            hi=100.0,
+        ),
+        tare_mode=p(
+            'tare.mode',
+            c.tare_mode,
+            'Where rig/tare zeroes the loads (auto: on the device if it can)',
+            choices=('auto', 'device', 'host'),
+        ),
+        tare_samples=p(
+            'tare.samples', c.tare_samples, 'Samples averaged by a tare', lo=1, hi=65535
+        ),
+        tare_timeout_s=p(
+            'tare.timeout_s',
+            c.tare_timeout_s,
+            'A tare not finished within this fails',
+            unit='s',
+            lo=0.05,
+            hi=600.0,
+        ),
+        estimate_mechanical_power=p(
+            'power.estimate_mechanical',
+            c.estimate_mechanical_power,
+            'Estimate mechanical power as efficiency * (V I - friction) (else NaN)',
+        ),
+        friction_power_w=p(
+            'power.friction_w',
+            c.friction_power_w,
+            'Frictional power of the mechanism (paper Sec. 6: 4.8 W)',
+            unit='W',
+            lo=0.0,
+            hi=1e4,
+        ),
+        mechanism_efficiency=p(
+            'power.mechanism_efficiency',
+            c.mechanism_efficiency,
+            'Wing power / shaft power of the mechanism',
+            lo=0.01,
+            hi=1.0,
+        ),
+    )
+    if config.reconnect_backoff_initial_s > config.reconnect_backoff_max_s:
+        msg = (
+            f'parameter reconnect.backoff_initial_s={config.reconnect_backoff_initial_s!r} is '
+            f'outside [0, reconnect.backoff_max_s={config.reconnect_backoff_max_s!r}]'
+        )
+        raise ConfigError(msg)
+    if not config.frame_id:
+        msg = "parameter frame_id='' must not be empty"
+        raise ConfigError(msg)
+    if config.heartbeat_period_s >= config.watchdog_timeout_s:
+        msg = (
+            f'parameter heartbeat_period_s={config.heartbeat_period_s!r} is outside '
+            f'[0.005, watchdog_timeout_s={config.watchdog_timeout_s!r})'
+        )
+        raise ConfigError(msg)
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    unknown = sorted(
+        k
+        for k in overrides
+        if k not in p.names and k not in _RCL_PARAMETERS and not k.startswith('qos_overrides.')
+    )
+    if unknown:
+        node.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
+    return config
+
+
+# ---------------------------------------------------------------------------------------------
+# The node
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class _TareJob:
+    """A running tare (device or host)."""
+
+    mode: str
+    deadline: float
+    future: Future
+    seq: int = -1
+    acked: bool = False
+    seen_active: bool = False
+    samples_after_ack: int = 0
+
+
+class RigNode(LifecycleNode):
+    """The rig lifecycle node (see the module docstring and docs/rig-node.md).
+
+    Args:
+        node_name: Node name (default ``rig``).
+        **kwargs: Passed to ``rclpy.lifecycle.Node`` (``context``, ``namespace``,
+            ``parameter_overrides``, ...).
+
+    Raises:
+        ConfigError: A parameter is invalid (the node refuses to start).
+    """
+
+    def __init__(self, node_name: str = 'rig', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        try:
+            cfg = self.config = declare_rig_parameters(self)
+        except ConfigError:
+            LifecycleNode.destroy_node(self)  # release the half-built node's handles
+            raise
+        self.device: StreamingDevice | None = None
+        self.hello: Hello | None = None
+        self.link = LinkState.CLOSED
+        self.supervisor = MotorSupervisor(cfg.limits, cfg.watchdog_timeout_s, cfg.ack_timeout_s)
+        self.clock_map = DeviceClock(cfg.clock_resync_threshold_s)
+        self.flap = FlapTracker(cfg.calibration, cfg.flap_phase_offset_rad, cfg.flap_rate_window)
+        self.cycles = CycleTracker(cfg.settle_rel_tol, cfg.settle_abs_tol_n)
+        self.host_tare = HostTare(cfg.tare_samples)
+        self.active = False
+        self.reconnects = 0
+        self.reconnect_attempts = 0
+        self.last_lost_reason = ''
+        self._last_status_int = 0
+        self.samples_processed = 0
+        self.saturated_samples = 0
+        self._last_rx = -math.inf
+        self._samples_this_link = 0
+        self._heartbeats = 0
+        self._tare: _TareJob | None = None
+        self._closing = False
+        self._last_reject_log = -math.inf
+        self._max_frames = 64
+        self._reconnect_thread: threading.Thread | None = None
+        self._reconnect_stop = threading.Event()
+        self._reconnect_result: Hello | None = None
+        self._reconnect_error = ''
+        self._reconnect_lock = threading.Lock()
+        self._rig_pubs: dict[str, Any] = {}
+        self._rig_entities: list[Any] = []
+        self._rig_timers: list[Any] = []
+        self._msg_wrench = WrenchStamped()
+        self._msg_wrench.header.frame_id = cfg.frame_id
+        self._msg_flap = FlapState()
+        self._msg_flap.header.frame_id = cfg.frame_id
+        self._msg_power = Power()
+        self._msg_power.header.frame_id = cfg.frame_id
+        self._wblock: list[Any] = [0, 0.0, 0.0, 0]  # stamp sum, fx, fz, n
+        self._sblock: list[Any] = [0, 0.0, 0.0, 0.0, 0.0, 0]  # stamp sum, V, I, P_el, P_mech, n
+        self._diag_prev: dict[str, float] = {}
+        self._diag = DiagnosticsPublisher(
+            self, hardware_id=self._hardware_id(), period_s=cfg.diagnostics_period_s
+        )
+        self._diag.add('device', self._diag_device)
+        self._diag.add('motor', self._diag_motor)
+        self._autostart_timer = None
+        if cfg.autostart:
+            self._autostart_timer = self.create_timer(0.01, self._autostart)
+
+    # ------------------------------------------------------------------ lifecycle
+    def _autostart(self) -> None:
+        if self._autostart_timer is not None:
+            self.destroy_timer(self._autostart_timer)
+            self._autostart_timer = None
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            self.get_logger().error('autostart: configure failed; the node stays unconfigured')
+            return
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            self.get_logger().error('autostart: activate failed; the node stays inactive')
+
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        """Open the device, run the handshake, check the protocol; start polling."""
+        cfg = self.config
+        log = self.get_logger()
+        self._closing = False
+        try:
+            device = make_device(cfg.device)
+        except (ConfigError, DeviceError, OSError) as err:
+            log.error(f'configure: cannot create the {cfg.device.backend} device: {err}')
+            return TransitionCallbackReturn.FAILURE
+        try:
+            device.open()
+            hello = device.handshake(cfg.device.handshake_timeout_s)
+        except DeviceError as err:
+            device.close()
+            log.error(f'configure: {err}')
+            return TransitionCallbackReturn.FAILURE
+        problem = self._check_hello(hello)
+        if problem:
+            device.close()
+            log.error(f'configure: {problem}')
+            return TransitionCallbackReturn.FAILURE
+        self.device = device
+        self._create_interfaces()
+        self._connected(hello)
+        log.info(
+            f'configured: {device.backend} device {device.port!r}: {hello.model} firmware '
+            f'{".".join(map(str, hello.firmware))}, protocol v{hello.protocol_version}, '
+            f'{hello.sample_rate_hz} Hz, device watchdog {hello.watchdog_ms} ms'
+        )
+        return super().on_configure(state)
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        """Start publishing and accepting motor commands."""
+        self.cycles.restart_index()
+        self._clear_blocks()
+        self.active = True
+        ret = super().on_activate(state)
+        self.get_logger().info('activated: publishing rig/*, accepting rig/motor_command')
+        return ret
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        """Stop the motor; stop publishing."""
+        self._trip('deactivated')
+        self._send_stop()
+        self.active = False
+        self.get_logger().info('deactivated: motor stopped')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        """Stop the motor and close the device."""
+        self.shutdown_device('cleanup')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        """Stop the motor and close the device (from any state)."""
+        self.shutdown_device('shutdown')
+        return super().on_shutdown(state)
+
+    def on_error(self, state: State) -> TransitionCallbackReturn:
+        """Stop the motor, close the device; back to unconfigured."""
+        self.get_logger().error('error processing: stopping the motor and closing the device')
+        self.shutdown_device('error')
+        return TransitionCallbackReturn.SUCCESS
+
+    def shutdown_device(self, why: str) -> None:
+        """Stop the motor, stop the reconnect worker, destroy the interfaces, close the device.
+
+        Safe to call in any state and more than once (also used on SIGINT).
+        """
+        self._closing = True  # a failing STOP must not start a reconnect now
+        self.supervisor.trip('deactivated')
+        self._send_stop()
+        self.active = False
+        self._stop_reconnect()
+        self._fail_tare('the device was closed')
+        with contextlib.suppress(Exception):  # the ROS context may already be shut down
+            self._destroy_interfaces()
+        if self.device is not None:
+            self.device.close()
+            text = f'{why}: motor stopped, device closed'
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:  # after SIGINT the context is gone, and with it /rosout
+                print(f'[rig] {text}', file=sys.stderr, flush=True)
+        self.device = None
+        self.link = LinkState.CLOSED
+
+    def destroy_node(self) -> None:
+        """Close the device before the node goes (idempotent)."""
+        with contextlib.suppress(Exception):
+            self.shutdown_device('destroy')
+        self._diag.destroy()
+        super().destroy_node()
+
+    # ------------------------------------------------------------------ set-up
+    def _hardware_id(self) -> str:
+        d = self.config.device
+        if d.backend == 'virtual':
+            return 'virtual'
+        return f'{d.backend}:{d.port}'
+
+    def _check_hello(self, hello: Hello) -> str:
+        wd = hello.watchdog_ms / 1000.0
+        if wd > 0 and self.config.heartbeat_period_s > wd / 2.0:
+            return (
+                f'parameter heartbeat_period_s={self.config.heartbeat_period_s} cannot keep the '
+                f"device's {hello.watchdog_ms} ms watchdog fed (use <= {wd / 4.0:g} s)"
+            )
+        if wd > 0 and self.config.heartbeat_period_s > wd / 4.0:
+            self.get_logger().warning(
+                f'heartbeat_period_s={self.config.heartbeat_period_s} is longer than a quarter '
+                f'of the device watchdog ({hello.watchdog_ms} ms)'
+            )
+        if hello.watchdog_ms == 0:
+            self.get_logger().warning(
+                'the device announces no watchdog (watchdog_ms 0): motor commands will be refused'
+            )
+        return ''
+
+    def _create_interfaces(self) -> None:
+        cfg = self.config
+        sq = sample_qos(cfg.sample_queue_depth)
+        self._rig_pubs = {
+            'wrench': self.create_lifecycle_publisher(WrenchStamped, 'rig/wrench', sq),
+            'flap_state': self.create_lifecycle_publisher(FlapState, 'rig/flap_state', sq),
+            'power': self.create_lifecycle_publisher(Power, 'rig/power', sq),
+            'cycle': self.create_lifecycle_publisher(CycleMetrics, 'rig/cycle', cycle_qos()),
+        }
+        tare_group = MutuallyExclusiveCallbackGroup()  # the tare coroutine waits on the poll timer
+        self._rig_entities = [
+            self.create_subscription(
+                MotorCommand, 'rig/motor_command', self._on_motor_command, cycle_qos()
+            ),
+            self.create_service(Trigger, 'rig/stop', self._on_stop),
+            self.create_service(Trigger, 'rig/tare', self._on_tare, callback_group=tare_group),
+        ]
+        self._rig_timers = [
+            self.create_timer(1.0 / cfg.poll_rate_hz, self._on_poll),
+            self.create_timer(cfg.heartbeat_period_s, self._on_heartbeat),
+        ]
+
+    def _destroy_interfaces(self) -> None:
+        for timer in self._rig_timers:
+            self.destroy_timer(timer)
+        self._rig_timers = []
+        for entity in self._rig_entities:
+            if hasattr(entity, 'srv_type'):
+                self.destroy_service(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._rig_entities = []
+        for pub in self._rig_pubs.values():
+            self.destroy_lifecycle_publisher(pub)
+        self._rig_pubs = {}
+
+    def _connected(self, hello: Hello) -> None:
+        """A (re)connection completed its handshake: restart the per-link state."""
+        self.hello = hello
+        self.link = LinkState.UP
+        # 4x the nominal frames per poll: a backlog drains at 4x real time.
+        self._max_frames = max(64, round(4 * hello.sample_rate_hz / self.config.poll_rate_hz))
+        self.clock_map.reset()
+        self.flap.reset()
+        self.cycles.reset()
+        self._clear_blocks()
+        self._samples_this_link = 0
+        self._last_rx = time.monotonic()
+
+    def _clear_blocks(self) -> None:
+        self._wblock[:] = [0, 0.0, 0.0, 0]
+        self._sblock[:] = [0, 0.0, 0.0, 0.0, 0.0, 0]
+
+    # ------------------------------------------------------------------ device I/O
+    def _on_heartbeat(self) -> None:
+        if self.link is not LinkState.UP or self.device is None:
+            return
+        self._heartbeats = (self._heartbeats + 1) & 0xFFFFFFFF
+        try:
+            self.device.send(Heartbeat(self._heartbeats))
+        except DeviceError as err:
+            self._lost(f'heartbeat: {err}')
+
+    def _send_stop(self) -> None:
+        if self.link is not LinkState.UP or self.device is None:
+            return
+        # The node's own STOP does not re-arm the supervisor (only a STOP command does).
+        try:
+            self.device.send(DeviceMotorCommand(MotorMode.STOP))
+        except DeviceError as err:
+            self._lost(f'STOP: {err}')
+
+    def _trip(self, reason: str) -> None:
+        if self.supervisor.trip(reason):
+            self.get_logger().warning(f'motor stopped: {reason}')
+        self._send_stop()
+
+    def _on_poll(self) -> None:
+        now = time.monotonic()
+        if self.link is LinkState.RECONNECTING:
+            self._check_reconnect()
+            return
+        device = self.device
+        if self.link is not LinkState.UP or device is None:
+            return
+        try:
+            # Bounded: after a stall the backlog is worked off over several polls, so the
+            # heartbeat timer (same executor) keeps its period. Heartbeats deliberately stay on
+            # the executor: a hung executor must stop feeding the device's watchdog.
+            frames = device.poll(self._max_frames)
+        except DeviceLostError as err:
+            self._lost(str(err))
+            return
+        if frames:
+            self._last_rx = now
+            self._process(device, frames)
+        elif now - self._last_rx > self.config.link_timeout_s:
+            self._lost(f'no data for {self.config.link_timeout_s:g} s')
+            return
+        reason = self.supervisor.check_timeouts(now)
+        if reason:
+            self._trip(reason)
+        tare = self._tare
+        if tare is not None and now > tare.deadline:
+            self._fail_tare(f'not finished within tare.timeout_s={self.config.tare_timeout_s:g}')
+
+    def _process(self, device: StreamingDevice, frames: list[Any]) -> None:
+        times = [f.device_time_us for f in frames if type(f) is Sample]
+        stamps: list[int] = []
+        if times:
+            # Arrival of the newest sample: the reader thread's receive time of the newest
+            # bytes, not the (later) poll time, so a busy or backlogged node does not look late.
+            ros_now = self.get_clock().now().nanoseconds
+            rx = device.last_rx_monotonic
+            age = max(0.0, time.monotonic() - rx) if math.isfinite(rx) else 0.0
+            stamps = self.clock_map.map_batch(times, ros_now - round(age * 1e9))
+        k = 0
+        for frame in frames:
+            if type(frame) is Sample:
+                self._sample(frame, stamps[k])
+                k += 1
+                if self.link is not LinkState.UP:
+                    return
+            elif type(frame) is Ack:
+                self._ack(frame)
+            elif type(frame) is Nack:
+                self._nack(frame)
+            elif type(frame) is Hello:
+                self._hello_frame(frame)
+
+    def _sample(self, s: Sample, stamp_ns: int) -> None:
+        # Hot path (2 kHz): plain ints for the status bits (IntFlag arithmetic is slow).
+        cfg = self.config
+        status = int(s.status)
+        self._last_status_int = status
+        self.samples_processed += 1
+        self._samples_this_link += 1
+        if status & _SATURATION:
+            self.saturated_samples += 1
+        fx, fz = cfg.calibration.loads(
+            s.load_x_counts, s.load_z_counts, device_tared=bool(status & _TARED)
+        )
+        if self.host_tare.active or self.host_tare.offset_n != (0.0, 0.0):
+            fx, fz = self.host_tare.apply(fx, fz)
+        flap = self.flap.update(stamp_ns // 1000, s.flap_counts, s.tach_count, s.tach_period_us)
+        volts = s.motor_voltage_mv * 1e-3
+        amps = s.motor_current_ma * 1e-3
+        p_el = volts * amps
+        p_mech = math.nan
+        if cfg.estimate_mechanical_power:
+            p_mech = (
+                cfg.mechanism_efficiency * max(p_el - cfg.friction_power_w, 0.0)
+                if flap.frequency_hz > 0
+                else 0.0
+            )
+        if self.supervisor.running:
+            trip = self.supervisor.on_sample(status, fx, fz)
+            if trip:
+                self._trip(trip)
+        cycle = self.cycles.update(
+            stamp_ns, flap.cycle_start, fx, fz, flap.frequency_hz, p_mech, p_el,
+            bool(status & _RAMPING),
+        )  # fmt: skip
+        if self._tare is not None:
+            self._tare_sample(status)
+        if not self.active:
+            return
+        pubs = self._rig_pubs
+        # rig/wrench: block means over publish_decimation samples, stamped at the block's mean
+        # time (integer ns: a float sum of ns stamps would lose ~256 ns).
+        nw = cfg.publish_decimation
+        if nw == 1:
+            fill_wrench(self._msg_wrench, stamp_ns, fx, fz)
+            pubs['wrench'].publish(self._msg_wrench)
+        else:
+            w = self._wblock
+            w[0] += stamp_ns
+            w[1] += fx
+            w[2] += fz
+            w[3] += 1
+            if w[3] >= nw:
+                fill_wrench(self._msg_wrench, w[0] // nw, w[1] / nw, w[2] / nw)
+                pubs['wrench'].publish(self._msg_wrench)
+                w[:] = [0, 0.0, 0.0, 0]
+        # rig/power (block means) and rig/flap_state (the block's last sample) every
+        # state_decimation samples.
+        ns = cfg.state_decimation
+        b = self._sblock
+        b[0] += stamp_ns
+        b[1] += volts
+        b[2] += amps
+        b[3] += p_el
+        b[4] += p_mech
+        b[5] += 1
+        if b[5] >= ns:
+            fill_power(self._msg_power, b[0] // ns, b[1] / ns, b[2] / ns, b[3] / ns, b[4] / ns)
+            fill_flap_state(
+                self._msg_flap,
+                stamp_ns,
+                flap.angle_rad,
+                flap.rate_rad_s,
+                flap.phase_rad,
+                flap.frequency_hz,
+                volts,
+                self.cycles.completed,
+            )
+            pubs['power'].publish(self._msg_power)
+            pubs['flap_state'].publish(self._msg_flap)
+            b[:] = [0, 0.0, 0.0, 0.0, 0.0, 0]
+        if cycle is not None:
+            pubs['cycle'].publish(cycle_metrics(cycle, cfg.frame_id))
+
+    @property
+    def last_status(self) -> Status:
+        """Status word of the last sample processed."""
+        return Status(self._last_status_int)
+
+    def _ack(self, frame: Ack) -> None:
+        if frame.acked_type == FrameType.MOTOR:
+            self.supervisor.on_ack(frame.acked_seq)
+        elif (
+            frame.acked_type == FrameType.TARE
+            and self._tare is not None
+            and self._tare.seq == frame.acked_seq
+        ):
+            self._tare.acked = True
+
+    def _nack(self, frame: Nack) -> None:
+        if frame.nacked_type == FrameType.MOTOR:
+            detail = self.supervisor.on_nack(frame.nacked_seq, frame.reason)
+            if detail:
+                self.get_logger().warning(f'motor command rejected by the device: {detail}')
+        elif (
+            frame.nacked_type == FrameType.TARE
+            and self._tare is not None
+            and self._tare.seq == frame.nacked_seq
+        ):
+            self._fail_tare(f'the device refused the tare ({frame.reason.name})')
+
+    def _hello_frame(self, hello: Hello) -> None:
+        if self._samples_this_link == 0:
+            return  # the link-up / handshake HELLO
+        self.get_logger().warning(
+            f'the device announced itself again ({hello.model}): it restarted; motor stopped'
+        )
+        self._trip('device_reset')
+        self.hello = hello
+        self.clock_map.reset()
+        self.flap.reset()
+        self.cycles.reset()
+        self._samples_this_link = 0
+
+    # ------------------------------------------------------------------ loss and reconnect
+    def _lost(self, reason: str) -> None:
+        if self.link is not LinkState.UP:
+            return
+        if self._closing:
+            self.link = LinkState.CLOSED
+            return
+        self.last_lost_reason = reason
+        was_running = self.supervisor.trip('device_lost')
+        self._fail_tare('the device was lost')
+        log = self.get_logger()
+        motor = ' (the device stops the motor on link loss)' if was_running else ''
+        if self.config.device.backend == 'replay':
+            self.link = LinkState.ENDED
+            log.warning(f'replay ended: {reason}')
+            return
+        log.error(f'device lost: {reason}; motor stopped{motor}; reconnecting')
+        self.link = LinkState.RECONNECTING
+        self._start_reconnect()
+
+    def _start_reconnect(self) -> None:
+        device = self.device
+        assert device is not None
+        self._reconnect_stop.clear()
+        with self._reconnect_lock:
+            self._reconnect_result = None
+        self._reconnect_thread = threading.Thread(
+            target=self._reconnect_worker, args=(device,), name='rig-reconnect', daemon=True
+        )
+        self._reconnect_thread.start()
+
+    def _reconnect_worker(self, device: StreamingDevice) -> None:
+        cfg = self.config
+        delay = cfg.reconnect_backoff_initial_s
+        device.close()
+        while not self._reconnect_stop.wait(delay):
+            with self._reconnect_lock:
+                self.reconnect_attempts += 1
+            try:
+                device.open()
+                hello = device.handshake(cfg.device.handshake_timeout_s)
+            except DeviceError as err:
+                device.close()
+                with self._reconnect_lock:
+                    self._reconnect_error = str(err)
+                delay = min(max(2.0 * delay, 0.01), cfg.reconnect_backoff_max_s)
+                continue
+            with self._reconnect_lock:
+                self._reconnect_result = hello
+            return
+
+    def _check_reconnect(self) -> None:
+        with self._reconnect_lock:
+            hello = self._reconnect_result
+            self._reconnect_result = None
+        if hello is None:
+            return
+        problem = self._check_hello(hello)
+        if problem:
+            self.get_logger().error(f'reconnect: {problem}')
+        self.reconnects += 1
+        self._connected(hello)
+        assert self.device is not None
+        self.get_logger().info(
+            f'reconnected to {self.device.port!r} ({hello.model}); the motor stays stopped '
+            'until a new command'
+        )
+
+    def _stop_reconnect(self) -> None:
+        self._reconnect_stop.set()
+        thread = self._reconnect_thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(self.config.device.handshake_timeout_s + 1.0)
+        self._reconnect_thread = None
+
+    # ------------------------------------------------------------------ commands and services
+    def _on_motor_command(self, msg: MotorCommand) -> None:
+        mode, value, ramp = motor_command_fields(msg)
+        now = time.monotonic()
+        unavailable = ''
+        hello = self.hello
+        if self.link is not LinkState.UP or self.device is None or hello is None:
+            unavailable = 'device_unavailable'
+        elif not self.active:
+            unavailable = 'inactive'
+        elif hello.watchdog_ms == 0:
+            unavailable = 'no_device_watchdog'
+        frequency_mode = hello is not None and bool(hello.capabilities & Capability.FREQUENCY_MODE)
+        decision = self.supervisor.request(
+            mode, value, ramp, now, unavailable=unavailable, frequency_mode=frequency_mode
+        )
+        if decision.action == 'reject':
+            # Own throttle: rclpy's inspects the caller's frame (and stats files) on every call.
+            if now - self._last_reject_log >= 1.0:
+                self._last_reject_log = now
+                self.get_logger().warning(
+                    f'motor command rejected ({decision.reason}): {decision.detail} '
+                    f'({sum(self.supervisor.rejected.values())} rejected so far)'
+                )
+            return
+        if decision.action == 'refresh' or decision.frame is None or self.device is None:
+            return
+        try:
+            seq = self.device.send(decision.frame)
+        except DeviceError as err:
+            self._lost(f'motor command: {err}')
+            return
+        self.supervisor.sent(decision.frame, seq, now)
+        f = decision.frame
+        if f.mode == MotorMode.STOP:
+            self.get_logger().info('motor: STOP')
+        else:
+            unit = 'V' if f.mode == MotorMode.VOLTAGE else 'Hz'
+            self.get_logger().info(
+                f'motor: {f.mode.name} {f.value:g} {unit}, ramp {f.ramp_rate:g} {unit}/s'
+            )
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        del request
+        was_running = self.supervisor.trip('stop_service')
+        self._send_stop()
+        response.success = True
+        if self.link is LinkState.UP:
+            response.message = 'motor stopped' if was_running else 'motor was not running'
+        else:
+            response.message = 'device not connected (the device stops the motor on link loss)'
+        self.get_logger().info(f'rig/stop: {response.message}')
+        return response
+
+    async def _on_tare(
+        self, request: Trigger.Request, response: Trigger.Response
+    ) -> Trigger.Response:
+        del request
+        problem = ''
+        if self.link is not LinkState.UP or self.device is None or self.hello is None:
+            problem = 'no device connected'
+        elif self._tare is not None:
+            problem = 'a tare is already running'
+        elif self.supervisor.running:
+            problem = 'the motor is running: stop it before taring'
+        if problem:
+            response.success = False
+            response.message = problem
+            return response
+        assert self.hello is not None
+        assert self.device is not None
+        mode = self.config.tare_mode
+        can_device = bool(self.hello.capabilities & Capability.DEVICE_TARE)
+        if mode == 'auto':
+            mode = 'device' if can_device else 'host'
+        if mode == 'device' and not can_device:
+            response.success = False
+            response.message = 'tare.mode is device but the device has no tare capability'
+            return response
+        n = self.config.tare_samples
+        job = _TareJob(mode, time.monotonic() + self.config.tare_timeout_s, Future())
+        if mode == 'device':
+            try:
+                job.seq = self.device.send(Tare(n))
+            except DeviceError as err:
+                self._lost(f'tare: {err}')
+                response.success = False
+                response.message = f'device lost: {err}'
+                return response
+        else:
+            self.host_tare.start()
+        self._tare = job
+        result = await job.future
+        ok, message = result if isinstance(result, tuple) else (False, 'tare cancelled')
+        response.success = bool(ok)
+        response.message = str(message)
+        self.get_logger().info(f'rig/tare: {response.message}')
+        return response
+
+    def _tare_sample(self, status: int) -> None:
+        job = self._tare
+        assert job is not None
+        if job.mode == 'host':
+            if not self.host_tare.active:
+                ox, oz = self.host_tare.offset_n
+                self._finish_tare(
+                    True,
+                    f'host tare over {self.host_tare.samples} samples: offsets '
+                    f'thrust {ox:.6g} N, lift {oz:.6g} N',
+                )
+            return
+        if not job.acked:
+            return
+        job.samples_after_ack += 1
+        if status & _TARE_ACTIVE:
+            job.seen_active = True
+            return
+        if (job.seen_active or job.samples_after_ack > self.config.tare_samples) and (
+            status & _TARED
+        ):
+            self.host_tare.clear()  # the device now subtracts its own offset
+            self._finish_tare(True, f'device tare over {self.config.tare_samples} samples')
+
+    def _finish_tare(self, ok: bool, message: str) -> None:
+        job = self._tare
+        self._tare = None
+        if job is not None and not job.future.done():
+            job.future.set_result((ok, message))
+
+    def _fail_tare(self, message: str) -> None:
+        if self._tare is not None:
+            if self._tare.mode == 'host':
+                self.host_tare.cancel()
+            self._finish_tare(False, message)
+
+    # ------------------------------------------------------------------ diagnostics
+    def _diag_device(self, rep: StatusReport) -> StatusReport:
+        device = self.device
+        rep.add('backend', self.config.device.backend)
+        rep.add('link', self.link.value)
+        if device is None:
+            rep.message = 'unconfigured (no device open)'
+            return rep
+        st = device.stats()
+        now = time.monotonic()
+        prev = self._diag_prev
+        dt = now - prev.get('t', now)
+        rate = (st.samples_received - prev.get('samples', 0)) / dt if dt > 0 else math.nan
+        dec = st.decoder
+        rep.add('port', device.port)
+        hello = self.hello
+        if hello is not None:
+            rep.add('model', hello.model)
+            rep.add('firmware', '.'.join(map(str, hello.firmware)))
+            rep.add('device_id', hello.device_id)
+            rep.add('protocol_version', hello.protocol_version)
+            rep.add('sample_rate_hz', hello.sample_rate_hz)
+            rep.add('device_watchdog_ms', hello.watchdog_ms)
+        rep.add('frame_rate_hz', rate)
+        rep.add('samples_received', st.samples_received)
+        rep.add('frames_received', st.frames_received)
+        rep.add('frames_lost', dec.frames_lost)
+        rep.add('seq_gaps', dec.seq_gaps)
+        rep.add('rejected_total', dec.rejected)
+        for reason in RejectReason:
+            rep.add(f'rejected.{reason.value}', getattr(dec, reason.value))
+        rep.add('bytes_skipped', dec.bytes_skipped)
+        rep.add('queue_dropped', st.frames_dropped)
+        rep.add('opens', st.opens)
+        rep.add('losses', st.losses)
+        rep.add('reconnects', self.reconnects)
+        with self._reconnect_lock:
+            rep.add('reconnect_attempts', self.reconnect_attempts)
+            rep.add('reconnect_error', self._reconnect_error)
+        rep.add('last_lost_reason', self.last_lost_reason)
+        rep.add('status_word', f'0x{int(self.last_status):04x}')
+        rep.add('status_flags', '|'.join(f.name or '' for f in Status if self.last_status & f))
+        rep.add('saturated_samples', self.saturated_samples)
+        rep.add('samples_processed', self.samples_processed)
+        offset = self.clock_map.offset_ns
+        rep.add('clock_offset_s', math.nan if offset is None else offset / _NS)
+        rep.add('clock_resyncs', self.clock_map.resyncs)
+        rep.add('heartbeats_sent', self._heartbeats)
+        worse = (
+            dec.frames_lost > prev.get('lost', 0)
+            or dec.rejected > prev.get('rejected', 0)
+            or st.frames_dropped > prev.get('dropped', 0)
+        )
+        self._diag_prev = {
+            't': now,
+            'samples': st.samples_received,
+            'lost': dec.frames_lost,
+            'rejected': dec.rejected,
+            'dropped': st.frames_dropped,
+        }
+        if self.link is not LinkState.UP:
+            rep.level = ERROR
+            rep.message = f'device {self.link.value}: {self.last_lost_reason}'
+        elif self.last_status & (Status.SATURATION_X | Status.SATURATION_Z):
+            rep.level = WARN
+            rep.message = 'load channel saturated'
+        elif worse:
+            rep.level = WARN
+            rep.message = 'frames lost or rejected since the last report'
+        else:
+            rep.level = OK
+            rep.message = f'streaming {rate:.0f} Hz'
+        return rep
+
+    def _diag_motor(self, rep: StatusReport) -> StatusReport:
+        sup = self.supervisor
+        cmd = sup.command
+        rep.add('running', sup.running)
+        rep.add('mode', cmd.mode.name if cmd is not None else 'STOP')
+        rep.add('value', cmd.value if cmd is not None else 0.0)
+        rep.add('ramp_rate', cmd.ramp_rate if cmd is not None else 0.0)
+        rep.add('trip_reason', sup.trip_reason)
+        rep.add('last_reject', sup.last_reject)
+        rep.add('accepted', sup.accepted)
+        rep.add('refreshes', sup.refreshes)
+        rep.add('rejected_total', sum(sup.rejected.values()))
+        for reason, count in sup.rejected.items():
+            rep.add(f'rejected.{reason}', count)
+        for reason, count in sup.trips.items():
+            rep.add(f'trips.{reason}', count)
+        rep.add('watchdog_timeout_s', self.config.watchdog_timeout_s)
+        age = time.monotonic() - sup.last_command_monotonic
+        rep.add('command_age_s', age if math.isfinite(age) else math.nan)
+        rep.add('device_motor_enabled', bool(self.last_status & Status.MOTOR_ENABLED))
+        if sup.trip_reason:
+            rep.level = WARN
+            rep.message = f'stopped by {sup.trip_reason}'
+        else:
+            rep.level = OK
+            rep.message = 'running' if sup.running else 'stopped'
+        return rep
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run flapwing_rig rig``; returns the exit status (2: bad parameter)."""
+    args = list(sys.argv if argv is None else ['rig', *argv])
+    rclpy.init(args=args)
+    try:
+        node = RigNode()
+    except ConfigError as err:
+        print(f'rig: refusing to start: {err}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        # Stop the motor first, through the device (the ROS context may already be shut down).
+        node.shutdown_device('shutdown (signal)')
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,265 @@
+"""The rig node as its own process, on the virtual rig in a third process, through a pty.
+
+Processes are started the way ``ros2 run`` starts them (support.ros2_run): ``virtual_rig`` serves
+the emulated rig behind a pseudo-terminal with a stable ``--link`` symlink, the ``rig`` node opens
+it with the *serial* backend (the bench's code path), and ``freq_sweep`` drives it.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from support import REPO, ros2_run, stop
+
+RIG_YAML = REPO / 'src' / 'flapwing_rig' / 'config' / 'rig.yaml'
+MOTOR_ENABLED, WATCHDOG_TRIPPED = 1, 2  # status bits (docs/rig-protocol.md)
+# These tests are not about the watchdogs (tests/ros/test_rig_node.py checks the 0.2 s ones
+# tightly): 1 s on both sides keeps a loaded 2-core CI machine from tripping them, and makes the
+# SIGINT check sharp (a motor off within 0.5 s of the node's exit was stopped by its STOP).
+WATCHDOG_S = 1.0
+# The emulator runs in Python: when the machine is loaded it falls behind real time, which the
+# node rightly treats as a slow device clock (re-estimated beyond clock.resync_threshold_s).
+# Here the stamps must stay exactly on the device's 500 us grid, so allow 1 s.
+
+
+class Bench:
+    """A virtual_rig process and a rig node process on it."""
+
+    def __init__(self, tmp: Path, namespace: str) -> None:
+        self.tmp = tmp
+        self.namespace = namespace
+        self.link = tmp / 'rig-link'
+        self.vr_err = tmp / 'virtual_rig.err'
+        self.rig_log = tmp / 'rig.log'
+        self.vr = ros2_run(
+            'flapwing_rig',
+            'virtual_rig',
+            '--link',
+            str(self.link),
+            '--stats-every',
+            '0.2',
+            '--watchdog',
+            str(WATCHDOG_S),
+            stderr=self.vr_err.open('w'),
+        )
+        assert self.vr.stdout is not None
+        path = self.vr.stdout.readline().strip()
+        assert path == str(self.link), path
+        self.rig: subprocess.Popen[str] | None = None
+
+    def start_rig(self, *params: str) -> subprocess.Popen[str]:
+        ros_args = ['--params-file', str(RIG_YAML), '-r', f'__ns:={self.namespace}']
+        for p in ('device.backend:=serial', f'device.port:={self.link}', 'autostart:=true',
+                  'diagnostics_period_s:=0.5', f'watchdog_timeout_s:={WATCHDOG_S}',
+                  'clock.resync_threshold_s:=1.0', *params):  # fmt: skip
+            ros_args += ['-p', p]
+        log = self.rig_log.open('w')
+        self.rig = ros2_run('flapwing_rig', 'rig', ros_args=ros_args, stdout=log)
+        return self.rig
+
+    def rig_output(self) -> str:
+        return self.rig_log.read_text()
+
+    def rig_stats(self) -> dict[str, Any]:
+        """The virtual rig's latest counters line (printed every 0.2 s)."""
+        lines = [ln for ln in self.vr_err.read_text().splitlines() if ln.startswith('{')]
+        assert lines, self.vr_err.read_text()
+        return dict(json.loads(lines[-1]))
+
+    def close(self) -> None:
+        if self.rig is not None:
+            stop(self.rig, timeout=10.0)
+        stop(self.vr, timeout=10.0)
+
+
+@pytest.fixture(scope='module')
+def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
+    b = Bench(tmp_path_factory.mktemp('rig_e2e'), f'/rig_e2e_{uuid.uuid4().hex[:6]}')
+    b.start_rig()
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+class Listener:
+    """In-process subscriber to the rig node's topics and /diagnostics."""
+
+    def __init__(self, ctx: Any, namespace: str, *, wrench: bool = True) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from flapwing_msgs.msg import FlapState, MotorCommand
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.executors import SingleThreadedExecutor
+
+        from flapwing_sim.ros_common import cycle_qos, sample_qos
+
+        deep = sample_qos(4000)  # 2 s at 2 kHz: this Python subscriber may lag behind
+
+        self.node = rclpy.create_node('e2e_listener', namespace=namespace, context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.stamps: list[int] = []
+        self.flap: list[Any] = []
+        self.status: dict[str, dict[str, str]] = {}
+        if wrench:
+            self.node.create_subscription(WrenchStamped, 'rig/wrench', self._wrench, deep)
+        self.node.create_subscription(FlapState, 'rig/flap_state', self.flap.append, sample_qos())
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._diag, 10)
+        self.cmd = self.node.create_publisher(MotorCommand, 'rig/motor_command', cycle_qos())
+        self._cmd_type = MotorCommand
+
+    def _wrench(self, msg: Any) -> None:
+        self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def _diag(self, arr: Any) -> None:
+        for st in arr.status:
+            key = st.name.rsplit(': ', 1)[-1]
+            self.status[key] = {kv.key: kv.value for kv in st.values}
+
+    def spin(self, seconds: float, *, command: tuple[int, float, float] | None = None) -> None:
+        deadline = time.monotonic() + seconds
+        next_cmd = 0.0
+        while time.monotonic() < deadline:
+            if command is not None and time.monotonic() >= next_cmd:
+                mode, value, ramp = command
+                self.cmd.publish(self._cmd_type(mode=mode, value=value, ramp_rate=ramp))
+                next_cmd = time.monotonic() + 0.05
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def wait(self, predicate: Any, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown(timeout_sec=1.0)
+
+
+@pytest.fixture
+def listener(ros_context: Any, bench: Bench) -> Iterator[Listener]:
+    lis = Listener(ros_context, bench.namespace)
+    try:
+        yield lis
+    finally:
+        lis.close()
+
+
+def test_the_rig_streams_2khz_through_the_pty_without_losing_a_frame(
+    bench: Bench, listener: Listener
+) -> None:
+    assert listener.wait(lambda: len(listener.stamps) > 100, timeout=20.0), bench.rig_output()
+    assert listener.wait(lambda: 'device' in listener.status, timeout=5.0)
+    start = dict(listener.status['device'])
+    listener.stamps.clear()
+    # At least 4 s of device time (8000 samples at 2 kHz) received here.
+    assert listener.wait(
+        lambda: len(listener.stamps) > 1 and listener.stamps[-1] - listener.stamps[0] >= 4e9,
+        timeout=30.0,
+    )
+    listener.spin(1.1)  # the next two diagnostics reports cover the window
+    end = dict(listener.status['device'])
+    # The node's decoder saw every sequence number: nothing lost, rejected or dropped.
+    assert end['frames_lost'] == '0', end
+    assert end['seq_gaps'] == '0', end
+    assert end['rejected_total'] == '0', end
+    assert end['queue_dropped'] == '0', end
+    assert int(end['samples_processed']) - int(start['samples_processed']) >= 8000
+    # Every sample reached this process, one device period apart (publish_decimation 1):
+    # 2 kHz in device time, whatever the scheduling on this machine.
+    stamps = np.array(listener.stamps)
+    assert len(stamps) > 8000
+    assert np.all(np.diff(stamps) == 500_000)
+
+
+def test_freq_sweep_end_to_end(bench: Bench, tmp_path: Path) -> None:
+    out_json = tmp_path / 'sweep.json'
+    out_csv = tmp_path / 'sweep.csv'
+    sweep = ros2_run(
+        'flapwing_rig',
+        'freq_sweep',
+        '--frequencies', '3,4,5',
+        '--dwell-cycles', '3',
+        '--ramp', '5',
+        '--settle-timeout', '10',
+        '--json', str(out_json),
+        '--csv', str(out_csv),
+        ros_args=['-r', f'__ns:={bench.namespace}'],
+    )  # fmt: skip
+    try:
+        out, _ = sweep.communicate(timeout=60)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+    assert sweep.returncode == 0, out + bench.rig_output()
+    steps = re.findall(r'^step (\d)/3 f=(\d\.\d\d) Hz done', out, flags=re.MULTILINE)
+    assert steps == [('1', '3.00'), ('2', '4.00'), ('3', '5.00')]
+    doc = json.loads(out_json.read_text())
+    rows = doc['steps']
+    assert [r['ok'] for r in rows] == [True, True, True]
+    for r in rows:
+        # Settled cycles are within the sweep's 3 % tolerance of the set-point.
+        assert r['frequency_hz'] == pytest.approx(r['frequency_cmd_hz'], rel=0.03)
+        assert r['cycles'] == 3
+    thrust = [r['mean_thrust_n'] for r in rows]
+    # Fig. 8 shape on the virtual rig: mean thrust rises with frequency above the dead band.
+    assert thrust[0] > 0.01
+    assert thrust[0] < thrust[1] < thrust[2]
+    assert out_csv.read_text().splitlines()[0].startswith('step,frequency_cmd_hz')
+    # The tool stopped the motor at the end: the device is disabled, without a watchdog trip.
+    time.sleep(0.5)
+    stats = bench.rig_stats()
+    assert not stats['status'] & MOTOR_ENABLED, stats
+    assert not stats['status'] & WATCHDOG_TRIPPED, stats
+
+
+def test_sigint_stops_the_motor_and_exits_cleanly(ros_context: Any, bench: Bench) -> None:
+    rig = bench.rig
+    assert rig is not None
+    listener = Listener(ros_context, bench.namespace, wrench=False)
+    try:
+        assert listener.wait(lambda: len(listener.flap) > 10, timeout=20.0)
+        # Ground truth from the virtual rig's own counters: 6 V -> 6.25 Hz steady.
+        deadline = time.monotonic() + 5.0
+        while bench.rig_stats()['frequency_hz'] < 4.0 and time.monotonic() < deadline:
+            listener.spin(0.2, command=(1, 6.0, 20.0))
+        stats = bench.rig_stats()
+        assert stats['frequency_hz'] > 4.0, stats
+        assert stats['status'] & MOTOR_ENABLED
+        rig.send_signal(signal.SIGINT)
+        # The controller keeps commanding: only the node's own shutdown can stop the motor.
+        listener.spin(0.3, command=(1, 6.0, 20.0))
+        assert rig.wait(timeout=10.0) == 0
+    finally:
+        listener.close()
+    log = bench.rig_output()
+    assert 'motor stopped, device closed' in log, log
+    time.sleep(0.5)
+    stats = bench.rig_stats()
+    # Stopped by the node's STOP on the way out (the 1 s device watchdog cannot have acted).
+    assert not stats['status'] & MOTOR_ENABLED, stats
+    assert not stats['status'] & WATCHDOG_TRIPPED, stats
+    bench.rig = None
+
+
+def test_an_invalid_parameter_refuses_to_start(tmp_path: Path) -> None:
+    proc = ros2_run('flapwing_rig', 'rig', ros_args=['-p', 'limits.voltage_max_v:=60.0'])
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    assert 'limits.voltage_max_v=60.0 is outside [0, 48] V' in out

@@ -1,0 +1,398 @@
+"""The rig lifecycle node in-process, on the virtual backend through a pty (the serial path).
+
+Ground truth comes from the emulated rig object itself (``node.device.rig.state``), so the tests
+check what the motor did, not only what the node believes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import uuid
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from support import spin_until
+
+WATCHDOG_S = 0.2
+RATE = 500  # [Hz] device sample rate in these in-process tests
+
+
+class Probe:
+    """A test node: subscribes the rig's topics, publishes motor commands, calls services."""
+
+    def __init__(self, ctx: Any, executor: Any, namespace: str) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from flapwing_msgs.msg import CycleMetrics, FlapState, MotorCommand, Power
+        from geometry_msgs.msg import WrenchStamped
+        from std_srvs.srv import Trigger
+
+        from flapwing_sim.ros_common import cycle_qos, sample_qos
+
+        self.node = rclpy.create_node('probe', namespace=namespace, context=ctx)
+        executor.add_node(self.node)
+        self.executor = executor
+        self.wrench: list[Any] = []
+        self.flap: list[Any] = []
+        self.power: list[Any] = []
+        self.cycles: list[Any] = []
+        self.diagnostics: list[Any] = []
+        n = self.node
+        n.create_subscription(WrenchStamped, 'rig/wrench', self.wrench.append, sample_qos())
+        n.create_subscription(FlapState, 'rig/flap_state', self.flap.append, sample_qos())
+        n.create_subscription(Power, 'rig/power', self.power.append, sample_qos())
+        n.create_subscription(CycleMetrics, 'rig/cycle', self.cycles.append, cycle_qos())
+        n.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
+        self._cmd_pub = n.create_publisher(MotorCommand, 'rig/motor_command', cycle_qos())
+        self._msg_type = MotorCommand
+        self.tare = n.create_client(Trigger, 'rig/tare')
+        self.stop = n.create_client(Trigger, 'rig/stop')
+        self._trigger = Trigger
+        self.last_command_t = -math.inf
+
+    def command(self, mode: int, value: float = 0.0, ramp: float = 0.0) -> None:
+        self._cmd_pub.publish(self._msg_type(mode=mode, value=value, ramp_rate=ramp))
+        self.last_command_t = time.monotonic()
+
+    def drive(
+        self,
+        seconds: float,
+        mode: int,
+        value: float,
+        ramp: float = 0.0,
+        *,
+        until: Callable[[], bool] | None = None,
+        period: float = 0.05,
+    ) -> bool:
+        """Spin for ``seconds``, refreshing the command every ``period`` (20 Hz)."""
+        deadline = time.monotonic() + seconds
+        next_t = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_t:
+                self.command(mode, value, ramp)
+                next_t = time.monotonic() + period
+            self.executor.spin_once(timeout_sec=0.005)
+            if until is not None and until():
+                return True
+        return until is None
+
+    def spin(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, client: Any, timeout: float = 5.0) -> Any:
+        assert client.wait_for_service(timeout_sec=timeout)
+        future = client.call_async(self._trigger.Request())
+        assert spin_until(self.executor, future.done, timeout=timeout)
+        return future.result()
+
+
+@pytest.fixture
+def namespace() -> str:
+    return f'/rigtest_{uuid.uuid4().hex[:8]}'
+
+
+@pytest.fixture
+def make_rig(ros_context: Any, executor: Any, namespace: str) -> Callable[..., Any]:
+    """Build a RigNode on the virtual backend with parameter overrides (name=value)."""
+
+    def make(**params: Any) -> Any:
+        from rclpy.parameter import Parameter
+
+        from flapwing_rig.nodes.rig import RigNode
+
+        defaults: dict[str, Any] = {
+            'device.virtual.seed': 3,
+            # The emulator, its reader, the node and the probe share one Python process here:
+            # 500 Hz keeps it light; 2 kHz is covered across processes (tests/e2e).
+            'device.virtual.firmware.sample_rate_hz': RATE,
+            'publish_decimation': 1,
+            'state_decimation': 1,
+            'watchdog_timeout_s': WATCHDOG_S,
+        }
+        defaults.update(params)
+        overrides = [Parameter(k.replace('__', '.'), value=v) for k, v in defaults.items()]
+        node = RigNode(context=ros_context, namespace=namespace, parameter_overrides=overrides)
+        executor.add_node(node)
+        return node
+
+    return make
+
+
+@pytest.fixture
+def probe(ros_context: Any, executor: Any, namespace: str) -> Probe:
+    return Probe(ros_context, executor, namespace)
+
+
+def _activate(node: Any) -> None:
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+
+
+def _rig_state(node: Any) -> Any:
+    return node.device.rig.state
+
+
+def test_lifecycle_transitions_through_the_standard_services(make_rig: Any, probe: Probe) -> None:
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    from flapwing_rig.nodes.rig import LinkState
+
+    node = make_rig()
+    get_state = probe.node.create_client(GetState, 'rig/get_state')
+    change = probe.node.create_client(ChangeState, 'rig/change_state')
+    assert get_state.wait_for_service(timeout_sec=5.0)
+
+    def state() -> str:
+        fut = get_state.call_async(GetState.Request())
+        assert spin_until(probe.executor, fut.done, timeout=5.0)
+        return str(fut.result().current_state.label)
+
+    def transition(tid: int) -> bool:
+        fut = change.call_async(ChangeState.Request(transition=Transition(id=tid)))
+        assert spin_until(probe.executor, fut.done, timeout=5.0)
+        return bool(fut.result().success)
+
+    # Unconfigured: no device I/O at all.
+    assert state() == 'unconfigured'
+    assert node.device is None
+    assert transition(Transition.TRANSITION_CONFIGURE)
+    assert state() == 'inactive'
+    assert node.link is LinkState.UP
+    # Inactive: the device streams into the node, nothing is published.
+    assert spin_until(probe.executor, lambda: node.samples_processed > 100, timeout=5.0)
+    assert probe.wrench == []
+    assert transition(Transition.TRANSITION_ACTIVATE)
+    assert state() == 'active'
+    n0, t0 = node.samples_processed, time.monotonic()
+    probe.spin(0.5)
+    rate = (node.samples_processed - n0) / (time.monotonic() - t0)
+    # The node keeps up with the device (the queue absorbs batching jitter).
+    assert rate == pytest.approx(RATE, rel=0.15)
+    assert len(probe.wrench) > 0.3 * RATE
+    assert len(probe.flap) > 0.3 * RATE
+    assert len(probe.power) > 0.3 * RATE
+    w = probe.wrench[-1]
+    assert w.header.frame_id == 'base_link'
+    # At rest the calibrated, exactly inverted sensor reads ~0 (noise 2 mN, drift << 1 mN/s).
+    thrust = np.array([m.wrench.force.x for m in probe.wrench])
+    assert abs(thrust.mean()) < 0.003
+    # Stamps are one device sample period apart (device clock, not arrival times).
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in probe.wrench])
+    assert np.all(np.diff(stamps) > 0)
+    assert np.median(np.diff(stamps)) == 1_000_000_000 // RATE
+    # Deactivate stops the motor (it was running).
+    assert probe.drive(5.0, 1, 6.0, 20.0, until=lambda: _rig_state(node).voltage_v >= 6.0)
+    probe.drive(0.3, 1, 6.0, 20.0)  # the probe shares the thread: let it catch up
+    assert _rig_state(node).motor_enabled
+    # Electrical power is V * I (here a block mean of V * I: equal to the product of the block
+    # means within the sense noise, 10 mV and 20 mA); mechanical power is not estimated.
+    p = probe.power[-1]
+    assert p.voltage == pytest.approx(6.0, abs=0.05)
+    assert p.current > 0.5  # friction alone takes 4.8 W
+    assert p.electrical == pytest.approx(p.voltage * p.current, rel=1e-2)
+    assert math.isnan(p.mechanical)
+    assert transition(Transition.TRANSITION_DEACTIVATE)
+    probe.spin(0.05)
+    assert not _rig_state(node).motor_enabled
+    assert state() == 'inactive'
+    assert transition(Transition.TRANSITION_CLEANUP)
+    assert state() == 'unconfigured'
+    assert node.device is None
+    assert transition(Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)
+    assert state() == 'finalized'
+
+
+def test_autostart_configures_activates_and_reports_diagnostics(
+    make_rig: Any, probe: Probe
+) -> None:
+    node = make_rig(autostart=True, diagnostics_period_s=0.5)
+    assert spin_until(probe.executor, lambda: len(probe.flap) > 50, timeout=5.0)
+    assert node.active
+
+    def device_status() -> Any:
+        for arr in reversed(probe.diagnostics):
+            for status in arr.status:
+                if status.name.endswith(': device') and node.get_name() in status.name:
+                    values = {kv.key: kv.value for kv in status.values}
+                    if values.get('frame_rate_hz', 'nan') != 'nan':
+                        return status
+        return None
+
+    assert spin_until(probe.executor, lambda: device_status() is not None, timeout=3.0)
+    probe.diagnostics.clear()
+    assert spin_until(probe.executor, lambda: device_status() is not None, timeout=3.0)
+    status = device_status()
+    values = {kv.key: kv.value for kv in status.values}
+    # Measured over one 0.5 s diagnostics period: the device rate within the pacing/batching
+    # jitter (4 ms batches) and report-timer jitter on a loaded 2-core machine.
+    assert float(values['frame_rate_hz']) == pytest.approx(RATE, rel=0.15)
+    assert values['frames_lost'] == '0'
+    assert values['rejected.bad_crc'] == '0'
+    assert values['link'] == 'up'
+    assert values['model'] == 'flapwing-virtual'
+    assert status.level == b'\x00'
+
+
+def test_a_command_over_the_limits_is_refused_and_the_motor_state_is_unchanged(
+    make_rig: Any, probe: Probe
+) -> None:
+    node = make_rig()
+    _activate(node)
+    assert probe.drive(5.0, 1, 6.0, 20.0, until=lambda: _rig_state(node).voltage_v >= 6.0)
+    before = _rig_state(node)
+    nacks_before = node.device.rig.stats.nacks
+    for mode, value, ramp in [(1, 12.0, 5.0), (1, 6.0, 50.0), (2, 11.0, 1.0)]:
+        probe.command(mode, value, ramp)
+        probe.spin(0.02)
+        probe.command(1, 6.0, 20.0)  # the controller's own refresh keeps going
+        probe.spin(0.02)
+    rejected = node.supervisor.rejected
+    assert rejected['voltage_range'] == 1
+    assert rejected['ramp_range'] == 1
+    assert rejected['frequency_range'] == 1
+    after = _rig_state(node)
+    assert after.motor_enabled
+    assert after.voltage_v == pytest.approx(before.voltage_v)
+    assert node.supervisor.command.value == 6.0
+    # Nothing over the limits reached the device (it would have NACKed or obeyed).
+    assert node.device.rig.stats.nacks == nacks_before
+
+
+def test_the_watchdog_stops_the_motor_when_commands_stop(make_rig: Any, probe: Probe) -> None:
+    node = make_rig()
+    _activate(node)
+    assert probe.drive(5.0, 1, 6.0, 20.0, until=lambda: _rig_state(node).voltage_v >= 6.0)
+    last = probe.last_command_t
+    stopped_at = None
+    deadline = last + 1.0
+    while time.monotonic() < deadline:
+        probe.executor.spin_once(timeout_sec=0.002)
+        if not _rig_state(node).motor_enabled:
+            stopped_at = time.monotonic()
+            break
+    assert stopped_at is not None
+    # issue 5: within the watchdog period plus 50 ms of the last command.
+    assert stopped_at - last <= WATCHDOG_S + 0.05
+    assert stopped_at - last >= WATCHDOG_S - 0.01  # not earlier than the watchdog
+    assert node.supervisor.trips['command_timeout'] == 1
+    assert node.device.rig.stats.watchdog_trips == 0  # the node's STOP, not the device's own
+
+
+def test_a_pulled_cable_stops_the_motor_and_the_node_reconnects(
+    make_rig: Any, probe: Probe
+) -> None:
+    from flapwing_rig.nodes.rig import LinkState
+
+    node = make_rig()
+    _activate(node)
+    assert probe.drive(5.0, 2, 5.0, 10.0, until=lambda: _rig_state(node).frequency_hz > 4.0)
+    device = node.device
+    pulled = device.disconnect()
+    assert not device.rig.state.motor_enabled  # the firmware stops at once on link loss
+    assert probe.drive(2.0, 2, 5.0, 10.0, until=lambda: not node.supervisor.running)
+    noticed = time.monotonic()
+    assert node.link is not LinkState.UP
+    # Issue 5: the loss is detected and the node counts the motor stopped within 100 ms.
+    assert device.stats().lost_monotonic - pulled < 0.1
+    assert noticed - pulled < 0.1
+    assert node.supervisor.trips['device_lost'] == 1
+    # It reconnects on its own (back-off 0.1 s), while the controller keeps refreshing.
+    assert probe.drive(5.0, 2, 5.0, 10.0, until=lambda: node.link is LinkState.UP)
+    assert node.reconnects == 1
+    probe.flap.clear()
+    probe.drive(0.5, 2, 5.0, 10.0)
+    assert len(probe.flap) > 100  # streaming again
+    # ... but the motor is not resumed by the same command: a new one is needed.
+    assert not _rig_state(node).motor_enabled
+    assert node.supervisor.rejected['tripped'] > 0
+    assert probe.drive(5.0, 2, 5.5, 10.0, until=lambda: _rig_state(node).motor_enabled)
+
+
+@pytest.mark.parametrize('mode', ['device', 'host'])
+def test_tare_zeroes_the_mean_load_within_the_noise(
+    make_rig: Any, probe: Probe, mode: str
+) -> None:
+    # Wrong offsets on purpose: untared, the loads read ~(+60, -47) mN at rest.
+    node = make_rig(
+        **{
+            'calibration.load_offset_counts': [0.0, 0.0],
+            'tare.mode': mode,
+            'tare.samples': 100,
+        }
+    )
+    _activate(node)
+    probe.spin(0.3)
+    before = np.array([[m.wrench.force.x, m.wrench.force.z] for m in probe.wrench])
+    assert abs(before[:, 0].mean()) > 0.05
+    resp = probe.call(probe.tare)
+    assert resp.success, resp.message
+    assert mode in resp.message
+    # Stamps may run ahead of the node clock by the first batch's latency (DeviceClock), so
+    # skip 0.1 s after the answer before judging.
+    done_ns = node.get_clock().now().nanoseconds + 100_000_000
+    probe.spin(0.5)
+    after = np.array(
+        [
+            [m.wrench.force.x, m.wrench.force.z]
+            for m in probe.wrench
+            if m.header.stamp.sec * 10**9 + m.header.stamp.nanosec > done_ns
+        ]
+    )
+    assert len(after) > 100
+    # Tolerance: the noise level. The virtual load cell has 2 mN white noise per sample (plus
+    # < 0.1 mN of offset drift over 0.5 s); the mean of 100 tare samples is within 0.2 mN.
+    noise = after.std(axis=0)
+    assert np.all(noise < 0.003)
+    assert np.all(np.abs(after.mean(axis=0)) < noise)
+
+
+def test_over_force_and_the_stop_service_stop_the_motor(make_rig: Any, probe: Probe) -> None:
+    # Lift amplitude at ~6 Hz is ~0.9 N (harmonic stand-in): a 0.3 N limit must trip.
+    node = make_rig(**{'limits.over_force_n': 0.3})
+    _activate(node)
+    assert probe.drive(5.0, 1, 6.0, 20.0, until=lambda: _rig_state(node).motor_enabled)
+    assert probe.drive(8.0, 1, 6.0, 20.0, until=lambda: not _rig_state(node).motor_enabled)
+    assert node.supervisor.trips['over_force'] == 1
+    probe.drive(0.3, 1, 6.0, 20.0)
+    assert not _rig_state(node).motor_enabled  # refreshes of the tripped command are refused
+    # A different command restarts it; rig/stop stops it again.
+    assert probe.drive(5.0, 1, 2.0, 20.0, until=lambda: _rig_state(node).motor_enabled)
+    resp = probe.call(probe.stop)
+    assert resp.success
+    probe.spin(0.05)
+    assert not _rig_state(node).motor_enabled
+    assert node.supervisor.trips['stop_service'] == 1
+
+
+@pytest.mark.parametrize(
+    ('params', 'match'),
+    [
+        ({'limits.voltage_max_v': 100.0}, r'limits\.voltage_max_v.*100.*\[0, 48\]'),
+        ({'watchdog_timeout_s': 0.0}, r'watchdog_timeout_s.*\[0\.02, 10\]'),
+        ({'device.backend': 'can'}, r'device\.backend.*can'),
+        ({'device.baud': 1.5}, r'device\.baud'),
+        ({'calibration.crosstalk_matrix': [1.0, 1.0, 1.0, 1.0]}, r'crosstalk_matrix.*singular'),
+        ({'heartbeat_period_s': 0.3}, r'heartbeat_period_s=0\.3 is outside'),
+        ({'device.virtual.firmware.watchdog_s': -1.0}, r'device\.virtual.*watchdog_s'),
+    ],
+)
+def test_an_invalid_parameter_refuses_to_start(
+    ros_context: Any, params: dict[str, Any], match: str
+) -> None:
+    from rclpy.parameter import Parameter
+
+    from flapwing_rig.errors import ConfigError
+    from flapwing_rig.nodes.rig import RigNode
+
+    overrides = [Parameter(k, value=v) for k, v in params.items()]
+    with pytest.raises(ConfigError, match=match):
+        RigNode(context=ros_context, parameter_overrides=overrides)
