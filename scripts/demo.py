@@ -1,0 +1,277 @@
+"""The main job (``make demo``): the whole bench graph against the virtual rig, a bag, a report.
+
+1. Starts, as separate processes started the way ``ros2 run`` starts them (through
+   :class:`flapwing_rig.graph.GraphRunner`): the virtual rig behind a pseudo-terminal, the rig
+   node on that serial device, the simulator following the rig, the estimator, the recorder.
+2. Drives the motor programme with ``freq_sweep``: spin-up, a frequency ramp 2 to 8 Hz with a
+   dwell of settled cycles at each step, stop. A progress bar follows its steps.
+3. Stops the graph (the rig, which owns the motor, first), runs the offline ``validate`` tool on
+   the fresh bag, and prints a summary table with the paths of the report, figures and bag.
+
+``--short`` runs a two-step programme (for the e2e test). Exit status 0 only if every stage
+succeeded and the report was written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ament_index_python.packages import get_package_share_directory
+
+from flapwing_rig.graph import GraphError, GraphRunner, ProcessSpec, resolve_executable
+
+REPO = Path(__file__).resolve().parents[1]
+STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface."""
+    p = argparse.ArgumentParser(prog='demo', description=__doc__.split('\n\n')[0])
+    p.add_argument('--out', type=Path, help='output directory (default out/demo-<time>)')
+    p.add_argument('--short', action='store_true', help='two frequencies, short dwell (tests)')
+    p.add_argument('--frequencies', default='2,3,4,5,6,7,8', help='programme [Hz] (2..8)')
+    p.add_argument('--dwell-cycles', type=int, default=12, help='settled cycles per step')
+    p.add_argument('--namespace', default='/flapwing', help='ROS namespace of the graph')
+    p.add_argument(
+        '--rig-load-model',
+        help="virtual rig's wing loads: 'core:FILE.yaml', 'harmonic' (default: the bench vehicle)",
+    )
+    p.add_argument('--verbose', action='store_true', help='echo every node log line')
+    return p
+
+
+def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
+    """The demo graph: virtual rig, rig node, simulator, estimator, recorder, programme."""
+    rig_share = Path(get_package_share_directory('flapwing_rig'))
+    sim_share = Path(get_package_share_directory('flapwing_sim'))
+    tty = out / 'rig.tty'
+    load_model = args.rig_load_model or f"core:{sim_share / 'config' / 'bench_vehicle.yaml'}"
+    return [
+        ProcessSpec(
+            name='virtual_rig',
+            package='flapwing_rig',
+            executable='virtual_rig',
+            args=('--link', str(tty), '--load-model', load_model, '--seed', '7'),
+            ready=re.escape(str(tty)) + '|/dev/pts/',
+            is_node=False,
+        ),
+        ProcessSpec(
+            name='rig',
+            package='flapwing_rig',
+            executable='rig',
+            params_file=str(rig_share / 'config' / 'rig.yaml'),
+            # The node-side command watchdog is 0.2 s on the bench; on a shared 2-core VM running
+            # six processes a Python process can be descheduled for longer, so the demo allows 0.5 s.
+            parameters={
+                'autostart': True,
+                'device.backend': 'serial',
+                'device.port': str(tty),
+                'watchdog_timeout_s': 0.5,
+            },
+            ready='activated',
+            stop_first=True,
+        ),
+        ProcessSpec(
+            name='simulator',
+            package='flapwing_sim',
+            executable='simulator',
+            params_file=str(sim_share / 'config' / 'simulator.yaml'),
+            parameters={'follow_rig': True},
+        ),
+        ProcessSpec(
+            name='estimator',
+            package='flapwing_sim',
+            executable='estimator',
+            params_file=str(sim_share / 'config' / 'estimator.yaml'),
+        ),
+        ProcessSpec(
+            name='recorder',
+            package='flapwing_rig',
+            executable='recorder',
+            params_file=str(rig_share / 'config' / 'recorder.yaml'),
+            parameters={'output': str(out / 'bag')},
+            ready='recording|Recording',
+        ),
+        ProcessSpec(
+            name='programme',
+            package='flapwing_rig',
+            executable='freq_sweep',
+            args=(
+                '--frequencies',
+                args.frequencies,
+                '--dwell-cycles',
+                str(args.dwell_cycles),
+                '--json',
+                str(out / 'sweep.json'),
+            ),
+            ends_graph=True,
+        ),
+    ]
+
+
+class Progress:
+    """A one-line terminal progress display fed by the programme's ``step I/N`` lines."""
+
+    def __init__(self, total: int, stream: Any = sys.stderr) -> None:
+        self.total = total
+        self.done = 0
+        self.text = 'starting the graph'
+        self.start = time.monotonic()
+        self.stream = stream
+
+    def on_line(self, name: str, line: str) -> None:
+        """Update from one log line of the graph."""
+        if name != 'programme':
+            return
+        m = STEP_LINE.search(line)
+        if not m:
+            return
+        step, total, freq, rest = int(m[1]), int(m[2]), float(m[3]), m[4].strip()
+        self.total = total
+        self.done = step - 1 + (1 if rest.startswith('done') else 0)
+        self.text = f'{freq:.1f} Hz {rest[:48]}'
+        self.draw()
+
+    def draw(self) -> None:
+        """Redraw the line."""
+        width = 24
+        filled = int(width * self.done / max(self.total, 1))
+        bar = '#' * filled + '-' * (width - filled)
+        elapsed = time.monotonic() - self.start
+        self.stream.write(
+            f'\r[{bar}] {self.done}/{self.total} steps  {elapsed:5.0f} s  {self.text:<60}'
+        )
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the line."""
+        self.stream.write('\n')
+        self.stream.flush()
+
+
+def run_validate(bag: Path, out: Path) -> dict[str, Any]:
+    """Run the installed ``validate`` tool on the bag and return its report.json."""
+    exe = resolve_executable('flapwing_sim', 'validate')
+    report_dir = out / 'report'
+    proc = subprocess.run(
+        [str(exe), str(bag), '--out', str(report_dir)],
+        text=True,
+        capture_output=True,
+        check=False,
+        timeout=300,
+    )
+    (out / 'validate.log').write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        msg = f'validate failed with status {proc.returncode}:\n{proc.stderr[-2000:]}'
+        raise RuntimeError(msg)
+    return dict(json.loads((report_dir / 'report.json').read_text()))
+
+
+def _fmt(x: Any, spec: str) -> str:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return '-'
+    return '-' if math.isnan(v) else format(v, spec)
+
+
+def summary_table(report: dict[str, Any]) -> str:
+    """Per-frequency table: measured vs simulated mean thrust, errors, trimmed speed."""
+    header = (
+        f'{"f [Hz]":>7} {"thrust meas [N]":>15} {"thrust sim [N]":>14} {"rmse [N]":>9} '
+        f'{"nrmse":>6} {"corr":>6} {"shift [ms]":>10} {"U trim [m/s]":>12}'
+    )
+    rows = [header]
+    for s in report.get('steps', []):
+        shift = s.get('time_shift_s')
+        rows.append(
+            f'{_fmt(s.get("frequency_hz"), ".2f"):>7} '
+            f'{_fmt(s.get("mean_thrust_measured_n"), ".4f"):>15} '
+            f'{_fmt(s.get("mean_thrust_simulated_n"), ".4f"):>14} '
+            f'{_fmt(s.get("thrust_rmse_n"), ".4f"):>9} '
+            f'{_fmt(s.get("thrust_nrmse"), ".3f"):>6} '
+            f'{_fmt(s.get("thrust_correlation"), ".3f"):>6} '
+            f'{_fmt(None if shift is None else 1e3 * float(shift), ".2f"):>10} '
+            f'{_fmt(s.get("trimmed_forward_speed_m_s"), ".2f"):>12}'
+        )
+    return '\n'.join(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point."""
+    args = build_parser().parse_args(argv)
+    if args.short:
+        args.frequencies, args.dwell_cycles = '3,5', 10
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] != 'LOCALHOST':
+        print('demo: refusing to run with discovery beyond LOCALHOST', file=sys.stderr)
+        return 2
+    out = args.out or REPO / 'out' / time.strftime('demo-%Y%m%d-%H%M%S')
+    out.mkdir(parents=True, exist_ok=False)
+    log_path = out / 'graph.log'
+    t0 = time.monotonic()
+    print(f'flapwing demo: output in {out}')
+    steps = len(args.frequencies.split(','))
+    progress = Progress(steps)
+    with log_path.open('w') as log:
+        runner = GraphRunner(
+            graph(args, out),
+            namespace=args.namespace,
+            log=sys.stdout if args.verbose else log,
+            on_line=(lambda n, ln: (log.write(f'[{n}] {ln}\n'), progress.on_line(n, ln)))
+            if args.verbose
+            else progress.on_line,
+        )
+        try:
+            runner.start()
+            progress.draw()
+            state = runner.wait(timeout_s=600.0)
+        except GraphError as err:
+            progress.close()
+            print(f'demo: the graph did not start: {err}\nlog: {log_path}', file=sys.stderr)
+            return 1
+        finally:
+            codes = runner.stop()
+        progress.close()
+    print(
+        f'graph stopped ({state}); exit status: ' + ', '.join(f'{k}={v}' for k, v in codes.items())
+    )
+    if state != 'done':
+        print(f'demo: the programme did not complete ({state}); log: {log_path}', file=sys.stderr)
+        return 1
+    bag = out / 'bag'
+    print('validating the bag offline ...')
+    try:
+        report = run_validate(bag, out)
+    except (RuntimeError, OSError, subprocess.TimeoutExpired) as err:
+        print(f'demo: {err}', file=sys.stderr)
+        return 1
+    print()
+    print(summary_table(report))
+    overall = report.get('trim', {}) or {}
+    if overall:
+        print(
+            f'\nforward speed trimmed over the sweep: '
+            f'{_fmt(overall.get("forward_speed_m_s"), ".3f")} '
+            f'± {_fmt(overall.get("forward_speed_stderr_m_s"), ".3f")} m/s'
+        )
+    print(
+        f'\nbag:     {bag}\nreport:  {out / "report" / "report.md"}\n'
+        f'figures: {out / "report"}\nlog:     {log_path}\n'
+        f'total time {time.monotonic() - t0:.0f} s'
+    )
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
