@@ -31,6 +31,9 @@ from ament_index_python.packages import get_package_share_directory
 from flapwing_rig.graph import GraphError, GraphRunner, ProcessSpec, resolve_executable
 
 REPO = Path(__file__).resolve().parents[1]
+# Reference forward speed (Table 1 range 2-8 m/s; reference_vehicle.yaml): the simulator's and the
+# offline fit's starting guess. The virtual rig's "true" bench runs at bench_vehicle.yaml's speed.
+PRIOR_FORWARD_SPEED = 4.0
 STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
 
 
@@ -46,8 +49,19 @@ def build_parser() -> argparse.ArgumentParser:
         '--rig-load-model',
         help="virtual rig's wing loads: 'core:FILE.yaml', 'harmonic' (default: the bench vehicle)",
     )
+    p.add_argument(
+        '--rig-decimation',
+        type=int,
+        default=1,
+        help='rig/wrench publishes block means of N samples (1: all 2 kHz; 4 for small bags)',
+    )
     p.add_argument('--verbose', action='store_true', help='echo every node log line')
     return p
+
+
+def bench_vehicle() -> Path:
+    """The effective parameter set that plays the real bench (docs/validation.md)."""
+    return Path(get_package_share_directory('flapwing_sim')) / 'config' / 'bench_vehicle.yaml'
 
 
 def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
@@ -55,13 +69,23 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
     rig_share = Path(get_package_share_directory('flapwing_rig'))
     sim_share = Path(get_package_share_directory('flapwing_sim'))
     tty = out / 'rig.tty'
-    load_model = args.rig_load_model or f"core:{sim_share / 'config' / 'bench_vehicle.yaml'}"
+    bench = bench_vehicle()
+    load_model = args.rig_load_model or f'core:{bench}'
     return [
         ProcessSpec(
             name='virtual_rig',
             package='flapwing_rig',
             executable='virtual_rig',
-            args=('--link', str(tty), '--load-model', load_model, '--seed', '7'),
+            args=(
+                '--link',
+                str(tty),
+                '--load-model',
+                load_model,
+                '--seed',
+                '7',
+                '--watchdog',
+                '0.5',
+            ),
             ready=re.escape(str(tty)) + '|/dev/pts/',
             is_node=False,
         ),
@@ -71,12 +95,14 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             executable='rig',
             params_file=str(rig_share / 'config' / 'rig.yaml'),
             # The node-side command watchdog is 0.2 s on the bench; on a shared 2-core VM running
-            # six processes a Python process can be descheduled for longer, so the demo allows 0.5 s.
+            # six processes, a Python process can be descheduled for longer: the demo allows 0.5 s
+            # (and the virtual rig's device-side watchdog likewise).
             parameters={
                 'autostart': True,
                 'device.backend': 'serial',
                 'device.port': str(tty),
                 'watchdog_timeout_s': 0.5,
+                'publish_decimation': args.rig_decimation,
             },
             ready='activated',
             stop_first=True,
@@ -86,13 +112,20 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             package='flapwing_sim',
             executable='simulator',
             params_file=str(sim_share / 'config' / 'simulator.yaml'),
-            parameters={'follow_rig': True},
+            # The bench vehicle's effective parameters, but the forward (induced) speed is not
+            # known in advance: start from the reference 4 m/s and let the estimator trim it.
+            parameters={
+                'follow_rig': True,
+                'params_file': str(bench),
+                'flight.forward_speed': PRIOR_FORWARD_SPEED,
+            },
         ),
         ProcessSpec(
             name='estimator',
             package='flapwing_sim',
             executable='estimator',
             params_file=str(sim_share / 'config' / 'estimator.yaml'),
+            parameters={'params_file': str(bench)},
         ),
         ProcessSpec(
             name='recorder',
@@ -164,7 +197,17 @@ def run_validate(bag: Path, out: Path) -> dict[str, Any]:
     exe = resolve_executable('flapwing_sim', 'validate')
     report_dir = out / 'report'
     proc = subprocess.run(
-        [str(exe), str(bag), '--out', str(report_dir)],
+        [
+            str(exe),
+            str(bag),
+            '--out',
+            str(report_dir),
+            '--params',
+            str(bench_vehicle()),
+            '--set',
+            f'flight.forward_speed={PRIOR_FORWARD_SPEED}',
+            '-q',
+        ],
         text=True,
         capture_output=True,
         check=False,
@@ -193,16 +236,16 @@ def summary_table(report: dict[str, Any]) -> str:
     )
     rows = [header]
     for s in report.get('steps', []):
-        shift = s.get('time_shift_s')
+        shift = s.get('time_shift')
         rows.append(
-            f'{_fmt(s.get("frequency_hz"), ".2f"):>7} '
-            f'{_fmt(s.get("mean_thrust_measured_n"), ".4f"):>15} '
-            f'{_fmt(s.get("mean_thrust_simulated_n"), ".4f"):>14} '
-            f'{_fmt(s.get("thrust_rmse_n"), ".4f"):>9} '
+            f'{_fmt(s.get("frequency"), ".2f"):>7} '
+            f'{_fmt(s.get("measured_mean_thrust"), ".4f"):>15} '
+            f'{_fmt(s.get("simulated_mean_thrust"), ".4f"):>14} '
+            f'{_fmt(s.get("thrust_rmse"), ".4f"):>9} '
             f'{_fmt(s.get("thrust_nrmse"), ".3f"):>6} '
             f'{_fmt(s.get("thrust_correlation"), ".3f"):>6} '
             f'{_fmt(None if shift is None else 1e3 * float(shift), ".2f"):>10} '
-            f'{_fmt(s.get("trimmed_forward_speed_m_s"), ".2f"):>12}'
+            f'{_fmt(s.get("trimmed_forward_speed"), ".2f"):>12}'
         )
     return '\n'.join(rows)
 
@@ -262,8 +305,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if overall:
         print(
             f'\nforward speed trimmed over the sweep: '
-            f'{_fmt(overall.get("forward_speed_m_s"), ".3f")} '
-            f'± {_fmt(overall.get("forward_speed_stderr_m_s"), ".3f")} m/s'
+            f'{_fmt(overall.get("forward_speed"), ".3f")} '
+            f'± {_fmt(overall.get("forward_speed_stderr"), ".3f")} m/s '
+            f'(simulator started at {PRIOR_FORWARD_SPEED:.2f} m/s; fit: {overall.get("method")})'
         )
     print(
         f'\nbag:     {bag}\nreport:  {out / "report" / "report.md"}\n'

@@ -59,7 +59,8 @@
       ramp_rate_max_hz_per_s: 10.0
       default_ramp_v_per_s: 5.0     # used when a MotorCommand has ramp_rate 0
       default_ramp_hz_per_s: 2.0
-      over_force_n: 5.0             # |thrust| or |lift| above this stops the motor
+      over_force_n: 20.0            # |thrust| or |lift| above this stops the motor; the bench
+                                    # vehicle peaks near 9.5 N lift at 8 Hz (model, docs/validation.md)
 
     watchdog_timeout_s: 0.2         # node-side: no motor command for this long stops the motor;
                                     # controllers re-send their command at >= 1/this (e.g. 20 Hz)
