@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help='rig/wrench publishes block means of N samples (1: all 2 kHz; 4 for small bags)',
     )
+    p.add_argument(
+        '--compress', action='store_true', help='zstd-compress the bag chunks (reference bags)'
+    )
     p.add_argument('--verbose', action='store_true', help='echo every node log line')
     return p
 
@@ -132,7 +135,10 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             package='flapwing_rig',
             executable='recorder',
             params_file=str(rig_share / 'config' / 'recorder.yaml'),
-            parameters={'output': str(out / 'bag')},
+            parameters={
+                'output': str(out / 'bag'),
+                'compression': 'zstd' if args.compress else 'none',
+            },
             ready='recording|Recording',
         ),
         ProcessSpec(
