@@ -10,7 +10,12 @@ import pytest
 
 # Every module under these packages must stay importable without ROS (architecture.md, Layers).
 ROS_FREE_PACKAGES = ['flapwing_sim.core', 'flapwing_rig.bags', 'flapwing_rig.devices']
-ROS_FREE_MODULES = ['flapwing_rig.protocol', 'flapwing_rig.safety', 'flapwing_rig.signal_chain', 'flapwing_rig.graph']
+ROS_FREE_MODULES = [
+    'flapwing_rig.protocol',
+    'flapwing_rig.safety',
+    'flapwing_rig.signal_chain',
+    'flapwing_rig.graph',
+]
 
 PROBE = """
 import importlib, json, pkgutil, sys
