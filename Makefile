@@ -16,7 +16,7 @@ test: bootstrap
 	@bash scripts/test.sh
 
 demo: bootstrap
-	@bash scripts/demo.sh
+	@bash scripts/demo.sh $(ARGS)
 
 clean:
 	rm -rf build install log .stamps

@@ -17,3 +17,18 @@ if [[ -f "$_fw_root/install/setup.bash" ]]; then
   source "$_fw_root/install/setup.bash"
 fi
 unset _fw_root
+
+# ros2cli is not on PyPI. Where it is missing, provide `ros2 run PKG EXE [ARGS]` doing exactly what
+# ros2cli does (run <prefix>/lib/PKG/EXE found through the ament index) so the README's commands
+# work the same here and on a bench PC with a full ROS 2 install.
+if ! command -v ros2 >/dev/null 2>&1; then
+  ros2() {
+    if [[ "${1:-}" != run || $# -lt 3 ]]; then
+      echo "ros2: only 'ros2 run PKG EXE [ARGS...]' is available in this wheel-based workspace" >&2
+      return 2
+    fi
+    local prefix
+    prefix=$(python -c "import sys; from ament_index_python.packages import get_package_prefix as p; print(p(sys.argv[1]))" "$2") || return 1
+    "$prefix/lib/$2/$3" "${@:4}"
+  }
+fi
