@@ -214,7 +214,7 @@ def test_lifecycle_transitions_through_the_standard_services(make_rig: Any, prob
 def test_autostart_configures_activates_and_reports_diagnostics(
     make_rig: Any, probe: Probe
 ) -> None:
-    node = make_rig(autostart=True, diagnostics_period_s=0.5)
+    node = make_rig(autostart=True, diagnostics_period_s=1.0)
     assert spin_until(probe.executor, lambda: len(probe.flap) > 50, timeout=5.0)
     assert node.active
 
@@ -232,9 +232,10 @@ def test_autostart_configures_activates_and_reports_diagnostics(
     assert spin_until(probe.executor, lambda: device_status() is not None, timeout=3.0)
     status = device_status()
     values = {kv.key: kv.value for kv in status.values}
-    # Measured over one 0.5 s diagnostics period: the device rate within the pacing/batching
-    # jitter (4 ms batches) and report-timer jitter on a loaded 2-core machine.
-    assert float(values['frame_rate_hz']) == pytest.approx(RATE, rel=0.15)
+    # Measured over one 1 s diagnostics period: the device rate within the pacing/batching
+    # jitter (4 ms batches) and report-timer jitter; a 0.1-0.2 s stall of this shared
+    # in-process executor on a loaded 2-core machine shifts a window's count by up to 20 %.
+    assert float(values['frame_rate_hz']) == pytest.approx(RATE, rel=0.2)
     assert values['frames_lost'] == '0'
     assert values['rejected.bad_crc'] == '0'
     assert values['link'] == 'up'
@@ -268,7 +269,9 @@ def test_a_command_over_the_limits_is_refused_and_the_motor_state_is_unchanged(
 
 
 def test_the_watchdog_stops_the_motor_when_commands_stop(make_rig: Any, probe: Probe) -> None:
-    node = make_rig()
+    # Fewer rig/wrench messages (block means of 10): the probe and the node share one Python
+    # executor here, and the test is about the watchdog's latency, not the stream.
+    node = make_rig(publish_decimation=10)
     _activate(node)
     assert probe.drive(5.0, 1, 6.0, 20.0, until=lambda: _rig_state(node).voltage_v >= 6.0)
     last = probe.last_command_t
