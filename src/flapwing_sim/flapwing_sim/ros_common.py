@@ -170,3 +170,30 @@ class DiagnosticsPublisher:
         """Stop the timer and destroy the publisher."""
         self._node.destroy_timer(self._timer)
         self._node.destroy_publisher(self._pub)
+
+
+def spin_node(node: Node, *, before_destroy: Callable[[], None] | None = None) -> int:
+    """Spin ``node`` on its own single-threaded executor until Ctrl-C / SIGTERM; return 0.
+
+    The shutdown order every flapwing node's ``main`` shares: leave the spin on
+    ``KeyboardInterrupt`` or ``ExternalShutdownException``, run ``before_destroy`` (the rig stops
+    its motor there, through the device, even when the ROS context is already shut down), then
+    shut the executor down, destroy the node and the context.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if before_destroy is not None:
+            before_destroy()
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown()
+    return 0

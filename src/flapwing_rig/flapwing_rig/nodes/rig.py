@@ -47,7 +47,6 @@ from flapwing_msgs.msg import CycleMetrics, FlapState, MotorCommand, Power
 from geometry_msgs.msg import WrenchStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.task import Future
@@ -89,6 +88,7 @@ from flapwing_sim.ros_common import (
     cycle_qos,
     declare_typed,
     sample_qos,
+    spin_node,
 )
 
 __all__ = ['LinkState', 'RigNode', 'RigNodeConfig', 'main']
@@ -1408,19 +1408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'rig: refusing to start: {err}', file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        # Stop the motor first, through the device (the ROS context may already be shut down).
-        node.shutdown_device('shutdown (signal)')
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    # Stop the motor first, through the device (the ROS context may already be shut down).
+    return spin_node(node, before_destroy=lambda: node.shutdown_device('shutdown (signal)'))
 
 
 if __name__ == '__main__':

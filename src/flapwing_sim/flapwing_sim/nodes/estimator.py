@@ -61,7 +61,6 @@ from rcl_interfaces.msg import ParameterType, ParameterValue, SetParametersResul
 from rcl_interfaces.srv import SetParameters
 from rclpy.client import Client
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -88,6 +87,7 @@ from flapwing_sim.ros_common import (
     cycle_qos,
     declare_typed,
     sample_qos,
+    spin_node,
 )
 
 __all__ = ['NODE_PARAMS', 'EstimatorConfig', 'EstimatorNode', 'NodeParam', 'main']
@@ -687,18 +687,7 @@ def main(args: Sequence[str] | None = None) -> int:
         print(f'{NODE_NAME}: refusing to start: {err}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(node)
 
 
 if __name__ == '__main__':

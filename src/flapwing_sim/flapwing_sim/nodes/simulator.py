@@ -112,7 +112,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import ROSClock
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -140,6 +140,7 @@ from flapwing_sim.ros_common import (
     cycle_qos,
     declare_typed,
     sample_qos,
+    spin_node,
 )
 
 __all__ = ['NODE_PARAMS', 'SamplePacer', 'SimulatorConfig', 'SimulatorNode', 'main']
@@ -791,18 +792,7 @@ def main(args: Sequence[str] | None = None) -> int:
         if rclpy.ok():
             raise
         return 0  # SIGINT/SIGTERM while starting (the context is already shut down)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(node)
 
 
 if __name__ == '__main__':
