@@ -40,8 +40,10 @@ if [[ ! -f "$stamps/patch" ]]; then
   touch "$stamps/patch"
 fi
 
-# 3. colcon build, only when something under src/ changed since the last successful build.
-if [[ ! -f "$stamps/build" || ! -d install ]] || [[ -n "$(find src -newer "$stamps/build" -print -quit)" ]]; then
+# 3. colcon build, only when a source under src/ changed since the last successful build (caches
+#    that the tools write into src/ do not count).
+if [[ ! -f "$stamps/build" || ! -d install ]] || [[ -n "$(find src \( -name __pycache__ -o -name .ruff_cache -o -name '*.egg-info' \) -prune \
+          -o -newer "$stamps/build" -print -quit)" ]]; then
   log "colcon build"
   export AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv"
   export PATH="$venv/bin:$PATH"
