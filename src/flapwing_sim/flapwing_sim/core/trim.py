@@ -378,6 +378,31 @@ def _result(
     )
 
 
+def _fit_vector(
+    u0: float,
+    speed_bounds: tuple[float, float],
+    fit_stiffness: bool,
+    torsional_stiffness: float,
+    stiffness_bounds: tuple[float, float],
+) -> tuple[list[str], list[float], list[float], list[float], list[float]]:
+    """Names, start, scales and bounds of the fitted vector (U, then optionally GJ).
+
+    GJ is fitted in units of its starting value so that all parameters are O(1); the fitted
+    value is ``p * scale``.
+    """
+    names = ['forward_speed']
+    x0 = [u0]
+    scales = [1.0]
+    lower, upper = [float(speed_bounds[0])], [float(speed_bounds[1])]
+    if fit_stiffness:
+        names.append('torsional_stiffness')
+        x0.append(1.0)
+        scales.append(torsional_stiffness)
+        lower.append(stiffness_bounds[0] / torsional_stiffness)
+        upper.append(stiffness_bounds[1] / torsional_stiffness)
+    return names, x0, scales, lower, upper
+
+
 def _best_phase(
     wave: Waveform, cols: Sequence[int], theta: InputArray, meas: FloatArray, w: FloatArray
 ) -> float:
@@ -508,17 +533,9 @@ def trim_waveform(
     else:
         d0 = 0.0 if phase_offset is None else float(phase_offset)
 
-    names = ['forward_speed']
-    x0 = [u0]
-    scales = [1.0]
-    lower, upper = [speed_bounds[0]], [speed_bounds[1]]
-    if fit_stiffness:
-        # Fit GJ in units of its starting value so that all parameters are O(1).
-        names.append('torsional_stiffness')
-        x0.append(1.0)
-        scales.append(torsional_stiffness)
-        lower.append(stiffness_bounds[0] / torsional_stiffness)
-        upper.append(stiffness_bounds[1] / torsional_stiffness)
+    names, x0, scales, lower, upper = _fit_vector(
+        u0, speed_bounds, fit_stiffness, torsional_stiffness, stiffness_bounds
+    )
     if fit_phase:
         names.append('phase_offset')
         x0.append(d0)
@@ -649,16 +666,9 @@ def trim_mean_thrust(
             costs.append(float(np.sum(((pred - y) / s) ** 2)) if ok else math.inf)
         if math.isfinite(min(costs)):
             u0 = float(scan_speeds[int(np.argmin(costs))])
-    names = ['forward_speed']
-    x0 = [u0]
-    sc = [1.0]
-    lower, upper = [speed_bounds[0]], [speed_bounds[1]]
-    if fit_stiffness:
-        names.append('torsional_stiffness')
-        x0.append(1.0)
-        sc.append(torsional_stiffness)
-        lower.append(stiffness_bounds[0] / torsional_stiffness)
-        upper.append(stiffness_bounds[1] / torsional_stiffness)
+    names, x0, sc, lower, upper = _fit_vector(
+        u0, speed_bounds, fit_stiffness, torsional_stiffness, stiffness_bounds
+    )
     scales = np.asarray(sc)
 
     def residual(p: FloatArray) -> FloatArray:
