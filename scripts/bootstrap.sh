@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # Idempotent set-up of the flapwing workspace on a machine with only Python 3.11, pip and apt:
+#   0. the Debian packages of scripts/apt-packages.txt (AVR toolchain, simavr, chromium);
 #   1. a venv in .venv with the pinned ROS 2 Jazzy wheels and tools (requirements/jazzy.txt);
 #   2. the one CMake-export patch the interface wheels need (docs: ../shared/docs/environment.md);
 #   3. colcon build --symlink-install of src/ into install/.
@@ -13,6 +14,26 @@ stamps="$here/.stamps"
 mkdir -p "$stamps"
 log() { printf '[bootstrap] %s\n' "$*"; }
 py=${FLAPWING_PYTHON:-python3.11}
+
+# 0. Debian packages (scripts/apt-packages.txt): the AVR toolchain, simavr, chromium.
+mapfile -t apt_want < <(sed -e 's/#.*//' -e '/^[[:space:]]*$/d' scripts/apt-packages.txt)
+apt_missing=()
+for p in "${apt_want[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || apt_missing+=("$p")
+done
+if ((${#apt_missing[@]})); then
+  if [[ $(id -u) -eq 0 ]]; then sudo_=(); elif sudo -n true 2>/dev/null; then sudo_=(sudo -n); else sudo_=(none); fi
+  if [[ "${sudo_[0]:-}" == none ]] || ! command -v apt-get >/dev/null; then
+    log "missing Debian packages: ${apt_missing[*]}"
+    log "install them with:  sudo apt-get update && sudo apt-get install -y ${apt_missing[*]}"
+    exit 1
+  fi
+  log "installing Debian packages: ${apt_missing[*]}"
+  "${sudo_[@]}" apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive "${sudo_[@]}" apt-get install -y -qq --no-install-recommends "${apt_missing[@]}" >/dev/null
+else
+  log "Debian packages present"
+fi
 
 # 1. venv + pinned wheels (keyed on the requirements file's hash).
 req_hash=$(sha256sum requirements/jazzy.txt | cut -c1-16)
