@@ -1,39 +1,55 @@
-"""Read stamped numeric fields from a rosbag2 bag with rosbags only (no ROS install needed).
+"""The one bag reader of the workspace: rosbag2 bags read with rosbags only (no ROS install).
 
-The offline ``validate`` tool needs a handful of scalar fields (thrust, lift, flap frequency
-and phase) from a few topics. This module reads exactly those in one pass over the bag with
-``rosbags.highlevel.AnyReader``, which rebuilds the message types from the definitions the bag
-embeds, so custom flapwing_msgs types decode without flapwing_msgs installed.
+Everything that reads a bag goes through this module: the offline ``validate`` tool, the
+player, ``bag_info`` and ``recover`` (``flapwing_rig.bags`` re-exports the general functions).
+It lives in ``flapwing_sim`` because ``flapwing_rig`` depends on ``flapwing_sim`` (the reverse
+import would be a package cycle); writing and recovery stay in :mod:`flapwing_rig.bags`.
 
-It deliberately does not import :mod:`flapwing_rig.bags` (``flapwing_rig`` depends on
-``flapwing_sim``, so the reverse import would be a package cycle); that module is the general
-bag layer (writer, recovery, summaries), this one is the small reader the sim tools need.
+* :func:`open_reader` opens a bag directory (or one storage file) with
+  ``rosbags.highlevel.AnyReader``, which rebuilds the message types from the definitions the bag
+  embeds, so custom flapwing_msgs types decode without flapwing_msgs installed;
+  :func:`open_storage` opens one storage file or directory at the rosbag2 level (what recovery
+  probes). Both raise :class:`BagReadError` with a hint when a crashed bag needs ``recover``.
+* :func:`read_topics` reads whole topics into column arrays (:class:`TopicArrays`): every field,
+  any type.
+* :func:`read_fields` reads a few numeric fields fast (:class:`StampedFields`), for long bags.
 
-Stamps: header stamps are integer nanoseconds since the epoch; as float64 seconds they would
-keep only ~0.2 µs at today's epoch. Every series is therefore returned relative to one common
-origin (the earliest stamp read, integer ns), exact to 1 ns over days.
+Stamps in :func:`read_fields`: header stamps are integer nanoseconds since the epoch; as float64
+seconds they would keep only ~0.2 µs at today's epoch. Every series is therefore returned
+relative to one common origin (the earliest stamp read, integer ns), exact to 1 ns over days.
 
 Speed: building a message object costs ~15 µs in rosbags, which dominates reading a long bag
 (60 s of three 640 Hz topics is 115 200 messages). When the wanted fields are numeric and at
 most one string (the header's ``frame_id``) precedes them, their CDR offsets follow from that
-string's length alone, so they are read with ``struct.unpack_from`` instead (:class:`_FastPlan`,
-a few µs per message). The first message of each topic is decoded both ways and the fast path
-is used only if they agree; any other layout takes the full deserialiser.
+string's length alone, so :func:`read_fields` reads them with ``struct.unpack_from`` instead
+(:class:`_FastPlan`, a few µs per message). The first message of each topic is decoded both ways
+and the fast path is used only if they agree; any other layout takes the full deserialiser.
 """
 
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from operator import attrgetter
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['BagReadError', 'StampedFields', 'bag_topics', 'find_topic', 'read_fields']
+__all__ = [
+    'BagReadError',
+    'StampedFields',
+    'TopicArrays',
+    'bag_topics',
+    'find_topic',
+    'open_reader',
+    'open_storage',
+    'read_fields',
+    'read_topics',
+]
 
 FloatArray = NDArray[np.float64]
 _NS_PER_S = 1_000_000_000
@@ -43,6 +59,12 @@ PROGRESS_EVERY = 20_000
 
 class BagReadError(OSError):
     """Raised when a bag cannot be opened or decoded, or lacks a requested topic or field."""
+
+
+def _crash_hint(bag: Path) -> str:
+    if bag.is_dir() and not (bag / 'metadata.yaml').exists():
+        return ' (no metadata.yaml: if the recorder was killed, run `recover` on it)'
+    return ''
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,12 +106,51 @@ def _open(bag: Path) -> Any:
         reader = AnyReader([bag])
         reader.open()
     except (AnyReaderError, OSError) as err:
-        hint = ''
-        if bag.is_dir() and not (bag / 'metadata.yaml').exists():
-            hint = ' (no metadata.yaml: if the recorder was killed, run `recover` on it)'
-        msg = f'cannot read bag {bag}: {err}{hint}'
+        msg = f'cannot read bag {bag}: {err}{_crash_hint(bag)}'
         raise BagReadError(msg) from None
     return reader
+
+
+@contextmanager
+def open_reader(bag: Path | str) -> Iterator[Any]:
+    """Open a bag directory (or one .mcap/.db3 file) with rosbags' ``AnyReader``.
+
+    The types are rebuilt from the definitions embedded in the bag, so flapwing_msgs need not
+    be installed. Yields the open ``rosbags.highlevel.AnyReader``; it is closed on exit.
+
+    Raises:
+        BagReadError: The bag is missing or unreadable (a crashed bag: run ``recover`` first).
+    """
+    reader = _open(Path(bag))
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+@contextmanager
+def open_storage(path: Path | str) -> Iterator[Any]:
+    """Open one storage file or a bag directory at the rosbag2 level (``rosbags.rosbag2.Reader``).
+
+    This is what recovery uses to probe whether a file is intact: no type store is built.
+    Errors while iterating the yielded reader (a damaged file) are the caller's to handle.
+
+    Raises:
+        BagReadError: The file or directory cannot be opened as a rosbag2 bag.
+    """
+    from rosbags.rosbag2 import Reader, ReaderError
+
+    bag = Path(path)
+    try:
+        reader = Reader(bag)
+        reader.open()
+    except (ReaderError, OSError, ValueError, KeyError, AssertionError) as err:
+        msg = f'cannot read bag {bag}: {err}{_crash_hint(bag)}'
+        raise BagReadError(msg) from None
+    try:
+        yield reader
+    finally:
+        reader.close()
 
 
 def bag_topics(bag: Path | str) -> dict[str, str]:
@@ -400,3 +461,268 @@ def _assemble(
         )
         for topic in types
     }
+
+
+# --- whole topics as column arrays -----------------------------------------------------------
+# Field names are the message's attribute paths joined with dots, header excluded (it becomes
+# ``stamp``/``stamp_ns`` and ``frame_id``)::
+#
+#     data = read_topics(Path('bags/steady_5hz'), ['/flapwing/sim/wrench'])
+#     w = data['/flapwing/sim/wrench']
+#     w.stamp              # (N,) float64 [s since epoch], from header.stamp
+#     w['wrench.force.x']  # (N,) float64 [N]
+#
+# Conversions: numeric and bool scalars keep their numpy dtype; builtin_interfaces Time and
+# Duration fields become float64 seconds; strings become object arrays; numeric sequences become
+# an (N, M) array when every message has the same length M, else an object array of 1-D arrays;
+# sequences of messages stay object arrays of message objects.
+
+HEADER_TYPE = 'std_msgs/msg/Header'
+TIME_TYPES = ('builtin_interfaces/msg/Time', 'builtin_interfaces/msg/Duration')
+# rosbags.interfaces.Nodetype values (kept literal so importing this module stays light).
+_BASE, _NAME = 1, 2
+_NUMERIC = {
+    'bool': np.bool_,
+    'byte': np.uint8,
+    'char': np.uint8,
+    'int8': np.int8,
+    'uint8': np.uint8,
+    'int16': np.int16,
+    'uint16': np.uint16,
+    'int32': np.int32,
+    'uint32': np.uint32,
+    'int64': np.int64,
+    'uint64': np.uint64,
+    'float32': np.float32,
+    'float64': np.float64,
+}
+
+
+@dataclass(frozen=True)
+class TopicArrays:
+    """All messages of one topic as column arrays (N messages, in log-time order).
+
+    Attributes:
+        topic: Topic name.
+        msgtype: Full type name.
+        log_time_ns: (N,) int64 receive (log) time [ns since epoch].
+        stamp_ns: (N,) int64 header stamp [ns]; the log time if the type has no header.
+        stamp: (N,) float64 header stamp [s] (same source as ``stamp_ns``).
+        frame_id: Header frame_id of the first message ('' if none or no messages).
+        fields: Field path -> array (see module docstring for the conversions).
+    """
+
+    topic: str
+    msgtype: str
+    log_time_ns: NDArray[np.int64]
+    stamp_ns: NDArray[np.int64]
+    stamp: NDArray[np.float64]
+    frame_id: str = ''
+    fields: Mapping[str, NDArray[Any]] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.log_time_ns.shape[0])
+
+    def __getitem__(self, name: str) -> NDArray[Any]:
+        try:
+            return self.fields[name]
+        except KeyError:
+            msg = f'{self.topic} ({self.msgtype}) has no field {name!r}; has {sorted(self.fields)}'
+            raise KeyError(msg) from None
+
+
+@dataclass(frozen=True)
+class _Leaf:
+    """One output column: attribute path, kind and dtype."""
+
+    path: str
+    kind: str  # 'scalar' | 'time' | 'string' | 'sequence' | 'object'
+    dtype: type[np.generic] | None = None
+
+
+def field_leaves(typestore: Any, msgtype: str, prefix: str = '') -> list[_Leaf]:
+    """Flatten a message type into output columns (headers excluded at every level)."""
+    leaves: list[_Leaf] = []
+    for name, (node, arg) in typestore.fielddefs[msgtype][1]:
+        path = f'{prefix}{name}'
+        if node == _BASE:
+            base = cast('tuple[str, int]', arg)[0]
+            if base in _NUMERIC:
+                leaves.append(_Leaf(path, 'scalar', _NUMERIC[base]))
+            else:
+                leaves.append(_Leaf(path, 'string'))
+        elif node == _NAME:
+            sub = cast('str', arg)
+            if sub == HEADER_TYPE and not prefix:
+                continue
+            if sub in TIME_TYPES:
+                leaves.append(_Leaf(path, 'time'))
+            else:
+                leaves.extend(field_leaves(typestore, sub, f'{path}.'))
+        else:  # ARRAY or SEQUENCE: ((element node, element arg), length)
+            (sub_node, sub_arg), _ = cast('tuple[tuple[int, Any], int]', arg)
+            if sub_node == _BASE and sub_arg[0] in _NUMERIC:
+                leaves.append(_Leaf(path, 'sequence', _NUMERIC[sub_arg[0]]))
+            else:
+                leaves.append(_Leaf(path, 'object'))
+    return leaves
+
+
+def _column(leaf: _Leaf, values: Sequence[Any]) -> NDArray[Any]:
+    n = len(values)
+    if leaf.kind == 'scalar':
+        return np.fromiter(values, dtype=leaf.dtype, count=n)
+    if leaf.kind == 'time':
+        sec = np.fromiter((v.sec for v in values), dtype=np.int64, count=n)
+        nsec = np.fromiter((v.nanosec for v in values), dtype=np.int64, count=n)
+        return sec + nsec * 1e-9
+    if leaf.kind == 'sequence':
+        lengths = {len(v) for v in values}
+        if len(lengths) == 1:
+            width = lengths.pop()
+            if width == 0:
+                return np.zeros((n, 0), dtype=leaf.dtype)
+            return np.stack([np.asarray(v, dtype=leaf.dtype) for v in values])
+        out = np.empty(n, dtype=object)
+        for i, v in enumerate(values):
+            out[i] = np.asarray(v, dtype=leaf.dtype)
+        return out
+    out = np.empty(n, dtype=object)
+    for i, v in enumerate(values):
+        out[i] = v
+    return out
+
+
+def read_topics(
+    bag: Path | str,
+    topics: Iterable[str] | None = None,
+    *,
+    fields: Mapping[str, Sequence[str]] | None = None,
+    start_ns: int | None = None,
+    stop_ns: int | None = None,
+) -> dict[str, TopicArrays]:
+    """Read topics of a bag into column arrays (one pass over the bag for all topics).
+
+    Args:
+        bag: Bag directory (or a single storage file).
+        topics: Topic names to read; None reads all. A listed topic that is absent is an error.
+        fields: Optional per-topic subset of field paths (faster for wide messages).
+        start_ns: Only messages with log time >= this [ns].
+        stop_ns: Only messages with log time < this [ns].
+
+    Returns:
+        Topic name -> :class:`TopicArrays` (topics without messages give N = 0 arrays).
+
+    Raises:
+        BagReadError: Bag unreadable, topic missing, unknown field, or a message does not decode.
+    """
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag2 import ReaderError
+    from rosbags.serde import SerdeError
+
+    wanted = None if topics is None else list(dict.fromkeys(topics))
+    with open_reader(bag) as reader:
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        missing = sorted(set(wanted or ()) - {c.topic for c in conns})
+        if missing:
+            have = sorted({c.topic for c in reader.connections})
+            msg = f'bag {bag} has no topic(s) {missing}; it has {have}'
+            raise BagReadError(msg)
+        plans: dict[str, _Plan] = {}
+        for c in conns:
+            plan = plans.get(c.topic)
+            if plan is None:
+                only = (fields or {}).get(c.topic)
+                plans[c.topic] = _Plan.make(reader.typestore, c.topic, c.msgtype, only)
+            elif plan.msgtype != c.msgtype:
+                msg = f'topic {c.topic} has several types ({plan.msgtype}, {c.msgtype})'
+                raise BagReadError(msg)
+        deserialize = reader.typestore.deserialize_cdr
+        try:
+            for conn, t_ns, raw in reader.messages(
+                connections=conns, start=start_ns, stop=stop_ns
+            ):
+                plan = plans[conn.topic]
+                plan.add(t_ns, deserialize(raw, plan.msgtype))
+        except (SerdeError, ReaderError, AnyReaderError) as err:
+            msg = f'cannot decode the messages of bag {bag}: {err}'
+            raise BagReadError(msg) from err
+        return {topic: plan.finish() for topic, plan in plans.items()}
+
+
+@dataclass
+class _Plan:
+    """Accumulates one topic's rows during the pass over the bag."""
+
+    topic: str
+    msgtype: str
+    leaves: list[_Leaf]
+    has_header: bool
+    getter: Callable[[Any], tuple[Any, ...]] | None
+    n_paths: int
+    log_times: list[int] = field(default_factory=list)
+    rows: list[Any] = field(default_factory=list)
+    frame_id: str = ''
+
+    @classmethod
+    def make(cls, typestore: Any, topic: str, msgtype: str, only: Sequence[str] | None) -> _Plan:
+        leaves = field_leaves(typestore, msgtype)
+        if only is not None:
+            known = {leaf.path: leaf for leaf in leaves}
+            unknown = sorted(set(only) - set(known))
+            if unknown:
+                msg = f'{topic} ({msgtype}) has no field(s) {unknown}; has {sorted(known)}'
+                raise BagReadError(msg)
+            leaves = [known[p] for p in only]
+        has_header = any(
+            name == 'header' and arg == HEADER_TYPE
+            for name, (_, arg) in typestore.fielddefs[msgtype][1]
+        )
+        paths = [leaf.path for leaf in leaves]
+        if has_header:
+            paths += ['header.stamp.sec', 'header.stamp.nanosec']
+        # One attrgetter call per message fetches every column (dotted paths are supported).
+        getter: Callable[[Any], tuple[Any, ...]] | None = None
+        if len(paths) > 1:
+            getter = attrgetter(*paths)
+        elif paths:
+            single = attrgetter(paths[0])
+
+            def getter(m: Any) -> tuple[Any, ...]:
+                return (single(m),)
+
+        return cls(topic, msgtype, leaves, has_header, getter, len(paths))
+
+    def add(self, t_ns: int, message: Any) -> None:
+        if not self.log_times and self.has_header:
+            self.frame_id = message.header.frame_id
+        self.log_times.append(t_ns)
+        if self.getter is not None:
+            self.rows.append(self.getter(message))
+
+    def finish(self) -> TopicArrays:
+        columns: list[Sequence[Any]] = (
+            list(zip(*self.rows, strict=True)) if self.rows else [() for _ in range(self.n_paths)]
+        )
+        log_time_ns = np.asarray(self.log_times, dtype=np.int64)
+        if self.has_header:
+            sec = np.asarray(columns[-2], dtype=np.int64)
+            nsec = np.asarray(columns[-1], dtype=np.int64)
+            stamp_ns = sec * _NS_PER_S + nsec
+            stamp = sec + nsec * 1e-9
+            columns = columns[:-2]
+        else:
+            stamp_ns = log_time_ns.copy()
+            stamp = log_time_ns * 1e-9
+        arrays = {
+            leaf.path: _column(leaf, col) for leaf, col in zip(self.leaves, columns, strict=True)
+        }
+        return TopicArrays(
+            topic=self.topic,
+            msgtype=self.msgtype,
+            log_time_ns=log_time_ns,
+            stamp_ns=stamp_ns,
+            stamp=stamp,
+            frame_id=self.frame_id,
+            fields=arrays,
+        )

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from flapwing_rig.bags.errors import BagConfigError, BagError
+from flapwing_rig.bags.errors import BagConfigError
 from flapwing_rig.bags.info import interval_stats, summarize_bag
 from flapwing_rig.bags.writer import BagWriter, BagWriterOptions
 from flapwing_rig.tools import bag_info
+from flapwing_sim.bagio import BagReadError
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 U64 = 'std_msgs/msg/UInt64'
@@ -105,7 +106,7 @@ def test_unreadable_bag_points_to_recover(tmp_path: Path, capsys: pytest.Capture
     bag = tmp_path / 'killed'
     write(bag)
     (bag / 'metadata.yaml').unlink()
-    with pytest.raises(BagError, match='recover'):
+    with pytest.raises(BagReadError, match='recover'):
         summarize_bag(bag)
     assert bag_info.main([str(bag)]) == 1
     assert 'recover' in capsys.readouterr().err

@@ -1,12 +1,14 @@
-"""ROS-free rosbag2 I/O on rosbags: crash-bounded writer, recovery, summaries, array reading.
+"""ROS-free rosbag2 I/O on rosbags: crash-bounded writer, recovery, summaries.
 
-See docs/bags.md for the file layout, the crash-loss bound and the tools.
+Reading is :mod:`flapwing_sim.bagio`, the one bag reader of the workspace; its general functions
+are re-exported here. See docs/bags.md for the file layout, the crash-loss bound and the tools.
 """
+
+from flapwing_sim.bagio import BagReadError, TopicArrays, open_reader, read_topics
 
 from .errors import BagConfigError, BagError, MessageDefinitionError
 from .info import BagSummary, TopicSummary, summarize_bag
 from .qos import make_qos
-from .read import TopicArrays, open_reader, read_topics
 from .recover import RecoveredFile, RecoveryReport, recover_bag
 from .typestore import (
     ensure_type,
@@ -20,6 +22,7 @@ from .writer import BagWriter, BagWriterOptions, WrittenBag, default_bag_name
 __all__ = [
     'BagConfigError',
     'BagError',
+    'BagReadError',
     'BagSummary',
     'BagWriter',
     'BagWriterOptions',

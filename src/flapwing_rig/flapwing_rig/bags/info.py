@@ -14,9 +14,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flapwing_sim.bagio import open_reader
+
 from .errors import BagConfigError
 from .metadata import METADATA_FILE, STORAGE_SUFFIX, load_metadata
-from .read import open_reader
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping
@@ -223,7 +224,7 @@ def summarize_bag(
 
     Raises:
         BagConfigError: ``gap_factor`` <= 1.
-        BagError: The bag cannot be read.
+        BagReadError: The bag cannot be read (flapwing_sim.bagio).
     """
     if not gap_factor > 1.0:
         msg = f'gap_factor={gap_factor} must be > 1 (an interval of k median periods)'

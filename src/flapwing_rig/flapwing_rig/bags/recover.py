@@ -26,9 +26,11 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from rosbags.interfaces import MessageDefinitionFormat
-from rosbags.rosbag2 import Reader, ReaderError
+from rosbags.rosbag2 import ReaderError
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
+
+from flapwing_sim.bagio import BagReadError, open_storage
 
 from .errors import BagError
 from .metadata import (
@@ -196,7 +198,7 @@ def _specs_from_connections(connections: list[Connection]) -> dict[tuple[str, st
 def _read_intact(path: Path) -> tuple[RecoveredFile, _FileState] | None:
     """Statistics of a file rosbags can open as it is, or None if it cannot."""
     try:
-        with Reader(path) as reader:
+        with open_storage(path) as reader:
             conns = list(reader.connections)
             counts: dict[str, int] = {}
             for c in conns:
@@ -204,7 +206,7 @@ def _read_intact(path: Path) -> tuple[RecoveredFile, _FileState] | None:
             total = reader.message_count
             start = reader.start_time if total else 0
             end = reader.end_time - 1 if total else 0
-    except (ReaderError, OSError, ValueError, KeyError, AssertionError):
+    except (BagReadError, ReaderError, OSError, ValueError, KeyError, AssertionError):
         return None
     state = _FileState(_specs_from_connections(conns), counts)
     return RecoveredFile(path.name, 'intact', total, counts, start, end), state
@@ -321,9 +323,9 @@ def _bag_is_complete(bag_dir: Path, files: list[tuple[Path, str]]) -> bool:
     if {p for p, _ in files} != listed:
         return False
     try:
-        with Reader(bag_dir) as reader:
+        with open_storage(bag_dir) as reader:
             _ = reader.message_count
-    except (ReaderError, OSError, ValueError, KeyError, AssertionError):
+    except (BagReadError, ReaderError, OSError, ValueError, KeyError, AssertionError):
         return False
     return True
 
@@ -341,7 +343,7 @@ def _complete_report(bag_dir: Path) -> RecoveryReport:
         )
         for f in info.get('files', [])
     )
-    with Reader(bag_dir) as reader:
+    with open_storage(bag_dir) as reader:
         counts: dict[str, int] = {}
         for c in reader.connections:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
@@ -465,9 +467,9 @@ def _remove_staging(directory: Path) -> None:
 
 def _verify(bag_dir: Path, expected: int) -> None:
     try:
-        with Reader(bag_dir) as reader:
+        with open_storage(bag_dir) as reader:
             have = sum(1 for _ in reader.messages())
-    except (ReaderError, OSError) as err:
+    except (BagReadError, ReaderError, OSError) as err:
         msg = f'recovered bag {bag_dir} does not read back: {err}'
         raise BagError(msg) from err
     if have != expected:

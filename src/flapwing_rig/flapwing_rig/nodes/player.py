@@ -55,7 +55,7 @@ from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
-from flapwing_rig.bags import BagError, open_reader
+from flapwing_rig.bags import BagError, BagReadError, open_reader
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.tools.echo import message_class
 
@@ -272,8 +272,9 @@ class Player(Node):
         **kwargs: Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``...).
 
     Raises:
-        BagError: The bag cannot be opened (e.g. no metadata.yaml after a crash: ``recover``),
-            or none of its (selected) topics can be played.
+        BagReadError: The bag cannot be opened (e.g. no metadata.yaml after a crash:
+            ``recover``).
+        BagError: None of its (selected) topics can be played.
     """
 
     def __init__(self, options: PlayerOptions, **kwargs: Any) -> None:
@@ -283,7 +284,7 @@ class Player(Node):
         self._stack = ExitStack()
         try:
             self._setup()
-        except BagError:
+        except (BagError, BagReadError):
             self._stack.close()
             super().destroy_node()
             raise
@@ -525,7 +526,7 @@ def main(args: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Player(options)
-    except BagError as err:
+    except (BagError, BagReadError) as err:
         rclpy.logging.get_logger(NODE_NAME).fatal(str(err))
         rclpy.try_shutdown()
         return 1

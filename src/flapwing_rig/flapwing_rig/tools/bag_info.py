@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 from flapwing_rig.bags.errors import BagConfigError, BagError
 from flapwing_rig.bags.info import DEFAULT_GAP_FACTOR, summarize_bag
+from flapwing_sim.bagio import BagReadError
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -52,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BagConfigError as err:
         print(f'bag_info: {err}', file=sys.stderr)
         return 2
-    except BagError as err:
+    except (BagError, BagReadError) as err:
         print(f'bag_info: {err}', file=sys.stderr)
         return 1
     print(summary.to_json() if args.json else summary.format())

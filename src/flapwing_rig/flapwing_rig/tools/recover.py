@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 from flapwing_rig.bags.errors import BagError
 from flapwing_rig.bags.recover import recover_bag
+from flapwing_sim.bagio import BagReadError
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -58,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             keep_originals=not args.delete_originals,
             fsync=not args.no_fsync,
         )
-    except BagError as err:
+    except (BagError, BagReadError) as err:
         print(f'recover: {err}', file=sys.stderr)
         return 1
     print(json.dumps(report.to_dict(), indent=2) if args.json else report.format())

@@ -11,10 +11,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from flapwing_rig.bags.errors import BagError
-from flapwing_rig.bags.read import read_topics
 from flapwing_rig.bags.typestore import flapwing_typestore
 from flapwing_rig.bags.writer import BagWriter
+from flapwing_sim.bagio import BagReadError, read_topics
 
 REPO = Path(__file__).resolve().parents[3]
 TS = flapwing_typestore(REPO / 'src' / 'flapwing_msgs' / 'msg')
@@ -125,11 +124,11 @@ def test_subsets_windows_and_ragged_sequences(tmp_path: Path) -> None:
 def test_errors_name_the_problem(tmp_path: Path) -> None:
     bag = tmp_path / 'r'
     write_bag(bag, 3)
-    with pytest.raises(BagError, match='/nope'):
+    with pytest.raises(BagReadError, match='/nope'):
         read_topics(bag, ['/w', '/nope'])
-    with pytest.raises(BagError, match='bogus'):
+    with pytest.raises(BagReadError, match='bogus'):
         read_topics(bag, ['/w'], fields={'/w': ['bogus']})
-    with pytest.raises(BagError, match='cannot read bag'):
+    with pytest.raises(BagReadError, match='cannot read bag'):
         read_topics(tmp_path / 'missing')
 
 
