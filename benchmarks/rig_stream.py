@@ -149,6 +149,7 @@ def main() -> int:
                     next_cmd = time.monotonic() + 0.05
                 ex.spin_once(timeout_sec=0.005)
 
+        cmd.publish(MotorCommand(mode=0))  # arm the rig (it starts disarmed)
         spin(1.0)  # motor up, queues warm
         start = dict(status)
         stamps.clear()

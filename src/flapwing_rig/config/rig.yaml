@@ -66,6 +66,7 @@
                                     # controllers re-send their command at >= 1/this (e.g. 20 Hz)
     heartbeat_period_s: 0.05        # node -> device heartbeats, well inside the device watchdog
     ack_timeout_s: 0.5              # a motor command the device does not ACK stops the motor
+    ack_retries: 3                  # ... after this many re-sends (every ack_timeout_s / 4)
     link_timeout_s: 0.5             # no bytes from an open device for this long = device lost
     reconnect:
       backoff_initial_s: 0.1        # first reopen after a lost device; doubles per failure

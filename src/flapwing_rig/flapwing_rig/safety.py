@@ -21,11 +21,21 @@ stop_service        ``rig/stop`` was called
 deactivated         the node left the active state
 =================== ======================================================================
 
-Re-arming: after a trip, a command identical (mode, value, ramp rate) to the one in force at
-the trip is rejected with reason ``tripped``, so a controller that keeps refreshing its last
-set-point cannot restart the motor after a watchdog trip, an over-force trip or a reconnect. A
-STOP command, or any *different* command, re-arms. This mirrors the device, which latches
-WATCHDOG_TRIPPED/STALL/OVER_FORCE until a new non-STOP MOTOR command.
+Arming (MotorCommand.msg, docs/rig-node.md): the supervisor starts **disarmed** (a new node
+process, or a node that was just activated, never drives the motor from a command stream it
+did not see start), and every stop the rig did not get a STOP command for (any trip above,
+including ``rig/stop``, a lost or reset device and deactivation) disarms it again. While
+disarmed, every non-STOP command is rejected with reason ``disarmed``; a STOP command on
+``rig/motor_command`` arms it. So a controller that keeps streaming its last set-point across a
+watchdog trip, a reconnect or a node restart cannot start the motor: it has to send STOP first.
+A device that reports a newly latched WATCHDOG_TRIPPED/STALL/OVER_FORCE/OVER_CURRENT bit has
+stopped the motor by itself, which counts the same way.
+
+ACK retries: a MOTOR command that is not acknowledged within ``ack_timeout_s / (ack_retries +
+1)`` is re-sent (the same command under a new sequence number; the device treats a repeat of the
+command in force as a no-op) at most ``ack_retries`` times; only when no ACK arrived within
+``ack_timeout_s`` of the first send does ``no_ack`` trip. An ACK of a later command also settles
+the earlier ones (the device executes commands in order).
 
 The supervisor never does I/O: the node sends the frames it returns and reports back
 (:meth:`MotorSupervisor.sent`, :meth:`~MotorSupervisor.on_ack`, ...). Times are
@@ -47,6 +57,7 @@ __all__ = [
     'CommandLimits',
     'Decision',
     'MotorSupervisor',
+    'hello_is_restart',
 ]
 
 REJECT_REASONS: Final = (
@@ -59,7 +70,7 @@ REJECT_REASONS: Final = (
     'ramp_range',
     'unsupported_mode',
     'no_device_watchdog',
-    'tripped',
+    'disarmed',
     'device_nack',
 )
 """Reasons a motor command can be rejected (diagnostics count each)."""
@@ -216,31 +227,56 @@ def _key(cmd: MotorCommand) -> tuple[int, float, float]:
     return int(cmd.mode), cmd.value, cmd.ramp_rate
 
 
+@dataclass
+class _Pending:
+    """A sent MOTOR command awaiting its ACK (one entry per sequence number used)."""
+
+    command: MotorCommand
+    first_sent: float  # when the command was first sent (resends keep it) [s, monotonic]
+
+
 class MotorSupervisor:
-    """Motor state as the node sees it, the node-side watchdog and trip latching.
+    """Motor state as the node sees it, the node-side watchdog, arming and ACK retries.
 
     Args:
         limits: Command limits.
         watchdog_timeout_s: A running motor is stopped when no command (new or refresh) arrived
             for this long [s].
         ack_timeout_s: A command the device does not ACK within this long trips ``no_ack`` [s].
+        ack_retries: Re-sends of an unacknowledged MOTOR command within ``ack_timeout_s``
+            (evenly spaced, every ``ack_timeout_s / (ack_retries + 1)``); 0 disables them.
     """
 
     def __init__(
-        self, limits: CommandLimits, watchdog_timeout_s: float = 0.2, ack_timeout_s: float = 0.5
+        self,
+        limits: CommandLimits,
+        watchdog_timeout_s: float = 0.2,
+        ack_timeout_s: float = 0.5,
+        ack_retries: int = 3,
     ) -> None:
+        if isinstance(ack_retries, bool) or not isinstance(ack_retries, int):
+            msg = f'ack_retries={ack_retries!r} must be an integer in [0, 20]'
+            raise ConfigError(msg)
+        _check_range('ack_retries', ack_retries, 0, 20)
         self.limits = limits
         self.watchdog_timeout_s = watchdog_timeout_s
         self.ack_timeout_s = ack_timeout_s
+        self.ack_retries = ack_retries
+        self.retry_interval_s = ack_timeout_s / (ack_retries + 1)
         self._command: MotorCommand | None = None  # non-STOP command in force (sent)
         self._confirmed: MotorCommand | None = None  # last command the device ACKed
-        self._pending: dict[int, tuple[MotorCommand, float]] = {}
-        self._latched: tuple[int, float, float] | None = None
+        self._pending: dict[int, _Pending] = {}
+        self._last_send_t = -math.inf  # last (re)send of the command in force
+        self._resends_left = 0
+        self._armed = False
+        self._prev_latch = 0
         self._last_command_t = -math.inf
+        self.disarm_reason = 'node_start'
         self.trip_reason = ''
         self.last_reject = ''
         self.accepted = 0
         self.refreshes = 0
+        self.resends = 0
         self.rejected: dict[str, int] = dict.fromkeys(REJECT_REASONS, 0)
         self.trips: dict[str, int] = dict.fromkeys(TRIP_REASONS, 0)
 
@@ -249,6 +285,11 @@ class MotorSupervisor:
     def running(self) -> bool:
         """Whether the node has a non-STOP command in force (the motor is driven)."""
         return self._command is not None
+
+    @property
+    def armed(self) -> bool:
+        """Whether a non-STOP command would be accepted (STOP seen since the last stop)."""
+        return self._armed
 
     @property
     def command(self) -> MotorCommand | None:
@@ -302,38 +343,78 @@ class MotorSupervisor:
             return self._reject(unavailable, _UNAVAILABLE.get(unavailable, unavailable))
         if cmd.mode == MotorMode.FREQUENCY and not frequency_mode:
             return self._reject('unsupported_mode', 'the device has no FREQUENCY mode')
-        key = _key(cmd)
-        if self._latched is not None and key == self._latched:
-            detail = (
-                f'motor stopped by {self.trip_reason or "a trip"}; send STOP or a different '
-                'command to re-arm'
-            )
-            return self._reject('tripped', detail)
-        if self._command is not None and key == _key(self._command):
+        if not self._armed:
+            why = _DISARM_TEXT.get(self.disarm_reason, f'stopped by {self.disarm_reason}')
+            detail = f'the rig is disarmed ({why}); send a STOP command to arm it'
+            return self._reject('disarmed', detail)
+        if self._command is not None and _key(cmd) == _key(self._command):
             self._last_command_t = now
             self.refreshes += 1
             return Decision('refresh')
         return Decision('send', cmd)
 
     def sent(self, frame: MotorCommand, seq: int, now: float) -> None:
-        """The node wrote ``frame`` (from a ``'send'`` decision) with sequence number ``seq``."""
+        """The node wrote ``frame`` (from a ``'send'`` decision) with sequence number ``seq``.
+
+        A STOP command arms the supervisor; a non-STOP one becomes the command in force and
+        waits for its ACK.
+        """
         self._last_command_t = now
         if frame.mode == MotorMode.STOP:
             self._stopped()
-            self._latched = None
+            self._armed = True
+            self.disarm_reason = ''
             self.trip_reason = ''
             return
-        self._pending[seq] = (frame, now)
+        self._pending[seq] = _Pending(frame, now)
         self._command = frame
-        self._latched = None
+        self._last_send_t = now
+        self._resends_left = self.ack_retries
         self.trip_reason = ''
         self.accepted += 1
 
+    def resend_due(self, now: float) -> MotorCommand | None:
+        """The command in force, when its ACK is overdue and a retry is left (else None).
+
+        The caller writes it and reports the new sequence number with :meth:`resent`.
+        """
+        cmd = self._command
+        if (
+            cmd is None
+            or self._resends_left <= 0
+            or now - self._last_send_t < self.retry_interval_s
+        ):
+            return None
+        if not any(p.command is cmd for p in self._pending.values()):
+            return None  # acknowledged
+        return cmd
+
+    def resent(self, frame: MotorCommand, seq: int, now: float) -> None:
+        """The node re-sent the command in force (from :meth:`resend_due`) as ``seq``."""
+        first = min(
+            (p.first_sent for p in self._pending.values() if p.command is frame), default=now
+        )
+        self._pending[seq] = _Pending(frame, first)
+        self._last_send_t = now
+        self._resends_left -= 1
+        self.resends += 1
+
     def on_ack(self, seq: int) -> None:
-        """The device acknowledged the MOTOR command with sequence number ``seq``."""
-        entry = self._pending.pop(seq, None)
-        if entry is not None:
-            self._confirmed = entry[0]
+        """The device acknowledged the MOTOR command with sequence number ``seq``.
+
+        Earlier pending commands and the other copies (resends) of this one are settled too:
+        the device executes commands in order.
+        """
+        entry = self._pending.get(seq)
+        if entry is None:
+            return
+        before = True  # dict order is send order
+        for key in list(self._pending):
+            if key == seq:
+                before = False
+            if before or key == seq or self._pending[key].command is entry.command:
+                del self._pending[key]
+        self._confirmed = entry.command
 
     def on_nack(self, seq: int, reason: NackReason) -> str:
         """The device refused a MOTOR command: revert to the last confirmed command.
@@ -345,10 +426,12 @@ class MotorSupervisor:
         if entry is None:
             return ''
         self.rejected['device_nack'] += 1
-        detail = f'device refused {entry[0]} ({reason.name})'
+        detail = f'device refused {entry.command} ({reason.name})'
         self.last_reject = f'device_nack: {detail}'
         # The firmware leaves the motor state unchanged on a NACK.
-        if self._command is entry[0]:
+        if self._command is entry.command:
+            for key in [k for k, p in self._pending.items() if p.command is entry.command]:
+                del self._pending[key]
             self._command = self._confirmed
         return detail
 
@@ -361,9 +444,19 @@ class MotorSupervisor:
             thrust_n: Calibrated thrust [N].
             lift_n: Calibrated lift [N].
 
-        Latched device bits and a disabled driver count only once the newest command has been
-        acknowledged: samples already in flight when it was sent still show the old state.
+        A latched device bit that *appears* (was clear in the previous sample) is a stop the
+        device made by itself: it is returned at once, running or not (a stopped, armed rig
+        is disarmed by it). A latch that was already set, and a disabled driver, count only
+        while the motor runs and once the newest command has been acknowledged: samples
+        already in flight when it was sent still show the old state.
         """
+        latched = status & _LATCH_MASK
+        rising = latched & ~self._prev_latch
+        self._prev_latch = latched
+        if rising:
+            for bit, reason in _LATCH_BITS:
+                if rising & bit:
+                    return reason
         if self._command is None:
             return ''
         limit = self.limits.over_force_n
@@ -371,9 +464,9 @@ class MotorSupervisor:
             return 'over_force'
         if self._pending:
             return ''
-        if status & _LATCH_MASK:
+        if latched:
             for bit, reason in _LATCH_BITS:
-                if status & bit:
+                if latched & bit:
                     return reason
         if not status & _ENABLED:
             return 'device_stopped'
@@ -385,38 +478,79 @@ class MotorSupervisor:
             return ''
         if now - self._last_command_t > self.watchdog_timeout_s:
             return 'command_timeout'
-        for _, sent_at in self._pending.values():
-            if now - sent_at > self.ack_timeout_s:
+        for p in self._pending.values():
+            if now - p.first_sent > self.ack_timeout_s:
                 return 'no_ack'
         return ''
 
     def trip(self, reason: str) -> bool:
-        """Stop: forget the command in force and latch it against refreshes.
+        """Stop the motor and disarm (a stop the rig got no STOP command for).
 
         Args:
-            reason: One of :data:`TRIP_REASONS`.
+            reason: One of :data:`TRIP_REASONS` (or ``'activated'`` / ``'node_start'``).
 
         Returns:
             Whether the motor was running (the trip is counted only then).
         """
         was_running = self._command is not None
         if was_running:
-            assert self._command is not None
-            self._latched = _key(self._command)
             self.trip_reason = reason
             self.trips[reason] = self.trips.get(reason, 0) + 1
+        self._armed = False
+        self.disarm_reason = reason
         self._stopped()
         return was_running
+
+    def new_link(self) -> None:
+        """A (re)connection: forget the previous link's status bits."""
+        self._prev_latch = 0
 
     def _stopped(self) -> None:
         self._command = None
         self._confirmed = None
         self._pending.clear()
+        self._resends_left = 0
 
     def _reject(self, reason: str, detail: str) -> Decision:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         self.last_reject = f'{reason}: {detail}'
         return Decision('reject', reason=reason, detail=detail)
+
+
+_DISARM_TEXT: Final = {
+    'node_start': 'the rig node started',
+    'activated': 'the rig node was activated',
+    'deactivated': 'the rig node was deactivated',
+    'command_timeout': 'its watchdog stopped the motor: no command for watchdog_timeout_s',
+    'stop_service': 'rig/stop was called',
+    'device_lost': 'the device was lost',
+    'device_reset': 'the device restarted',
+}
+
+SEQ_CONTINUATION_MAX: Final = 256
+"""Largest forward step of the device's sequence number that still continues its stream
+(frames lost to corruption or a full queue in between) [frames]."""
+
+
+def hello_is_restart(prev_seq: int, hello_seq: int, max_gap: int = SEQ_CONTINUATION_MAX) -> bool:
+    """Whether a HELLO in mid-stream means the device restarted (judged by sequence number).
+
+    A restarted device counts its frames from 0 again and opens with a HELLO of sequence
+    number 0 (docs/rig-protocol.md section 2). A HELLO whose number continues the stream
+    (1 to ``max_gap`` after the previous frame, modulo 2^16) answers a GET_VERSION of this
+    host, or is a link-up HELLO queued behind older frames: not a restart.
+
+    Args:
+        prev_seq: Sequence number of the frame received before the HELLO (-1: none on this
+            link, so this is the handshake's HELLO).
+        hello_seq: The HELLO's sequence number.
+        max_gap: Largest forward step that still continues the stream [frames].
+    """
+    if prev_seq < 0:
+        return False
+    if hello_seq == 0:
+        return True
+    return not 1 <= (hello_seq - prev_seq) % 65536 <= max_gap
 
 
 _UNAVAILABLE: Final = {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from flapwing_rig.devices import SensorParams
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.protocol import MotorMode, NackReason, Status
-from flapwing_rig.safety import CommandLimits, MotorSupervisor
+from flapwing_rig.safety import CommandLimits, MotorSupervisor, hello_is_restart
 from flapwing_rig.signal_chain import (
     Calibration,
     CycleTracker,
@@ -228,91 +229,284 @@ def test_ramp_zero_selects_the_default_ramp() -> None:
     assert cmd.ramp_rate == LIMITS.default_ramp_hz_per_s
 
 
-def test_a_refresh_feeds_the_watchdog_and_sends_nothing() -> None:
-    sup = MotorSupervisor(LIMITS, watchdog_timeout_s=0.2)
-    d = sup.request(1, 6.0, 5.0, now=0.0)
-    assert d.action == 'send'
+def _armed(**kwargs: float) -> MotorSupervisor:
+    """A supervisor that has seen a STOP command (armed)."""
+    sup = MotorSupervisor(LIMITS, **kwargs)  # type: ignore[arg-type]
+    stop = sup.request(0, 0.0, 0.0, now=0.0)
+    assert stop.frame is not None
+    sup.sent(stop.frame, seq=0, now=0.0)
+    assert sup.armed
+    return sup
+
+
+def _send(sup: MotorSupervisor, mode: int, value: float, ramp: float, seq: int, now: float) -> Any:
+    d = sup.request(mode, value, ramp, now=now)
+    assert d.action == 'send', d
     assert d.frame is not None
-    sup.sent(d.frame, seq=3, now=0.0)
+    sup.sent(d.frame, seq, now)
+    return d.frame
+
+
+def test_a_new_supervisor_is_disarmed_until_a_stop_command() -> None:
+    sup = MotorSupervisor(LIMITS)
+    assert not sup.armed
+    assert sup.disarm_reason == 'node_start'
+    d = sup.request(1, 6.0, 5.0, now=0.0)
+    assert (d.action, d.reason) == ('reject', 'disarmed')
+    assert 'STOP' in d.detail
+    assert 'started' in d.detail
+    # Any number of refreshes, or different set-points, stay refused.
+    for k in range(5):
+        assert sup.request(1, 6.0 + 0.1 * k, 5.0, now=0.01 * k).reason == 'disarmed'
+    assert sup.rejected['disarmed'] == 6
+    assert not sup.running
+    stop = sup.request(0, 0.0, 0.0, now=0.1)
+    assert stop.action == 'send'
+    assert stop.frame is not None
+    assert not sup.armed  # not before the STOP was written
+    sup.sent(stop.frame, 1, 0.1)
+    assert sup.armed
+    assert sup.disarm_reason == ''
+    assert sup.request(1, 6.0, 5.0, now=0.2).action == 'send'
+
+
+def test_a_refresh_feeds_the_watchdog_and_sends_nothing() -> None:
+    sup = _armed(watchdog_timeout_s=0.2)
+    _send(sup, 1, 6.0, 5.0, seq=3, now=0.0)
     sup.on_ack(3)
     assert sup.request(1, 6.0, 5.0, now=0.15).action == 'refresh'
+    assert sup.refreshes == 1
     assert sup.check_timeouts(0.3) == ''  # refreshed at 0.15
     assert sup.check_timeouts(0.36) == 'command_timeout'
 
 
 def test_a_rejected_command_leaves_the_motor_state_unchanged() -> None:
-    sup = MotorSupervisor(LIMITS)
-    d = sup.request(1, 6.0, 5.0, now=0.0)
-    assert d.frame is not None
-    sup.sent(d.frame, 1, 0.0)
+    sup = _armed()
+    _send(sup, 1, 6.0, 5.0, 1, 0.0)
     before = sup.command
     rej = sup.request(1, 12.0, 5.0, now=0.1)
     assert (rej.action, rej.reason) == ('reject', 'voltage_range')
     assert sup.command == before
+    assert sup.armed
     assert sup.rejected['voltage_range'] == 1
     # A rejected command does not feed the watchdog.
     assert sup.check_timeouts(0.25) == 'command_timeout'
 
 
-def test_after_a_trip_only_stop_or_a_different_command_rearms() -> None:
-    sup = MotorSupervisor(LIMITS)
-    d = sup.request(2, 5.0, 2.0, now=0.0)
-    assert d.frame is not None
-    sup.sent(d.frame, 1, 0.0)
-    assert sup.trip('device_lost')
+@pytest.mark.parametrize(
+    'reason', ['command_timeout', 'device_lost', 'device_reset', 'stop_service', 'over_force']
+)
+def test_after_a_trip_only_a_stop_command_rearms(reason: str) -> None:
+    sup = _armed()
+    _send(sup, 2, 5.0, 2.0, 1, 0.0)
+    assert sup.trip(reason)
+    assert sup.trips[reason] == 1
+    assert sup.trip_reason == reason
     assert not sup.running
+    assert not sup.armed
+    assert sup.disarm_reason == reason
     refresh = sup.request(2, 5.0, 2.0, now=0.1)
-    assert (refresh.action, refresh.reason) == ('reject', 'tripped')
-    assert sup.request(2, 5.5, 2.0, now=0.1).action == 'send'  # different: re-arms
+    assert (refresh.action, refresh.reason) == ('reject', 'disarmed')
+    different = sup.request(2, 5.5, 2.0, now=0.1)  # a different command does not re-arm
+    assert (different.action, different.reason) == ('reject', 'disarmed')
     stop = sup.request(0, 0.0, 0.0, now=0.1)
     assert stop.frame is not None
     assert stop.frame.mode == MotorMode.STOP
     sup.sent(stop.frame, 2, 0.1)
+    assert sup.trip_reason == ''
     assert sup.request(2, 5.0, 2.0, now=0.2).action == 'send'  # after STOP: accepted
 
 
+def test_a_trip_while_stopped_disarms_but_is_not_counted() -> None:
+    sup = _armed()
+    assert not sup.trip('device_lost')
+    assert sup.trips['device_lost'] == 0
+    assert not sup.armed
+    assert sup.request(1, 6.0, 5.0, now=0.0).reason == 'disarmed'
+
+
 def test_latched_device_bits_count_only_after_the_ack() -> None:
-    sup = MotorSupervisor(LIMITS)
-    d = sup.request(1, 6.0, 5.0, now=0.0)
-    assert d.frame is not None
-    sup.sent(d.frame, 9, 0.0)
+    sup = _armed()
+    # The latch of an earlier stop, seen before any command: it disarms at once.
+    assert sup.on_sample(Status.WATCHDOG_TRIPPED, 0.0, 0.0) == 'device_watchdog'
+    sup.trip('device_watchdog')
+    stop = sup.request(0, 0.0, 0.0, now=0.0).frame
+    assert stop is not None
+    sup.sent(stop, 8, 0.0)
+    # STOP keeps the device's latch: an old latch does not disarm again.
+    assert sup.on_sample(Status.WATCHDOG_TRIPPED, 0.0, 0.0) == ''
+    assert sup.armed
+    _send(sup, 1, 6.0, 5.0, 9, 0.0)
     # Samples in flight still show the previous latch: ignored until the ACK.
     assert sup.on_sample(Status.WATCHDOG_TRIPPED, 0.0, 0.0) == ''
     sup.on_ack(9)
     assert sup.on_sample(RUN, 0.0, 0.0) == ''
-    assert sup.on_sample(Status.STALL, 0.0, 0.0) == 'device_stall'
+    assert sup.on_sample(RUN | Status.STALL, 0.0, 0.0) == 'device_stall'
     assert sup.on_sample(Status(0), 0.0, 0.0) == 'device_stopped'
     assert sup.on_sample(RUN, 0.0, -5.1) == 'over_force'
 
 
-def test_a_nack_reverts_to_the_confirmed_command() -> None:
-    sup = MotorSupervisor(LIMITS)
-    first = sup.request(1, 6.0, 5.0, now=0.0).frame
-    assert first is not None
-    sup.sent(first, 1, 0.0)
+@pytest.mark.parametrize(
+    ('bit', 'reason'),
+    [
+        (Status.WATCHDOG_TRIPPED, 'device_watchdog'),
+        (Status.STALL, 'device_stall'),
+        (Status.OVER_FORCE, 'device_over_force'),
+        (Status.OVER_CURRENT, 'device_over_current'),
+    ],
+)
+def test_a_newly_latched_device_bit_trips_even_while_awaiting_the_ack(
+    bit: Status, reason: str
+) -> None:
+    sup = _armed()
+    assert sup.on_sample(RUN, 0.0, 0.0) == ''
+    _send(sup, 1, 6.0, 5.0, 4, 0.0)
+    assert sup.awaiting_ack
+    assert sup.on_sample(RUN, 0.0, 0.0) == ''
+    assert sup.on_sample(bit, 0.0, 0.0) == reason  # the device stopped the motor itself
+
+
+@pytest.mark.parametrize(('thrust', 'lift'), [(5.1, 0.0), (-5.1, 0.0), (0.0, 5.1), (0.0, -5.1)])
+def test_over_force_on_either_axis_trips(thrust: float, lift: float) -> None:
+    sup = _armed()
+    _send(sup, 1, 6.0, 5.0, 1, 0.0)
     sup.on_ack(1)
-    second = sup.request(1, 7.0, 5.0, now=0.1).frame
-    assert second is not None
-    sup.sent(second, 2, 0.1)
+    assert sup.on_sample(RUN, 4.99, -4.99) == ''  # at the limit: fine
+    assert sup.on_sample(RUN, thrust, lift) == 'over_force'
+
+
+def test_over_force_is_not_checked_while_stopped() -> None:
+    sup = _armed()
+    assert sup.on_sample(Status(0), 9.0, 9.0) == ''
+
+
+def test_a_nack_reverts_to_the_confirmed_command() -> None:
+    sup = _armed()
+    first = _send(sup, 1, 6.0, 5.0, 1, 0.0)
+    sup.on_ack(1)
+    _send(sup, 1, 7.0, 5.0, 2, 0.1)
     assert sup.on_nack(2, NackReason.OUT_OF_RANGE)
     assert sup.command == first
     assert sup.rejected['device_nack'] == 1
+    assert sup.on_nack(2, NackReason.OUT_OF_RANGE) == ''  # not pending any more
 
 
-def test_an_unacknowledged_command_trips() -> None:
-    sup = MotorSupervisor(LIMITS, watchdog_timeout_s=10.0, ack_timeout_s=0.5)
-    d = sup.request(1, 6.0, 5.0, now=0.0)
-    assert d.frame is not None
-    sup.sent(d.frame, 1, 0.0)
-    assert sup.check_timeouts(0.4) == ''
-    assert sup.check_timeouts(0.6) == 'no_ack'
+def test_an_unacknowledged_command_is_resent_then_trips() -> None:
+    sup = _armed(watchdog_timeout_s=10.0, ack_timeout_s=0.4)
+    assert sup.retry_interval_s == pytest.approx(0.1)
+    cmd = _send(sup, 1, 6.0, 5.0, 1, 0.0)
+    assert sup.resend_due(0.09) is None
+    for k, t in enumerate((0.1, 0.201, 0.302)):
+        assert sup.resend_due(t) is cmd
+        sup.resent(cmd, 10 + k, t)
+        assert sup.resend_due(t + 0.05) is None
+    assert sup.resends == 3
+    assert sup.resend_due(0.39) is None  # retries used up
+    assert sup.check_timeouts(0.39) == ''
+    assert sup.check_timeouts(0.41) == 'no_ack'  # measured from the first send
+
+
+def test_the_ack_of_a_resend_settles_the_command() -> None:
+    sup = _armed(watchdog_timeout_s=10.0, ack_timeout_s=0.4)
+    cmd = _send(sup, 1, 6.0, 5.0, 1, 0.0)
+    sup.resent(cmd, 2, 0.1)
+    sup.on_ack(2)
+    assert not sup.awaiting_ack
+    assert sup.resend_due(0.3) is None
+    assert sup.check_timeouts(1.0) == ''
+    sup.on_ack(1)  # a late ACK of the first copy changes nothing
+    assert sup.command is cmd
+
+
+def test_the_ack_of_a_later_command_settles_earlier_ones() -> None:
+    sup = _armed(watchdog_timeout_s=10.0, ack_timeout_s=0.4)
+    _send(sup, 1, 6.0, 5.0, 1, 0.0)  # its ACK is lost
+    second = _send(sup, 1, 6.5, 5.0, 2, 0.05)
+    third = _send(sup, 1, 7.0, 5.0, 3, 0.1)
+    sup.on_ack(2)
+    assert sup.awaiting_ack  # the third is still pending
+    assert sup.check_timeouts(0.45) == ''  # the first no longer counts
+    assert sup.check_timeouts(0.55) == 'no_ack'  # the third does
+    sup.on_ack(3)
+    assert not sup.awaiting_ack
+    assert sup.command is third
+    del second
+
+
+def test_no_retries_when_disabled() -> None:
+    sup = _armed(watchdog_timeout_s=10.0, ack_timeout_s=0.4, ack_retries=0)
+    _send(sup, 1, 6.0, 5.0, 1, 0.0)
+    assert sup.resend_due(0.39) is None
+    assert sup.check_timeouts(0.41) == 'no_ack'
+
+
+@pytest.mark.parametrize('bad', [-1, 21, 1.5, True])
+def test_ack_retries_out_of_range_is_refused(bad: object) -> None:
+    with pytest.raises(ConfigError, match='ack_retries'):
+        MotorSupervisor(LIMITS, ack_retries=bad)  # type: ignore[arg-type]
+
+
+def test_retries_survive_a_lossy_ack_channel_over_1000_set_point_changes() -> None:
+    """1 % of ACK frames lost (the rate of frames hit by 1 % corruption): no no_ack trip."""
+    rng = np.random.default_rng(15)
+    sup = _armed(watchdog_timeout_s=10.0, ack_timeout_s=0.5)
+    t, seq, lost = 0.0, 1, 0
+    latency = 0.01  # ACK round trip [s]
+    in_flight: list[tuple[float, int]] = []
+    for k in range(1000):
+        d = sup.request(1, 1.0 + (k % 50) * 0.1, 5.0, now=t)
+        if d.action == 'send':
+            assert d.frame is not None
+            sup.sent(d.frame, seq, t)
+            in_flight.append((t + latency, seq))
+            seq += 1
+        for _ in range(25):  # 0.25 s until the next set-point, in 10 ms steps
+            t += 0.01
+            for due, s in [x for x in in_flight if x[0] <= t]:
+                in_flight.remove((due, s))
+                if rng.random() < 0.01:
+                    lost += 1
+                else:
+                    sup.on_ack(s)
+            assert sup.check_timeouts(t) == ''
+            frame = sup.resend_due(t)
+            if frame is not None:
+                sup.resent(frame, seq, t)
+                in_flight.append((t + latency, seq))
+                seq += 1
+            sup.request(1, 1.0 + (k % 50) * 0.1, 5.0, now=t)  # the controller's refresh
+    assert lost > 3  # the channel did lose ACKs ...
+    assert sup.resends >= lost - 1  # ... and each lost one of the command in force was re-sent
+    assert sup.trips['no_ack'] == 0
 
 
 def test_commands_are_refused_when_the_node_cannot_drive() -> None:
-    sup = MotorSupervisor(LIMITS)
+    sup = _armed()
     assert sup.request(1, 6.0, 5.0, 0.0, unavailable='inactive').reason == 'inactive'
     assert sup.request(0, 0.0, 0.0, 0.0, unavailable='inactive').action == 'send'  # STOP still
     assert sup.request(2, 5.0, 1.0, 0.0, frequency_mode=False).reason == 'unsupported_mode'
+    stop = sup.request(0, 0.0, 0.0, 0.0, unavailable='device_unavailable')
+    assert (stop.action, stop.reason) == ('reject', 'device_unavailable')
+
+
+@pytest.mark.parametrize(
+    ('prev', 'seq', 'restart'),
+    [
+        (-1, 0, False),  # the handshake's HELLO
+        (-1, 500, False),
+        (41, 42, False),  # the answer to a GET_VERSION: the stream continues
+        (41, 41 + 256, False),  # frames lost in between
+        (41, 41 + 257, True),
+        (65535, 1, False),  # wraps
+        (65530, 0, True),  # a rebooted device opens with seq 0
+        (9000, 3, True),  # numbering restarted
+        (9000, 9000, True),  # not forward
+    ],
+)
+def test_a_hello_is_a_restart_only_when_its_sequence_does_not_continue(
+    prev: int, seq: int, restart: bool
+) -> None:
+    assert hello_is_restart(prev, seq) is restart
 
 
 def test_the_node_logic_modules_do_not_load_ros() -> None:

@@ -72,6 +72,8 @@ class DeviceStats:
         frames_received: Frames decoded (all types).
         samples_received: SAMPLE frames decoded.
         frames_dropped: Frames discarded because the queue was full (the node did not poll).
+        frames_discarded: Frames the link held before a handshake's HELLO (and that HELLO),
+            discarded as stale.
         frames_sent: Frames written.
         bytes_sent: Bytes written.
         queued: Frames waiting in the queue.
@@ -90,6 +92,7 @@ class DeviceStats:
     frames_received: int
     samples_received: int
     frames_dropped: int
+    frames_discarded: int
     frames_sent: int
     bytes_sent: int
     queued: int
@@ -211,6 +214,7 @@ class StreamingDevice:
                 'frames_received',
                 'samples_received',
                 'frames_dropped',
+                'frames_discarded',
                 'frames_sent',
                 'bytes_sent',
             ],
@@ -358,6 +362,10 @@ class StreamingDevice:
         """Ask for a HELLO (GET_VERSION, resent every ``retry_s``) and check the version.
 
         Blocks for at most ``timeout_s``; frames keep flowing into the queue meanwhile.
+        Everything the link held before the HELLO (a backlog of a device that kept streaming
+        to a host that went away) is discarded with it and counted in
+        ``DeviceStats.frames_discarded``: the first frame ``poll`` returns afterwards was sent
+        after the device answered.
 
         Returns:
             The device's HELLO.
@@ -379,6 +387,8 @@ class StreamingDevice:
                 )
                 hello = self._hello if self._hello_count > seen else None
                 state = self._state
+                if hello is not None:
+                    self._discard_before(hello)
             if state is DeviceState.LOST:
                 raise DeviceLostError(self._lost_message())
             if hello is not None:
@@ -418,6 +428,18 @@ class StreamingDevice:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _discard_before(self, hello: Hello) -> None:
+        """Drop the queued frames up to and including ``hello`` (caller holds the lock)."""
+        q = self._queue
+        if not any(f is hello for f in q):
+            return
+        n = 0
+        while q:
+            n += 1
+            if q.popleft() is hello:
+                break
+        self._counts['frames_discarded'] += n
 
     # ------------------------------------------------------------------ reader thread
     def _lost_message(self) -> str:

@@ -23,6 +23,26 @@ if TYPE_CHECKING:
 __all__ = ['SerialDevice', 'SerialTransport']
 
 
+def _identity(port: str) -> tuple[str, int, int] | None:
+    """``(real path, st_rdev, st_ctime_ns)`` of a device node (None: it does not exist)."""
+    real = os.path.realpath(port)
+    try:
+        st = os.stat(real)
+    except OSError:
+        return None
+    return real, st.st_rdev, st.st_ctime_ns
+
+
+def _locked_message(port: str) -> str:
+    """Message for a port another process holds an exclusive lock on."""
+    real = os.path.realpath(port)
+    via = f' -> {real!r}' if real != port else ''
+    return (
+        f'device.port={port!r}{via} is in use by another process (exclusive lock): another '
+        'program (a second rig node?) has it open'
+    )
+
+
 class SerialTransport:
     """A pyserial port as a :class:`~flapwing_rig.devices.base.Transport`.
 
@@ -58,14 +78,14 @@ class SerialTransport:
             )
         except serial.SerialException as err:
             code = err.errno  # pyserial passes the OSError's errno through
-            if code == errno.ENOENT:
+            if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO, errno.EIO):
                 msg = (
-                    f'device.port={port!r} does not exist: is the rig plugged in and powered? '
-                    '(list ports with `ls /dev/ttyUSB* /dev/ttyACM*`, or use device.backend: '
-                    'virtual)'
+                    f'device gone: device.port={port!r} does not exist (or its other end is '
+                    'closed): is the rig plugged in and powered? (list ports with '
+                    '`ls /dev/ttyUSB* /dev/ttyACM*`, or use device.backend: virtual)'
                 )
             elif code in (errno.EAGAIN, errno.EWOULDBLOCK):
-                msg = f'device.port={port!r} is in use by another process (exclusive lock)'
+                msg = _locked_message(port)
             elif code in (errno.EACCES, errno.EPERM):
                 msg = (
                     f'device.port={port!r}: permission denied (add the user to the dialout group)'
@@ -83,7 +103,8 @@ class SerialTransport:
             data: bytes = self._serial.read(max_bytes)
         except (serial.SerialException, OSError, TypeError, AttributeError) as err:
             # TypeError/AttributeError: pyserial's fd vanished under a concurrent close.
-            msg = f'{self.port}: {err}'
+            # pyserial reports a hang-up (EOF) as "readiness to read but returned no data".
+            msg = f'device gone: {self.port}: {err}'
             raise DeviceLostError(msg) from err
         return data
 
@@ -171,6 +192,7 @@ class SerialDevice(StreamingDevice):
     ) -> None:
         super().__init__(queue_size=queue_size)
         self._port = port
+        self._opened: tuple[str, int, int] | None = None  # identity at the last open
         self.baud = baud
         self.read_timeout_s = read_timeout_s
         self.write_timeout_s = write_timeout_s
@@ -194,10 +216,28 @@ class SerialDevice(StreamingDevice):
         return self._port
 
     def _open_transport(self) -> SerialTransport:
-        return SerialTransport(
-            self._port,
-            self.baud,
-            read_timeout_s=self.read_timeout_s,
-            write_timeout_s=self.write_timeout_s,
-            exclusive=self.exclusive,
-        )
+        try:
+            transport = SerialTransport(
+                self._port,
+                self.baud,
+                read_timeout_s=self.read_timeout_s,
+                write_timeout_s=self.write_timeout_s,
+                exclusive=self.exclusive,
+            )
+        except DeviceOpenError as err:
+            cause = err.__cause__
+            code = getattr(cause, 'errno', None)
+            now = _identity(self._port)
+            if code in (errno.EAGAIN, errno.EWOULDBLOCK) and self._opened not in (None, now):
+                # A pty name (or a symlink) outlived its device: the kernel reused /dev/pts/N
+                # for another program's pty, which that program holds.
+                real = now[0] if now is not None else self._port
+                msg = (
+                    f'device gone: device.port={self._port!r} now leads to {real!r}, a '
+                    'different device than the one opened before (created anew since), held '
+                    'by another process; the rig it named has vanished'
+                )
+                raise DeviceOpenError(msg) from cause
+            raise
+        self._opened = _identity(self._port)
+        return transport

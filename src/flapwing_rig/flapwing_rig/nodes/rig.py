@@ -77,7 +77,7 @@ from flapwing_rig.protocol import (
     Tare,
 )
 from flapwing_rig.protocol import MotorCommand as DeviceMotorCommand
-from flapwing_rig.safety import CommandLimits, MotorSupervisor
+from flapwing_rig.safety import CommandLimits, MotorSupervisor, hello_is_restart
 from flapwing_rig.signal_chain import Calibration, CycleTracker, DeviceClock, FlapTracker, HostTare
 from flapwing_sim.ros_common import (
     ERROR,
@@ -125,6 +125,7 @@ class RigNodeConfig:
         heartbeat_period_s: Period of HEARTBEAT frames to the device [s].
         watchdog_timeout_s: Node-side command watchdog [s].
         ack_timeout_s: A motor command not ACKed within this trips ``no_ack`` [s].
+        ack_retries: Re-sends of an unacknowledged motor command within ``ack_timeout_s``.
         link_timeout_s: No data from an open device for this long counts as a lost device [s].
         reconnect_backoff_initial_s: First reconnect delay [s] (doubles per failed attempt).
         reconnect_backoff_max_s: Largest reconnect delay [s].
@@ -155,6 +156,7 @@ class RigNodeConfig:
     heartbeat_period_s: float = 0.05
     watchdog_timeout_s: float = 0.2
     ack_timeout_s: float = 0.5
+    ack_retries: int = 3
     link_timeout_s: float = 0.5
     reconnect_backoff_initial_s: float = 0.1
     reconnect_backoff_max_s: float = 2.0
@@ -464,6 +466,13 @@ def declare_rig_parameters(node: LifecycleNode) -> RigNodeConfig:
             lo=0.01,
             hi=10.0,
         ),
+        ack_retries=p(
+            'ack_retries',
+            c.ack_retries,
+            'Re-sends of a motor command whose ACK is missing, spread over ack_timeout_s',
+            lo=0,
+            hi=20,
+        ),
         link_timeout_s=p(
             'link_timeout_s',
             c.link_timeout_s,
@@ -657,7 +666,9 @@ class RigNode(LifecycleNode):
         self.device: StreamingDevice | None = None
         self.hello: Hello | None = None
         self.link = LinkState.CLOSED
-        self.supervisor = MotorSupervisor(cfg.limits, cfg.watchdog_timeout_s, cfg.ack_timeout_s)
+        self.supervisor = MotorSupervisor(
+            cfg.limits, cfg.watchdog_timeout_s, cfg.ack_timeout_s, cfg.ack_retries
+        )
         self.clock_map = DeviceClock(cfg.clock_resync_threshold_s)
         self.flap = FlapTracker(cfg.calibration, cfg.flap_phase_offset_rad, cfg.flap_rate_window)
         self.cycles = CycleTracker(cfg.settle_rel_tol, cfg.settle_abs_tol_n)
@@ -674,7 +685,8 @@ class RigNode(LifecycleNode):
         self._heartbeats = 0
         self._tare: _TareJob | None = None
         self._closing = False
-        self._last_reject_log = -math.inf
+        self._last_reject_log: dict[str, float] = {}
+        self._last_device_seq = -1
         self._max_frames = 64
         self._reconnect_thread: threading.Thread | None = None
         self._reconnect_stop = threading.Event()
@@ -746,12 +758,16 @@ class RigNode(LifecycleNode):
         return super().on_configure(state)
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
-        """Start publishing and accepting motor commands."""
+        """Start publishing and accepting motor commands (disarmed until a STOP command)."""
         self.cycles.restart_index()
         self._clear_blocks()
+        self.supervisor.trip('activated')
         self.active = True
         ret = super().on_activate(state)
-        self.get_logger().info('activated: publishing rig/*, accepting rig/motor_command')
+        self.get_logger().info(
+            'activated: publishing rig/*, accepting rig/motor_command; disarmed until a STOP '
+            'command'
+        )
         return ret
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
@@ -880,7 +896,13 @@ class RigNode(LifecycleNode):
         self.cycles.reset()
         self._clear_blocks()
         self._samples_this_link = 0
+        self._last_device_seq = -1
         self._last_rx = time.monotonic()
+        self.supervisor.new_link()
+        # A device this node did not start may still run an old command (a previous node
+        # process was killed within the device watchdog period): stop it. STOP keeps the
+        # device's latched bits, and the node stays disarmed.
+        self._send_stop()
 
     def _clear_blocks(self) -> None:
         self._wblock[:] = [0, 0.0, 0.0, 0]
@@ -906,8 +928,11 @@ class RigNode(LifecycleNode):
             self._lost(f'STOP: {err}')
 
     def _trip(self, reason: str) -> None:
+        was_armed = self.supervisor.armed
         if self.supervisor.trip(reason):
-            self.get_logger().warning(f'motor stopped: {reason}')
+            self.get_logger().warning(f'motor stopped: {reason}; disarmed until a STOP command')
+        elif was_armed and reason not in ('activated', 'deactivated'):
+            self.get_logger().info(f'disarmed ({reason}): the next command must be STOP')
         self._send_stop()
 
     def _on_poll(self) -> None:
@@ -935,9 +960,24 @@ class RigNode(LifecycleNode):
         reason = self.supervisor.check_timeouts(now)
         if reason:
             self._trip(reason)
+        else:
+            self._resend(now)
         tare = self._tare
         if tare is not None and now > tare.deadline:
             self._fail_tare(f'not finished within tare.timeout_s={self.config.tare_timeout_s:g}')
+
+    def _resend(self, now: float) -> None:
+        """Re-send the motor command in force when its ACK is overdue (bounded retries)."""
+        frame = self.supervisor.resend_due(now)
+        if frame is None or self.device is None:
+            return
+        try:
+            seq = self.device.send(frame)
+        except DeviceError as err:
+            self._lost(f'motor command re-send: {err}')
+            return
+        self.supervisor.resent(frame, seq, now)
+        self.get_logger().debug(f'motor command re-sent as seq {seq}: no ACK yet for {frame}')
 
     def _process(self, device: StreamingDevice, frames: list[Any]) -> None:
         times = [f.device_time_us for f in frames if type(f) is Sample]
@@ -961,7 +1001,8 @@ class RigNode(LifecycleNode):
             elif type(frame) is Nack:
                 self._nack(frame)
             elif type(frame) is Hello:
-                self._hello_frame(frame)
+                self._hello_frame(frame, self._last_device_seq)
+            self._last_device_seq = frame.seq
 
     def _sample(self, s: Sample, stamp_ns: int) -> None:
         # Hot path (2 kHz): plain ints for the status bits (IntFlag arithmetic is slow).
@@ -988,10 +1029,9 @@ class RigNode(LifecycleNode):
                 if flap.frequency_hz > 0
                 else 0.0
             )
-        if self.supervisor.running:
-            trip = self.supervisor.on_sample(status, fx, fz)
-            if trip:
-                self._trip(trip)
+        trip = self.supervisor.on_sample(status, fx, fz)
+        if trip:
+            self._trip(trip)
         cycle = self.cycles.update(
             stamp_ns, flap.cycle_start, fx, fz, flap.frequency_hz, p_mech, p_el,
             bool(status & _RAMPING),
@@ -1072,11 +1112,14 @@ class RigNode(LifecycleNode):
         ):
             self._fail_tare(f'the device refused the tare ({frame.reason.name})')
 
-    def _hello_frame(self, hello: Hello) -> None:
-        if self._samples_this_link == 0:
-            return  # the link-up / handshake HELLO
+    def _hello_frame(self, hello: Hello, prev_seq: int) -> None:
+        if self._samples_this_link == 0 or not hello_is_restart(prev_seq, hello.seq):
+            # The handshake HELLO, or the answer to a repeated GET_VERSION: its sequence
+            # number continues the device's stream, so the device did not restart.
+            return
         self.get_logger().warning(
-            f'the device announced itself again ({hello.model}): it restarted; motor stopped'
+            f'the device announced itself again ({hello.model}) with sequence number '
+            f'{hello.seq} after {prev_seq}: it restarted; motor stopped'
         )
         self._trip('device_reset')
         self.hello = hello
@@ -1177,30 +1220,40 @@ class RigNode(LifecycleNode):
             mode, value, ramp, now, unavailable=unavailable, frequency_mode=frequency_mode
         )
         if decision.action == 'reject':
-            # Own throttle: rclpy's inspects the caller's frame (and stats files) on every call.
-            if now - self._last_reject_log >= 1.0:
-                self._last_reject_log = now
+            # Once per reason per second (own throttle: rclpy's inspects the caller's frame
+            # and stats files on every call).
+            reason = decision.reason
+            if now - self._last_reject_log.get(reason, -math.inf) >= 1.0:
+                self._last_reject_log[reason] = now
                 self.get_logger().warning(
-                    f'motor command rejected ({decision.reason}): {decision.detail} '
-                    f'({sum(self.supervisor.rejected.values())} rejected so far)'
+                    f'motor command rejected ({reason}): {decision.detail} '
+                    f'({self.supervisor.rejected.get(reason, 0)} {reason} so far)'
                 )
             return
         if decision.action == 'refresh' or decision.frame is None or self.device is None:
             return
+        was_running, was_armed = self.supervisor.running, self.supervisor.armed
         try:
             seq = self.device.send(decision.frame)
         except DeviceError as err:
             self._lost(f'motor command: {err}')
             return
         self.supervisor.sent(decision.frame, seq, now)
+        # INFO on state changes only (armed, started, stopped); set-point changes at DEBUG.
         f = decision.frame
+        log = self.get_logger()
         if f.mode == MotorMode.STOP:
-            self.get_logger().info('motor: STOP')
+            if was_running:
+                log.info('motor: STOP command: motor stopped')
+            elif not was_armed:
+                log.info('motor: STOP command: armed (the next command may start the motor)')
+            return
+        unit = 'V' if f.mode == MotorMode.VOLTAGE else 'Hz'
+        text = f'{f.mode.name} {f.value:g} {unit}, ramp {f.ramp_rate:g} {unit}/s'
+        if was_running:
+            log.debug(f'motor: {text}')
         else:
-            unit = 'V' if f.mode == MotorMode.VOLTAGE else 'Hz'
-            self.get_logger().info(
-                f'motor: {f.mode.name} {f.value:g} {unit}, ramp {f.ramp_rate:g} {unit}/s'
-            )
+            log.info(f'motor: started: {text}')
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         del request
@@ -1376,10 +1429,13 @@ class RigNode(LifecycleNode):
         rep.add('mode', cmd.mode.name if cmd is not None else 'STOP')
         rep.add('value', cmd.value if cmd is not None else 0.0)
         rep.add('ramp_rate', cmd.ramp_rate if cmd is not None else 0.0)
+        rep.add('armed', sup.armed)
+        rep.add('disarm_reason', sup.disarm_reason)
         rep.add('trip_reason', sup.trip_reason)
         rep.add('last_reject', sup.last_reject)
         rep.add('accepted', sup.accepted)
         rep.add('refreshes', sup.refreshes)
+        rep.add('ack_resends', sup.resends)
         rep.add('rejected_total', sum(sup.rejected.values()))
         for reason, count in sup.rejected.items():
             rep.add(f'rejected.{reason}', count)

@@ -297,6 +297,10 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
                 return 3
             executor.spin_once(timeout_sec=0.05)
         print(f'freq_sweep: {n} steps on {topic}: {", ".join(f"{f:g}" for f in freqs)} Hz')
+        # The rig starts disarmed, and is disarmed by every stop it did not command (watchdog,
+        # trips, reconnects): a STOP command arms it (docs/rig-node.md, MotorCommand.msg).
+        send(STOP)
+        spin_for(0.05, refresh=False)
         for i, f in enumerate(freqs, start=1):
             tag = f'step {i}/{n} f={f:.2f} Hz'
             step = _Step(StepResult(i, f), started=time.monotonic())
