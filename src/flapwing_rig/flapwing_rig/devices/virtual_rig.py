@@ -435,6 +435,7 @@ class RigStats:
         dropped_bytes: Bytes dropped.
         overruns: Frames dropped because the link did not take them (set by the bridge).
         rx_rejected: Host frames the firmware's decoder rejected.
+        motor_starts: Times an accepted MOTOR command enabled a stopped driver.
     """
 
     samples: int = 0
@@ -453,6 +454,7 @@ class RigStats:
     dropped_bytes: int = 0
     overruns: int = 0
     rx_rejected: int = 0
+    motor_starts: int = 0
 
 
 def _biquad_lowpass(fn_hz: float, zeta: float, dt: float) -> tuple[list[float], list[float]]:
@@ -768,6 +770,7 @@ class VirtualRig:
     def _start(self, mode: MotorMode, ramp: float) -> None:
         if not self._enabled:
             self._expect_since = self.time_s
+            self._stats['motor_starts'] += 1
         self._latched = Status(0)
         self._enabled = True
         self._mode = mode

@@ -29,6 +29,7 @@ Nothing blocks in a callback except the configure transition (open + handshake, 
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import enum
@@ -677,6 +678,10 @@ class RigNode(LifecycleNode):
         self.reconnects = 0
         self.reconnect_attempts = 0
         self.last_lost_reason = ''
+        # The node's own event times (time.monotonic(); -inf: never), for latency checks.
+        self.last_trip_monotonic = -math.inf
+        self.last_lost_monotonic = -math.inf
+        self.reconnect_attempt_times: collections.deque[float] = collections.deque(maxlen=64)
         self._last_status_int = 0
         self.samples_processed = 0
         self.saturated_samples = 0
@@ -929,6 +934,8 @@ class RigNode(LifecycleNode):
 
     def _trip(self, reason: str) -> None:
         was_armed = self.supervisor.armed
+        if self.supervisor.running:
+            self.last_trip_monotonic = time.monotonic()
         if self.supervisor.trip(reason):
             self.get_logger().warning(f'motor stopped: {reason}; disarmed until a STOP command')
         elif was_armed and reason not in ('activated', 'deactivated'):
@@ -1136,6 +1143,9 @@ class RigNode(LifecycleNode):
             self.link = LinkState.CLOSED
             return
         self.last_lost_reason = reason
+        self.last_lost_monotonic = time.monotonic()
+        if self.supervisor.running:
+            self.last_trip_monotonic = self.last_lost_monotonic
         was_running = self.supervisor.trip('device_lost')
         self._fail_tare('the device was lost')
         log = self.get_logger()
@@ -1166,6 +1176,7 @@ class RigNode(LifecycleNode):
         while not self._reconnect_stop.wait(delay):
             with self._reconnect_lock:
                 self.reconnect_attempts += 1
+                self.reconnect_attempt_times.append(time.monotonic())
             try:
                 device.open()
                 hello = device.handshake(cfg.device.handshake_timeout_s)
@@ -1192,8 +1203,8 @@ class RigNode(LifecycleNode):
         self._connected(hello)
         assert self.device is not None
         self.get_logger().info(
-            f'reconnected to {self.device.port!r} ({hello.model}); the motor stays stopped '
-            'until a new command'
+            f'reconnected to {self.device.port!r} ({hello.model}); the motor stays stopped: '
+            'disarmed until a STOP command'
         )
 
     def _stop_reconnect(self) -> None:
@@ -1257,6 +1268,8 @@ class RigNode(LifecycleNode):
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         del request
+        if self.supervisor.running:
+            self.last_trip_monotonic = time.monotonic()
         was_running = self.supervisor.trip('stop_service')
         self._send_stop()
         response.success = True
