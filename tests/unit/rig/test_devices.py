@@ -194,7 +194,8 @@ def test_the_queue_is_bounded_and_overflow_is_counted() -> None:
         time.sleep(0.3)  # ~600 frames arrive, nobody polls
         stats = dev.stats()
         assert stats.queued == 100
-        assert stats.frames_dropped == stats.frames_received - 100
+        assert stats.frames_dropped == stats.frames_received - 100 - stats.frames_discarded
+        assert stats.frames_discarded >= 1  # the HELLO (and what came before it)
         assert len(dev.poll()) == 100
 
 
@@ -273,3 +274,78 @@ def test_serial_backend_on_the_standalone_virtual_rig_tool(tmp_path: Path) -> No
         proc.terminate()
         proc.wait(10)
     assert proc.returncode == 0
+
+
+# ------------------------------------------------------------------ issue 15: clean link start
+def test_a_new_host_discards_the_backlog_of_a_device_that_kept_streaming(tmp_path: Path) -> None:
+    from flapwing_rig.devices.pty_bridge import RigBridge
+
+    link = tmp_path / 'rig-link'
+    rig = VirtualRig(VirtualRigConfig(seed=2))
+    with RigBridge(rig, link_path=link):
+        old = SerialDevice(str(link))
+        old.open()
+        old.handshake(1.0)
+        time.sleep(0.2)
+        # The old host dies without a word: the device (pty kept open on its side) streams on
+        # into the link, and the next host finds that backlog in front of its HELLO.
+        old.close()
+        time.sleep(0.3)
+        new = SerialDevice(str(link))
+        new.open()
+        try:
+            hello = new.handshake(1.0)
+            t_answer = rig.time_s
+            frames: list[DeviceFrame] = []
+            deadline = time.monotonic() + 2.0
+            while len(frames) < 20 and time.monotonic() < deadline:
+                frames += new.poll()
+                time.sleep(0.01)
+            samples = [f for f in frames if isinstance(f, Sample)]
+            assert len(samples) >= 10
+            # What the link still held after pyserial's open (which flushes the kernel's input
+            # buffer) went, with the HELLO: the rest of the 0.3 s the device streamed alone.
+            assert new.stats().frames_discarded > 20
+            # The first sample delivered was sent after the HELLO (by sequence) and taken
+            # at most ~20 ms before the device answered (one bridge batch, scheduling).
+            assert samples[0].seq == (hello.seq + 1) % 65536
+            assert samples[0].device_time_us * 1e-6 >= t_answer - 0.02
+            assert all((b.seq - a.seq) % 65536 == 1 for a, b in itertools.pairwise(samples))
+        finally:
+            new.close()
+
+
+def test_a_vanished_port_reads_device_gone() -> None:
+    with pytest.raises(DeviceOpenError, match=r'^device gone: device\.port='):
+        SerialDevice('/dev/ttyUSB_flapwing_missing').open()
+
+
+def test_a_pty_name_reused_by_another_process_reads_device_gone(tmp_path: Path) -> None:
+    import serial
+
+    from flapwing_rig.devices.pty_bridge import RigBridge
+
+    link = tmp_path / 'rig-link'
+    rig = VirtualRig(VirtualRigConfig(seed=2))
+    with RigBridge(rig, link_path=link) as bridge:
+        dev = SerialDevice(str(link))
+        dev.open()
+        dev.close()
+        bridge.disconnect()
+    # Another program's pty now sits behind the same name, locked by that program.
+    master, slave = os.openpty()
+    other = serial.Serial(os.ttyname(slave), exclusive=True)
+    try:
+        link.unlink(missing_ok=True)
+        link.symlink_to(os.ttyname(slave))
+        with pytest.raises(DeviceOpenError, match='device gone') as info:
+            dev.open()
+        assert 'in use' not in str(info.value)
+        # A port this device never had, locked by someone else: "in use" (a second rig node).
+        same = SerialDevice(str(link))
+        with pytest.raises(DeviceOpenError, match='in use by another process'):
+            same.open()
+    finally:
+        other.close()
+        os.close(master)
+        os.close(slave)

@@ -447,3 +447,28 @@ def test_table_model_round_trips_through_a_file(tmp_path) -> None:
 def test_invalid_parameters_name_the_parameter(factory, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         factory()
+
+
+def test_the_watchdog_latch_survives_stop_and_a_new_host_sees_it() -> None:
+    """rig-protocol.md section 5 (issue 15): latched bits clear only on a non-STOP command."""
+    rig = rig_with()
+    host = Host(rig)
+    host.send(MotorCommand(MotorMode.VOLTAGE, 6.0, ramp_rate=50.0))
+    assert rig.stats.motor_starts == 1
+    host.run(0.2)
+    host.run(0.5, heartbeat_s=None)  # the host is gone: the device watchdog stops the motor
+    assert rig.stats.watchdog_trips == 1
+    # A new host on the same link (the device did not see it go): STOP, heartbeats.
+    new = Host(rig)
+    new.send(MotorCommand(MotorMode.STOP))
+    samples = new.run(0.2)
+    assert all(s.status & Status.WATCHDOG_TRIPPED for s in samples)
+    assert not any(s.status & Status.MOTOR_ENABLED for s in samples)
+    assert rig.stats.motor_starts == 1  # heartbeats and STOP never start it
+    # Frame numbering continued across the host change (no reboot): no restart at 0.
+    seqs = [f.seq for f in new.frames if hasattr(f, 'seq')]
+    assert min(seqs) > 0
+    new.send(MotorCommand(MotorMode.VOLTAGE, 3.0, ramp_rate=50.0))
+    samples = new.run(0.1)
+    assert not samples[-1].status & Status.WATCHDOG_TRIPPED
+    assert rig.stats.motor_starts == 2
