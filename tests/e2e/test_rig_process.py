@@ -36,7 +36,9 @@ WATCHDOG_S = 1.0
 class Bench:
     """A virtual_rig process and a rig node process on it."""
 
-    def __init__(self, tmp: Path, namespace: str) -> None:
+    def __init__(
+        self, tmp: Path, namespace: str, *, device_watchdog_s: float = WATCHDOG_S
+    ) -> None:
         self.tmp = tmp
         self.namespace = namespace
         self.link = tmp / 'rig-link'
@@ -50,7 +52,7 @@ class Bench:
             '--stats-every',
             '0.2',
             '--watchdog',
-            str(WATCHDOG_S),
+            str(device_watchdog_s),
             stderr=self.vr_err.open('w'),
         )
         assert self.vr.stdout is not None
@@ -58,12 +60,16 @@ class Bench:
         assert path == str(self.link), path
         self.rig: subprocess.Popen[str] | None = None
 
-    def start_rig(self, *params: str) -> subprocess.Popen[str]:
+    def start_rig(
+        self, *params: str, log_name: str = 'rig.log', node_name: str = 'rig'
+    ) -> subprocess.Popen[str]:
         ros_args = ['--params-file', str(RIG_YAML), '-r', f'__ns:={self.namespace}']
+        ros_args += ['-r', f'__node:={node_name}']
         for p in ('device.backend:=serial', f'device.port:={self.link}', 'autostart:=true',
                   'diagnostics_period_s:=0.5', f'watchdog_timeout_s:={WATCHDOG_S}',
                   'clock.resync_threshold_s:=1.0', *params):  # fmt: skip
             ros_args += ['-p', p]
+        self.rig_log = self.tmp / log_name
         log = self.rig_log.open('w')
         self.rig = ros2_run('flapwing_rig', 'rig', ros_args=ros_args, stdout=log)
         return self.rig
@@ -73,9 +79,13 @@ class Bench:
 
     def rig_stats(self) -> dict[str, Any]:
         """The virtual rig's latest counters line (printed every 0.2 s)."""
+        return self.rig_stats_history()[-1]
+
+    def rig_stats_history(self) -> list[dict[str, Any]]:
+        """Every counters line of the virtual rig so far (ground truth over time)."""
         lines = [ln for ln in self.vr_err.read_text().splitlines() if ln.startswith('{')]
         assert lines, self.vr_err.read_text()
-        return dict(json.loads(lines[-1]))
+        return [dict(json.loads(ln)) for ln in lines]
 
     def close(self) -> None:
         if self.rig is not None:
@@ -111,6 +121,7 @@ class Listener:
         self.executor = SingleThreadedExecutor(context=ctx)
         self.executor.add_node(self.node)
         self.stamps: list[int] = []
+        self.wrench_rx: list[float] = []  # arrival times (monotonic) of the stamps
         self.flap: list[Any] = []
         self.status: dict[str, dict[str, str]] = {}
         if wrench:
@@ -122,11 +133,13 @@ class Listener:
 
     def _wrench(self, msg: Any) -> None:
         self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        self.wrench_rx.append(time.monotonic())
 
     def _diag(self, arr: Any) -> None:
         for st in arr.status:
             key = st.name.rsplit(': ', 1)[-1]
             self.status[key] = {kv.key: kv.value for kv in st.values}
+            self.status[st.name] = self.status[key]  # also by full name (several rig nodes)
 
     def spin(self, seconds: float, *, command: tuple[int, float, float] | None = None) -> None:
         deadline = time.monotonic() + seconds
@@ -263,3 +276,119 @@ def test_an_invalid_parameter_refuses_to_start(tmp_path: Path) -> None:
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 2
     assert 'limits.voltage_max_v=60.0 is outside [0, 48] V' in out
+
+
+def test_a_node_restarted_after_sigkill_never_moves_the_motor_until_armed(
+    ros_context: Any, tmp_path: Path
+) -> None:
+    """Issue 15: kill -9 the rig node while a controller keeps sending 6 V; start a new node.
+
+    Ground truth is the virtual rig's own counters (applied voltage every ~0.1 s, motor starts);
+    the new node's stream must be clean from its first sample: no spurious ``device_reset``, at
+    most 2 clock resyncs at the default 0.05 s threshold, stamps exactly 500 us apart.
+    """
+    bench = Bench(tmp_path, f'/rig_restart_{uuid.uuid4().hex[:6]}', device_watchdog_s=0.5)
+    six_volts = (1, 6.0, 20.0)
+    # Generous link and ACK timeouts: on a loaded 2-core machine the emulator process can stall
+    # for 0.5 s, which is not what this test is about. The clock threshold is the default.
+    params = ('link_timeout_s:=3.0', 'ack_timeout_s:=2.0', 'clock.resync_threshold_s:=0.05')
+    lis = Listener(ros_context, bench.namespace)
+    try:
+        first = bench.start_rig(*params, log_name='rig_a.log')
+        assert lis.wait(lambda: len(lis.flap) > 10, timeout=30.0), bench.rig_output()
+        lis.spin(0.2, command=(0, 0.0, 0.0))  # arm
+        deadline = time.monotonic() + 10.0
+        while bench.rig_stats()['voltage_v'] < 5.0 and time.monotonic() < deadline:
+            lis.spin(0.2, command=six_volts)
+        assert bench.rig_stats()['voltage_v'] >= 5.0, bench.rig_output()
+        lis.spin(0.6, command=six_volts)
+        a = lis.status['device']
+        print(
+            'A',
+            {
+                k: a[k]
+                for k in (
+                    'clock_resyncs',
+                    'clock_resyncs_early',
+                    'frames_discarded',
+                    'samples_processed',
+                )
+            },
+        )
+        starts = bench.rig_stats()['rig']['motor_starts']
+        assert starts == 1
+        first.send_signal(signal.SIGKILL)
+        killed_ns = time.time_ns()
+        assert first.wait(timeout=10.0) == -signal.SIGKILL
+        bench.rig = None
+        # The controller keeps going; past the device watchdog (0.5 s), old messages drained.
+        lis.spin(0.8, command=six_volts)
+        lis.flap.clear()
+        lis.stamps.clear()
+        lis.wrench_rx.clear()
+        lis.status.clear()
+        n_before = len(bench.rig_stats_history())
+        bench.start_rig(*params, log_name='rig_b.log', node_name='rig_b')
+        assert lis.wait(lambda: len(lis.flap) > 10, timeout=30.0), bench.rig_output()
+        # 4 s of the new node with the controller still streaming its stale 6 V command.
+        lis.spin(4.0, command=six_volts)
+        history = bench.rig_stats_history()[n_before:]
+        assert len(history) > 20
+        # The device watchdog (0.5 s) stopped the motor after the kill; nothing started it.
+        assert all(h['voltage_v'] < 0.1 for h in history), [h['voltage_v'] for h in history]
+        assert all(h['rig']['motor_starts'] == starts for h in history)
+        assert all(not h['status'] & MOTOR_ENABLED for h in history)
+        # The new node measured it too (rig/flap_state motor voltage, every sample it sent;
+        # this listener may still deliver old messages of the killed node: stamps tell).
+
+        def stamp(m: Any) -> int:
+            return int(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+
+        volts = [m.motor_voltage for m in lis.flap if stamp(m) > killed_ns]
+        assert len(volts) > 200
+        assert max(volts) < 0.1
+        lis.spin(0.6)  # the next diagnostics report (0.5 s)
+        motor = lis.status[f'{bench.namespace}/rig_b: motor']
+        device = lis.status[f'{bench.namespace}/rig_b: device']
+        assert motor['armed'] == 'False', motor
+        assert int(motor['rejected.disarmed']) > 10, motor
+        assert motor['accepted'] == '0', motor
+        assert motor['trips.device_reset'] == '0', motor
+        print(
+            'B',
+            {
+                k: device[k]
+                for k in (
+                    'clock_resyncs',
+                    'clock_resyncs_early',
+                    'frames_discarded',
+                    'samples_processed',
+                    'frames_lost',
+                    'queue_dropped',
+                )
+            },
+        )
+        assert int(device['clock_resyncs']) <= 2, device
+        # Every stamp the new node published, from its first sample, one period apart.
+        rx = [t for t, s in zip(lis.wrench_rx, lis.stamps, strict=True) if s > killed_ns]
+        stamps = np.array([s for s in lis.stamps if s > killed_ns])
+        assert len(stamps) > 2000  # (this Python listener may lag far behind on a loaded machine)
+        assert np.all(np.diff(stamps) == 500_000), np.unique(np.diff(stamps))
+        # Stamps are not stale: the first one maps to within 50 ms of its arrival here.
+        first_rx_ns = (rx[0] - time.monotonic()) * 1e9 + time.time_ns()
+        assert stamps[0] - first_rx_ns < 50e6  # (arrival here may lag on a loaded machine)
+        assert first_rx_ns - stamps[0] < 1e9
+        log = bench.rig_output()
+        assert 'device_reset' not in log, log
+        assert 'disarmed' in log
+        # STOP arms; then the same command starts the motor.
+        lis.spin(0.2, command=(0, 0.0, 0.0))
+        lis.spin(1.0, command=six_volts)
+        deadline = time.monotonic() + 5.0
+        while bench.rig_stats()['voltage_v'] < 1.0 and time.monotonic() < deadline:
+            lis.spin(0.2, command=six_volts)
+        assert bench.rig_stats()['voltage_v'] >= 1.0
+        assert bench.rig_stats()['rig']['motor_starts'] == starts + 1
+    finally:
+        lis.close()
+        bench.close()

@@ -150,7 +150,9 @@ class DeviceClock:
 
     * the device time jumps backwards (a device reboot): new offset, as on a new connection;
     * a stamp would lie more than ``resync_threshold_s`` *after* its arrival (impossible; the
-      host clock stepped back or the device clock runs fast): new offset at once;
+      host clock stepped back or the device clock runs fast): the offset is lowered at once,
+      as far as the stamps keep increasing at the device's spacing (when that is less than the
+      threshold, nothing changes and no resync is counted);
     * the *smallest* lateness (arrival - stamp) over ``window_s`` of device time exceeds
       ``resync_threshold_s`` (the device clock runs slow, or the host clock stepped forward):
       the offset grows by that smallest lateness. Using the minimum over a window means that a
@@ -159,14 +161,26 @@ class DeviceClock:
     Stamps never go backwards: an offset that would map the next sample at or before the last
     stamp is raised so that the stamps continue 1 ns after it.
 
+    With ``settle_s`` > 0 the first offset of a connection is the *smallest* lateness over the
+    first ``settle_s`` of device time rather than the first batch's: a link that starts behind
+    (a backlog a busy host is still working off) would otherwise give an offset that is too
+    late, and every later batch would resync as the backlog drains. Until then
+    :meth:`map_batch` returns no stamps (the caller holds those samples back).
+
     Args:
         resync_threshold_s: Offset error tolerated before re-estimation [s].
         window_s: Device time over which the smallest lateness is taken [s].
+        settle_s: Device time observed before the first offset of a connection [s].
     """
 
-    def __init__(self, resync_threshold_s: float = 0.05, window_s: float = 1.0) -> None:
+    def __init__(
+        self, resync_threshold_s: float = 0.05, window_s: float = 1.0, settle_s: float = 0.0
+    ) -> None:
         self._threshold_ns = round(resync_threshold_s * 1e9)
         self._window_us = round(window_s * 1e6)
+        self._settle_us = round(settle_s * 1e6)
+        self._settle_first_us: int | None = None
+        self._settle_min_ns = 1 << 62
         self._offset_ns: int | None = None
         self._prev_us: int | None = None
         self._unwrapped_us = 0
@@ -174,6 +188,7 @@ class DeviceClock:
         self._window_start_us = 0
         self._window_min_ns = 1 << 62
         self.resyncs = 0
+        self.resyncs_early = 0  # of which: a stamp would have been after its arrival
 
     @property
     def synced(self) -> bool:
@@ -189,6 +204,8 @@ class DeviceClock:
         """New connection (or device reboot): the next batch re-estimates the offset."""
         self._offset_ns = None
         self._prev_us = None
+        self._settle_first_us = None
+        self._settle_min_ns = 1 << 62
 
     def map_batch(self, times_us: list[int], arrival_ns: int) -> list[int]:
         """Map a batch of consecutive device times to node-clock stamps [ns].
@@ -198,7 +215,8 @@ class DeviceClock:
             arrival_ns: Node-clock time at which the newest sample of the batch arrived [ns].
 
         Returns:
-            Strictly increasing stamps [ns], one per sample.
+            Strictly increasing stamps [ns], one per sample; empty while the first offset of
+            a connection is settling (``settle_s``).
         """
         unwrapped: list[int] = []
         for t in times_us:
@@ -217,15 +235,26 @@ class DeviceClock:
         if not unwrapped:
             return []
         newest = unwrapped[-1] * _NS_PER_US
-        if self._offset_ns is None:
+        if self._offset_ns is None and self._settle_us > 0:
+            if self._settle_first_us is None:
+                self._settle_first_us = unwrapped[0]
+            self._settle_min_ns = min(self._settle_min_ns, arrival_ns - newest)
+            if unwrapped[-1] - self._settle_first_us < self._settle_us:
+                return []
+            self._set_offset(self._settle_min_ns, unwrapped[0])
+            self._window_start_us = unwrapped[-1]
+            self._window_min_ns = 1 << 62
+        elif self._offset_ns is None:
             self._set_offset(arrival_ns - newest, unwrapped[0])
             self._window_start_us = unwrapped[-1]
             self._window_min_ns = 1 << 62
         else:
             lateness = arrival_ns - (self._offset_ns + newest)
-            if lateness < -self._threshold_ns:
+            if lateness < -self._threshold_ns and self._lower_offset(
+                arrival_ns - newest, unwrapped
+            ):
                 self.resyncs += 1
-                self._set_offset(arrival_ns - newest, unwrapped[0])
+                self.resyncs_early += 1
             else:
                 self._window_min_ns = min(self._window_min_ns, lateness)
                 if unwrapped[-1] - self._window_start_us >= self._window_us:
@@ -246,6 +275,31 @@ class DeviceClock:
             last = ns
         self._last_ns = last
         return out
+
+    def _lower_offset(self, target_ns: int, unwrapped: list[int]) -> bool:
+        """Lower the offset toward ``target_ns`` as far as the stamps stay increasing.
+
+        Within a connection the next stamp must follow the last one, so the offset can only
+        drop by as much as the device time stepped beyond one sample period; lowering it by
+        less than the threshold would only squeeze one stamp step (and count a bogus resync
+        per batch while a host works off a backlog), so it is left alone then.
+
+        Returns:
+            Whether the offset was lowered.
+        """
+        old = self._offset_ns
+        assert old is not None
+        floor = old
+        if self._last_ns is not None and len(unwrapped) > 1:
+            period_ns = (unwrapped[1] - unwrapped[0]) * _NS_PER_US
+            floor = self._last_ns + period_ns - unwrapped[0] * _NS_PER_US
+        elif self._last_ns is not None:
+            floor = self._last_ns + 1 - unwrapped[0] * _NS_PER_US
+        new = max(target_ns, floor)
+        if old - new <= self._threshold_ns:
+            return False
+        self._offset_ns = new
+        return True
 
     def _set_offset(self, offset_ns: int, first_us: int) -> None:
         if self._last_ns is not None and offset_ns + first_us * _NS_PER_US <= self._last_ns:

@@ -109,11 +109,57 @@ def test_late_batches_do_not_move_the_offset_but_slow_drift_does() -> None:
     assert clock.offset_ns > before
 
 
-def test_stamps_ahead_of_arrival_resync_at_once() -> None:
+def _draining_link(clock: DeviceClock, lag_ns: int = 150_000_000) -> list[int]:
+    """A host working off a backlog at start: 10 ms polls, catching up at 4x real time."""
+    base = 7_000_000_000
+    out: list[int] = []
+    k0 = 0
+    behind = lag_ns
+    for _ in range(150):
+        n = 80 if behind > 0 else 20  # samples per poll (2 kHz): 4x real time while behind
+        times = [(k0 + j) * 500 for j in range(n)]
+        k0 += n
+        behind = max(0, behind - (n - 20) * 500_000)
+        arrival = base + times[-1] * 1000 + behind + 1_000_000  # + 1 ms transport
+        out += clock.map_batch(times, arrival)
+    return out
+
+
+def test_a_link_that_starts_behind_settles_on_the_least_late_batch() -> None:
+    settle = DeviceClock(resync_threshold_s=0.05, settle_s=0.25)
+    out = _draining_link(settle)
+    assert settle.resyncs == 0
+    assert settle.offset_ns == 7_000_000_000 + 1_000_000  # the least-late batch: transport only
+    assert np.all(np.diff(out) == 500_000)
+    assert len(out) < 150 * 20  # the settling samples were held back
+    settle.reset()
+    assert settle.map_batch([0], arrival_ns=1) == []  # a new link settles again
+    # Without settling, the first batch's offset is 150 ms late, and stays so (it cannot be
+    # lowered without squeezing a stamp step): the stamps run ahead of their arrival.
+    naive = DeviceClock(resync_threshold_s=0.05)
+    out = _draining_link(naive)
+    assert np.all(np.diff(out) == 500_000)
+    assert naive.resyncs == 0
+    assert naive.offset_ns is not None
+    assert naive.offset_ns - 7_001_000_000 > 100_000_000
+
+
+def test_stamps_ahead_of_arrival_lower_the_offset_only_across_a_gap() -> None:
     clock = DeviceClock(resync_threshold_s=0.05)
-    clock.map_batch([0], arrival_ns=2_000_000_000)
-    clock.map_batch([500], arrival_ns=1_000_000_000)  # host clock stepped back by 1 s
+    clock.map_batch([0, 500], arrival_ns=2_000_000_000)
+    # The host clock stepped back 1 s: contiguous samples cannot be stamped earlier without
+    # breaking the spacing, so the offset stays (no squeezed step, no resync counted) ...
+    stamps = clock.map_batch([1000, 1500], arrival_ns=1_000_000_000)
+    assert clock.resyncs == 0
+    assert stamps[0] - 2_000_000_000 == 500_000
+    # ... but after a gap in device time (2 s without samples) it drops at once.
+    before = clock.offset_ns
+    stamps = clock.map_batch([2_001_500, 2_002_000], arrival_ns=2_900_000_000)
     assert clock.resyncs == 1
+    assert clock.offset_ns is not None
+    assert before is not None
+    assert clock.offset_ns < before - 50_000_000
+    assert stamps[1] - stamps[0] == 500_000
 
 
 # ------------------------------------------------------------------ flap and cycles

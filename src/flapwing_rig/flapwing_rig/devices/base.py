@@ -21,7 +21,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import ClassVar, Protocol, Self, runtime_checkable
+from typing import ClassVar, Final, Protocol, Self, runtime_checkable
 
 from flapwing_rig.errors import (
     DeviceError,
@@ -42,12 +42,21 @@ from flapwing_rig.protocol import (
 )
 
 __all__ = [
+    'CAUGHT_UP_S',
+    'HANDSHAKE_ROUNDS',
     'Device',
     'DeviceState',
     'DeviceStats',
     'StreamingDevice',
     'Transport',
 ]
+
+
+HANDSHAKE_ROUNDS: Final = 5
+"""Most GET_VERSION rounds of a handshake (a backlog before the HELLO asks again)."""
+CAUGHT_UP_S: Final = 0.05
+"""A HELLO with at most this much of sample data [s] before it ends the handshake: the link is
+caught up (a few ms of transport and device batching, plus scheduling on a busy host)."""
 
 
 class DeviceState(enum.StrEnum):
@@ -364,11 +373,14 @@ class StreamingDevice:
         Blocks for at most ``timeout_s``; frames keep flowing into the queue meanwhile.
         Everything the link held before the HELLO (a backlog of a device that kept streaming
         to a host that went away) is discarded with it and counted in
-        ``DeviceStats.frames_discarded``: the first frame ``poll`` returns afterwards was sent
-        after the device answered.
+        ``DeviceStats.frames_discarded``. A HELLO that came behind a backlog was itself sent
+        behind it (the device's transmit buffer), and so are the samples after it: the
+        handshake then asks again, up to :data:`HANDSHAKE_ROUNDS` times, until a HELLO arrives
+        with at most :data:`CAUGHT_UP_S` of frames before it. The first frame ``poll`` returns
+        afterwards was sent after the device answered, on a link that is caught up.
 
         Returns:
-            The device's HELLO.
+            The device's (last) HELLO.
 
         Raises:
             DeviceTimeoutError: No HELLO within ``timeout_s``.
@@ -376,6 +388,31 @@ class StreamingDevice:
             DeviceLostError: The device went away.
         """
         deadline = time.monotonic() + timeout_s
+        hello, discarded = self._ask_hello(deadline, retry_s)
+        if hello is None:
+            msg = (
+                f'{self.backend} device {self.port!r} sent no HELLO within {timeout_s} s '
+                '(wrong port or baud rate, or not a flapwing rig?)'
+            )
+            raise DeviceTimeoutError(msg)
+        if hello.protocol_version != PROTOCOL_VERSION:
+            msg = (
+                f'{self.backend} device {self.port!r} ({hello.model}) speaks protocol version '
+                f'{hello.protocol_version}; this host supports {PROTOCOL_VERSION}'
+            )
+            raise ProtocolVersionError(msg)
+        caught_up = max(20, round(CAUGHT_UP_S * hello.sample_rate_hz))
+        for _ in range(HANDSHAKE_ROUNDS - 1):
+            if discarded <= caught_up:
+                break
+            again, discarded = self._ask_hello(deadline, retry_s)
+            if again is None:
+                break  # out of time: the first answer stands
+            hello = again
+        return hello
+
+    def _ask_hello(self, deadline: float, retry_s: float) -> tuple[Hello | None, int]:
+        """One GET_VERSION round: ``(HELLO or None at the deadline, frames discarded)``."""
         with self._lock:
             seen = self._hello_count
         while True:
@@ -387,25 +424,13 @@ class StreamingDevice:
                 )
                 hello = self._hello if self._hello_count > seen else None
                 state = self._state
-                if hello is not None:
-                    self._discard_before(hello)
+                discarded = self._discard_before(hello) if hello is not None else 0
             if state is DeviceState.LOST:
                 raise DeviceLostError(self._lost_message())
             if hello is not None:
-                break
+                return hello, discarded
             if time.monotonic() >= deadline:
-                msg = (
-                    f'{self.backend} device {self.port!r} sent no HELLO within {timeout_s} s '
-                    '(wrong port or baud rate, or not a flapwing rig?)'
-                )
-                raise DeviceTimeoutError(msg)
-        if hello.protocol_version != PROTOCOL_VERSION:
-            msg = (
-                f'{self.backend} device {self.port!r} ({hello.model}) speaks protocol version '
-                f'{hello.protocol_version}; this host supports {PROTOCOL_VERSION}'
-            )
-            raise ProtocolVersionError(msg)
-        return hello
+                return None, 0
 
     def stats(self) -> DeviceStats:
         """Counters snapshot."""
@@ -429,17 +454,22 @@ class StreamingDevice:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _discard_before(self, hello: Hello) -> None:
-        """Drop the queued frames up to and including ``hello`` (caller holds the lock)."""
+    def _discard_before(self, hello: Hello) -> int:
+        """Drop the queued frames up to and including ``hello`` (caller holds the lock).
+
+        Returns:
+            The number of frames dropped (0 if ``hello`` is no longer queued).
+        """
         q = self._queue
         if not any(f is hello for f in q):
-            return
+            return 0
         n = 0
         while q:
             n += 1
             if q.popleft() is hello:
                 break
         self._counts['frames_discarded'] += n
+        return n
 
     # ------------------------------------------------------------------ reader thread
     def _lost_message(self) -> str:

@@ -101,6 +101,9 @@ _SATURATION: Final = int(Status.SATURATION_X | Status.SATURATION_Z)
 _TARED: Final = int(Status.TARED)
 _RAMPING: Final = int(Status.RAMPING)
 _TARE_ACTIVE: Final = int(Status.TARE_ACTIVE)
+CLOCK_SETTLE_S: Final = 0.25
+"""Device time over which the first clock offset of a link is taken (its samples are held
+back; the motor is stopped and disarmed at link start anyway) [s]."""
 
 
 class LinkState(enum.StrEnum):
@@ -670,7 +673,7 @@ class RigNode(LifecycleNode):
         self.supervisor = MotorSupervisor(
             cfg.limits, cfg.watchdog_timeout_s, cfg.ack_timeout_s, cfg.ack_retries
         )
-        self.clock_map = DeviceClock(cfg.clock_resync_threshold_s)
+        self.clock_map = DeviceClock(cfg.clock_resync_threshold_s, settle_s=CLOCK_SETTLE_S)
         self.flap = FlapTracker(cfg.calibration, cfg.flap_phase_offset_rad, cfg.flap_rate_window)
         self.cycles = CycleTracker(cfg.settle_rel_tol, cfg.settle_abs_tol_n)
         self.host_tare = HostTare(cfg.tare_samples)
@@ -684,6 +687,7 @@ class RigNode(LifecycleNode):
         self.reconnect_attempt_times: collections.deque[float] = collections.deque(maxlen=64)
         self._last_status_int = 0
         self.samples_processed = 0
+        self.samples_settling = 0
         self.saturated_samples = 0
         self._last_rx = -math.inf
         self._samples_this_link = 0
@@ -954,7 +958,10 @@ class RigNode(LifecycleNode):
             # Bounded: after a stall the backlog is worked off over several polls, so the
             # heartbeat timer (same executor) keeps its period. Heartbeats deliberately stay on
             # the executor: a hung executor must stop feeding the device's watchdog.
-            frames = device.poll(self._max_frames)
+            # The first batch of a link is drained whole: the clock offset comes from its newest
+            # sample and the arrival of the newest bytes, which only match when nothing is left
+            # behind (a partial first batch would make every later batch look early).
+            frames = device.poll(self._max_frames if self.clock_map.synced else None)
         except DeviceLostError as err:
             self._lost(str(err))
             return
@@ -996,9 +1003,14 @@ class RigNode(LifecycleNode):
             rx = device.last_rx_monotonic
             age = max(0.0, time.monotonic() - rx) if math.isfinite(rx) else 0.0
             stamps = self.clock_map.map_batch(times, ros_now - round(age * 1e9))
+            if not stamps:  # the clock of a new link is settling: hold these samples back
+                self.samples_settling += len(times)
         k = 0
         for frame in frames:
             if type(frame) is Sample:
+                if not stamps:
+                    self._last_device_seq = frame.seq
+                    continue
                 self._sample(frame, stamps[k])
                 k += 1
                 if self.link is not LinkState.UP:
@@ -1405,9 +1417,12 @@ class RigNode(LifecycleNode):
         rep.add('status_flags', '|'.join(f.name or '' for f in Status if self.last_status & f))
         rep.add('saturated_samples', self.saturated_samples)
         rep.add('samples_processed', self.samples_processed)
+        rep.add('samples_settling', self.samples_settling)
         offset = self.clock_map.offset_ns
         rep.add('clock_offset_s', math.nan if offset is None else offset / _NS)
         rep.add('clock_resyncs', self.clock_map.resyncs)
+        rep.add('clock_resyncs_early', self.clock_map.resyncs_early)
+        rep.add('frames_discarded', st.frames_discarded)
         rep.add('heartbeats_sent', self._heartbeats)
         worse = (
             dec.frames_lost > prev.get('lost', 0)
