@@ -53,6 +53,7 @@ from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
+from flapwing_rig.command_path import INFO, RejectLogThrottle, command_log, unavailable_reason
 from flapwing_rig.conversions import (
     cycle_metrics,
     fill_flap_state,
@@ -694,7 +695,7 @@ class RigNode(LifecycleNode):
         self._heartbeats = 0
         self._tare: _TareJob | None = None
         self._closing = False
-        self._last_reject_log: dict[str, float] = {}
+        self._reject_log = RejectLogThrottle(1.0)
         self._last_device_seq = -1
         self._max_frames = 64
         self._reconnect_thread: threading.Thread | None = None
@@ -1230,14 +1231,9 @@ class RigNode(LifecycleNode):
     def _on_motor_command(self, msg: MotorCommand) -> None:
         mode, value, ramp = motor_command_fields(msg)
         now = time.monotonic()
-        unavailable = ''
         hello = self.hello
-        if self.link is not LinkState.UP or self.device is None or hello is None:
-            unavailable = 'device_unavailable'
-        elif not self.active:
-            unavailable = 'inactive'
-        elif hello.watchdog_ms == 0:
-            unavailable = 'no_device_watchdog'
+        link_up = self.link is LinkState.UP and self.device is not None
+        unavailable = unavailable_reason(link_up, hello, self.active)
         frequency_mode = hello is not None and bool(hello.capabilities & Capability.FREQUENCY_MODE)
         decision = self.supervisor.request(
             mode, value, ramp, now, unavailable=unavailable, frequency_mode=frequency_mode
@@ -1246,8 +1242,7 @@ class RigNode(LifecycleNode):
             # Once per reason per second (own throttle: rclpy's inspects the caller's frame
             # and stats files on every call).
             reason = decision.reason
-            if now - self._last_reject_log.get(reason, -math.inf) >= 1.0:
-                self._last_reject_log[reason] = now
+            if self._reject_log.should_log(reason, now):
                 self.get_logger().warning(
                     f'motor command rejected ({reason}): {decision.detail} '
                     f'({self.supervisor.rejected.get(reason, 0)} {reason} so far)'
@@ -1263,20 +1258,11 @@ class RigNode(LifecycleNode):
             return
         self.supervisor.sent(decision.frame, seq, now)
         # INFO on state changes only (armed, started, stopped); set-point changes at DEBUG.
-        f = decision.frame
-        log = self.get_logger()
-        if f.mode == MotorMode.STOP:
-            if was_running:
-                log.info('motor: STOP command: motor stopped')
-            elif not was_armed:
-                log.info('motor: STOP command: armed (the next command may start the motor)')
-            return
-        unit = 'V' if f.mode == MotorMode.VOLTAGE else 'Hz'
-        text = f'{f.mode.name} {f.value:g} {unit}, ramp {f.ramp_rate:g} {unit}/s'
-        if was_running:
-            log.debug(f'motor: {text}')
-        else:
-            log.info(f'motor: started: {text}')
+        line = command_log(decision.frame, was_running, was_armed)
+        if line is not None:
+            level, text = line
+            log = self.get_logger()
+            (log.info if level == INFO else log.debug)(text)
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         del request
