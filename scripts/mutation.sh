@@ -17,8 +17,10 @@ if [[ "${1:-}" == -h || "${1:-}" == --help ]]; then
   sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'
   exit 0
 fi
+set +u  # the colcon setup scripts read unset variables
 # shellcheck disable=SC1091
 source scripts/env.sh >/dev/null
+set -u
 stage=$root/out/mutation
 if [[ "${1:-}" != --results ]]; then
   echo "[mutation] installing $(cat requirements/mutation.txt)"
