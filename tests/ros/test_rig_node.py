@@ -425,12 +425,17 @@ def test_an_invalid_parameter_refuses_to_start(
 
 
 # ------------------------------------------------------------------ issue 15: arming, retries
+# These tests are not about the 0.2 s watchdogs (tested above): 1 s on the node and the device
+# keeps a starved in-process executor on a loaded 2-core machine from tripping them.
+RELAXED = {'watchdog_timeout_s': 1.0, 'device.virtual.firmware.watchdog_s': 1.0}
+
+
 def _motor_starts(node: Any) -> int:
     return int(node.device.rig.stats.motor_starts)
 
 
 def test_a_new_node_is_disarmed_until_a_stop_command(make_rig: Any, probe: Probe) -> None:
-    node = make_rig()
+    node = make_rig(**RELAXED)
     _activate(node)
     assert not node.supervisor.armed
     assert node.supervisor.disarm_reason == 'activated'
@@ -449,7 +454,7 @@ def test_a_new_node_is_disarmed_until_a_stop_command(make_rig: Any, probe: Probe
 def test_refused_commands_are_logged_once_per_reason(
     make_rig: Any, probe: Probe, capfd: pytest.CaptureFixture[str]
 ) -> None:
-    node = make_rig()
+    node = make_rig(**RELAXED)
     _activate(node)
     probe.arm(node)
     probe.spin(0.1)
@@ -470,7 +475,7 @@ def test_refused_commands_are_logged_once_per_reason(
 def test_set_point_changes_log_at_debug_and_state_changes_at_info(
     make_rig: Any, probe: Probe, capfd: pytest.CaptureFixture[str]
 ) -> None:
-    node = make_rig()
+    node = make_rig(**RELAXED)
     _activate(node)
     capfd.readouterr()
     probe.arm(node)
@@ -494,7 +499,9 @@ def test_over_force_on_thrust_alone_trips(make_rig: Any, probe: Probe) -> None:
     # the limit (lift reads < 1 mN), so this trips through the thrust check alone.
     m = np.array(Calibration().crosstalk_matrix).reshape(2, 2)
     scaled = (np.diag([10.0, 1e-3]) @ m).ravel().tolist()
-    node = make_rig(**{'limits.over_force_n': 0.3, 'calibration.crosstalk_matrix': scaled})
+    node = make_rig(
+        **RELAXED, **{'limits.over_force_n': 0.3, 'calibration.crosstalk_matrix': scaled}
+    )
     _activate(node)
     probe.arm(node)
     assert probe.drive(5.0, 1, 6.0, 20.0, until=lambda: _rig_state(node).motor_enabled)
@@ -512,7 +519,7 @@ def test_parameters_are_read_only_on_a_running_rig(make_rig: Any, probe: Probe) 
     from rcl_interfaces.msg import ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    node = make_rig()
+    node = make_rig(**RELAXED)
     _activate(node)
     client = probe.node.create_client(SetParameters, 'rig/set_parameters')
     assert client.wait_for_service(timeout_sec=5.0)
@@ -533,7 +540,7 @@ def test_parameters_are_read_only_on_a_running_rig(make_rig: Any, probe: Probe) 
     assert not any(r.successful for r in results)
     assert all('read-only' in r.reason or 'read only' in r.reason for r in results), results
     assert node.get_parameter('limits.voltage_max_v').value == 9.0
-    assert node.get_parameter('watchdog_timeout_s').value == WATCHDOG_S
+    assert node.get_parameter('watchdog_timeout_s').value == RELAXED['watchdog_timeout_s']
     # ... and in-process too, and the limits in force are the configured ones.
     from rclpy.parameter import Parameter
 
@@ -547,7 +554,7 @@ def test_parameters_are_read_only_on_a_running_rig(make_rig: Any, probe: Probe) 
 
 
 def test_a_lost_ack_is_resent_and_the_motor_keeps_running(make_rig: Any, probe: Probe) -> None:
-    node = make_rig()
+    node = make_rig(**RELAXED)
     _activate(node)
     probe.arm(node)
     rig = node.device.rig
@@ -571,7 +578,7 @@ def test_a_lost_ack_is_resent_and_the_motor_keeps_running(make_rig: Any, probe: 
 
 
 def test_no_ack_trips_after_the_bounded_retries(make_rig: Any, probe: Probe) -> None:
-    node = make_rig(ack_timeout_s=0.4, ack_retries=3)
+    node = make_rig(**RELAXED, ack_timeout_s=0.4, ack_retries=3)
     _activate(node)
     probe.arm(node)
     rig = node.device.rig
@@ -594,7 +601,7 @@ def test_no_ack_trips_after_the_bounded_retries(make_rig: Any, probe: Probe) -> 
 def test_a_corrupted_link_does_not_trip_no_ack(make_rig: Any, probe: Probe) -> None:
     # 10 % of the device's frames corrupted (ten times the bench's worst case): some ACKs are
     # lost, the retries deliver every set-point.
-    node = make_rig(**{'device.virtual.faults.corrupt_rate': 0.1})
+    node = make_rig(**RELAXED, **{'device.virtual.faults.corrupt_rate': 0.1})
     _activate(node)
     probe.arm(node)
     for k in range(40):
@@ -611,7 +618,7 @@ def test_a_corrupted_link_does_not_trip_no_ack(make_rig: Any, probe: Probe) -> N
 def test_a_silent_device_counts_as_lost(make_rig: Any, probe: Probe) -> None:
     from flapwing_rig.nodes.rig import LinkState
 
-    node = make_rig(link_timeout_s=0.3)
+    node = make_rig(**RELAXED, link_timeout_s=0.3)
     _activate(node)
     probe.arm(node)
     assert probe.drive(5.0, 1, 5.0, 20.0, until=lambda: _rig_state(node).motor_enabled)

@@ -75,7 +75,6 @@ def test_set_point_changes_of_a_running_motor_are_debug() -> None:
         DEBUG,
         'motor: FREQUENCY 4.25 Hz, ramp 2 Hz/s',
     )
-    assert INFO != DEBUG
 
 
 def test_refusals_are_logged_once_per_reason_per_period() -> None:
