@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Mutation testing of the rig's safety core with mutmut 3 (requirements/mutation.txt).
 #
-#   scripts/mutation.sh            # full run (~20-40 min on 2 shared cores), summary at the end
+#   scripts/mutation.sh            # full run (~45 min on 2 shared cores), summary at the end
+#   scripts/mutation.sh 'flapwing_rig.safety*'   # only these mutants (mutmut name globs)
 #   scripts/mutation.sh --results  # only print the summary of the last run
 #
 # Mutates flapwing_rig/safety.py, flapwing_rig/protocol.py and flapwing_rig/command_path.py
@@ -14,7 +15,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 if [[ "${1:-}" == -h || "${1:-}" == --help ]]; then
-  sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'
+  sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'
   exit 0
 fi
 set +u  # the colcon setup scripts read unset variables
@@ -50,7 +51,7 @@ lines += ['', '[tool.pytest.ini_options]', 'addopts = ["--strict-markers"]',
 PY
   cd "$stage"
   echo "[mutation] mutmut run (progress below)"
-  mutmut run || true
+  mutmut run "$@" || true
 else
   cd "$stage"
 fi

@@ -20,8 +20,12 @@ Safety (flapwing_rig.safety): commands outside ``limits.*`` are rejected with a 
 counted on /diagnostics, motor state unchanged); the node-side watchdog stops the motor when
 motor commands stop arriving for ``watchdog_timeout_s`` (controllers re-send their command at
 least every ``watchdog_timeout_s``, e.g. at 20 Hz for the default 0.2 s); over-force stops it; a
-lost device is reopened with exponential back-off without restarting the node, and the motor is
-never resumed without a new command.
+lost device is reopened with exponential back-off without restarting the node. The node starts
+disarmed and every stop it did not get a STOP command for disarms it: only a STOP command arms
+it, so the motor is never resumed from a command stream (docs/rig-node.md "Arming"). Unacked
+motor commands are re-sent (``ack_retries``) before ``no_ack`` trips; the link start discards
+the backlog before the handshake's HELLO (devices/base.py) and settles the clock offset first.
+Parameters: :mod:`flapwing_rig.nodes.rig_params`; command path: :mod:`flapwing_rig.command_path`.
 
 Nothing blocks in a callback except the configure transition (open + handshake, bounded by
 ``device.handshake_timeout_s``); reconnect handshakes run in a worker thread.
