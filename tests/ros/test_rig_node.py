@@ -562,7 +562,7 @@ def test_a_lost_ack_is_resent_and_the_motor_keeps_running(make_rig: Any, probe: 
     dropped: list[int] = []
 
     def lossy_ack(frame: Any) -> None:  # the device drops the ACKs of the first two copies
-        if frame.TYPE == 0x81 and len(dropped) < 2:
+        if frame.TYPE == 0x81 and frame.mode != 0 and len(dropped) < 2:  # not the STOP
             dropped.append(frame.seq)
             return
         real_ack(frame)

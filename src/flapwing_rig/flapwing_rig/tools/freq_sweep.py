@@ -303,6 +303,11 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
         spin_for(0.05, refresh=False)
         for i, f in enumerate(freqs, start=1):
             tag = f'step {i}/{n} f={f:.2f} Hz'
+            if results and not results[-1].ok:
+                # The rig may have stopped the motor in the failed step (a trip disarms it):
+                # STOP re-arms it, so the remaining steps are still measured.
+                send(STOP)
+                spin_for(0.05, refresh=False)
             step = _Step(StepResult(i, f), started=time.monotonic())
             inbox.clear()
             send(FREQUENCY, f, args.ramp)
