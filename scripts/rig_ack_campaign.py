@@ -2,7 +2,7 @@
 
 Runs the rig node in-process on the virtual backend (pty, the serial code path) with
 ``device.virtual.faults.corrupt_rate`` (default 1 % of the device's frames get one bit flipped,
-so ~1 % of ACKs are lost), arms it with STOP and sends ``--changes`` different VOLTAGE
+so ~1 % of ACKs are lost), arms it with STOP (again after any trip, counted) and sends ``--changes`` different VOLTAGE
 set-points, one every ``--period`` seconds (refreshed at 20 Hz in between), then prints the
 counts from the node's supervisor and the virtual rig: set-points accepted, ACK re-sends,
 ``no_ack`` trips, frames corrupted. Exit status 0 when no ``no_ack`` trip happened, 1 otherwise.
@@ -70,7 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         spin(2.0, None)
         spin(0.3, MotorCommand(mode=0))
         t0 = time.monotonic()
+        rearms = 0
         for k in range(args.changes):
+            if not node.supervisor.armed:  # a trip disarmed it: count it, re-arm, go on
+                rearms += 1
+                spin(0.05, MotorCommand(mode=0))
             value = 3.0 + 0.01 * (k % 300)  # every command differs from the one before
             spin(args.period, MotorCommand(mode=1, value=value, ramp_rate=20.0))
             if (k + 1) % 100 == 0:
@@ -88,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
             f'done in {time.monotonic() - t0:.0f} s: {args.changes} set-point changes at '
             f'corrupt_rate {args.corrupt_rate}: accepted {sup.accepted}, ACK re-sends '
             f'{sup.resends}, no_ack trips {sup.trips["no_ack"]}, all trips '
-            f'{ {k: v for k, v in sup.trips.items() if v} }, device frames corrupted '
+            f'{ {k: v for k, v in sup.trips.items() if v} }, re-arms {rearms}, '
+            f'device frames corrupted '
             f'{rig.corrupted} of {rig.frames_sent}, ACKs sent {rig.acks}'
         )
         return 0 if sup.trips['no_ack'] == 0 else 1
