@@ -2,8 +2,9 @@
 
 Runs the rig node in-process on the virtual backend (pty, the serial code path) with
 ``device.virtual.faults.corrupt_rate`` (default 1 % of the device's frames get one bit flipped,
-so ~1 % of ACKs are lost), arms it with STOP (again after any trip, counted) and sends ``--changes`` different VOLTAGE
-set-points, one every ``--period`` seconds (refreshed at 20 Hz in between), then prints the
+so ~1 % of ACKs are lost), arms it with STOP (again after any trip, counted) and sends
+``--changes`` different VOLTAGE set-points, one every ``--period`` seconds (refreshed at 20 Hz
+in between), then prints the
 counts from the node's supervisor and the virtual rig: set-points accepted, ACK re-sends,
 ``no_ack`` trips, frames corrupted. Exit status 0 when no ``no_ack`` trip happened, 1 otherwise.
 
