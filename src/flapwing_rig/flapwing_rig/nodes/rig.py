@@ -20,8 +20,12 @@ Safety (flapwing_rig.safety): commands outside ``limits.*`` are rejected with a 
 counted on /diagnostics, motor state unchanged); the node-side watchdog stops the motor when
 motor commands stop arriving for ``watchdog_timeout_s`` (controllers re-send their command at
 least every ``watchdog_timeout_s``, e.g. at 20 Hz for the default 0.2 s); over-force stops it; a
-lost device is reopened with exponential back-off without restarting the node, and the motor is
-never resumed without a new command.
+lost device is reopened with exponential back-off without restarting the node. The node starts
+disarmed and every stop it did not get a STOP command for disarms it: only a STOP command arms
+it, so the motor is never resumed from a command stream (docs/rig-node.md "Arming"). Unacked
+motor commands are re-sent (``ack_retries``) before ``no_ack`` trips; the link start discards
+the backlog before the handshake's HELLO (devices/base.py) and settles the clock offset first.
+Parameters: :mod:`flapwing_rig.nodes.rig_params`; command path: :mod:`flapwing_rig.command_path`.
 
 Nothing blocks in a callback except the configure transition (open + handshake, bounded by
 ``device.handshake_timeout_s``); reconnect handshakes run in a worker thread.
@@ -29,16 +33,14 @@ Nothing blocks in a callback except the configure transition (open + handshake, 
 
 from __future__ import annotations
 
+import collections
 import contextlib
-import dataclasses
 import enum
-import inspect
 import math
-import re
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -46,12 +48,12 @@ import rclpy
 from flapwing_msgs.msg import CycleMetrics, FlapState, MotorCommand, Power
 from geometry_msgs.msg import WrenchStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
+from flapwing_rig.command_path import INFO, RejectLogThrottle, command_log, unavailable_reason
 from flapwing_rig.conversions import (
     cycle_metrics,
     fill_flap_state,
@@ -59,10 +61,9 @@ from flapwing_rig.conversions import (
     fill_wrench,
     motor_command_fields,
 )
-from flapwing_rig.devices import DeviceConfig, StreamingDevice, make_device
-from flapwing_rig.devices.config import VirtualDeviceConfig
-from flapwing_rig.devices.virtual_rig import VirtualRigConfig
+from flapwing_rig.devices import StreamingDevice, make_device
 from flapwing_rig.errors import ConfigError, DeviceError, DeviceLostError
+from flapwing_rig.nodes.rig_params import RigNodeConfig, declare_rig_parameters
 from flapwing_rig.protocol import (
     Ack,
     Capability,
@@ -77,8 +78,8 @@ from flapwing_rig.protocol import (
     Tare,
 )
 from flapwing_rig.protocol import MotorCommand as DeviceMotorCommand
-from flapwing_rig.safety import CommandLimits, MotorSupervisor
-from flapwing_rig.signal_chain import Calibration, CycleTracker, DeviceClock, FlapTracker, HostTare
+from flapwing_rig.safety import MotorSupervisor, hello_is_restart
+from flapwing_rig.signal_chain import CycleTracker, DeviceClock, FlapTracker, HostTare
 from flapwing_sim.ros_common import (
     ERROR,
     OK,
@@ -86,7 +87,6 @@ from flapwing_sim.ros_common import (
     DiagnosticsPublisher,
     StatusReport,
     cycle_qos,
-    declare_typed,
     sample_qos,
     spin_node,
 )
@@ -94,12 +94,13 @@ from flapwing_sim.ros_common import (
 __all__ = ['LinkState', 'RigNode', 'RigNodeConfig', 'main']
 
 _NS: Final = 1_000_000_000
-_TWO_PI: Final = 2.0 * math.pi
-_RCL_PARAMETERS: Final = ('use_sim_time', 'start_type_description_service')
 _SATURATION: Final = int(Status.SATURATION_X | Status.SATURATION_Z)
 _TARED: Final = int(Status.TARED)
 _RAMPING: Final = int(Status.RAMPING)
 _TARE_ACTIVE: Final = int(Status.TARE_ACTIVE)
+CLOCK_SETTLE_S: Final = 0.25
+"""Device time over which the first clock offset of a link is taken (its samples are held
+back; the motor is stopped and disarmed at link start anyway) [s]."""
 
 
 class LinkState(enum.StrEnum):
@@ -109,514 +110,6 @@ class LinkState(enum.StrEnum):
     UP = 'up'
     RECONNECTING = 'reconnecting'
     ENDED = 'ended'  # replay finished: no reconnect
-
-
-@dataclass(frozen=True)
-class RigNodeConfig:
-    """Every parameter of the rig node, validated (built once at start; read-only parameters).
-
-    Attributes:
-        device: Device backend and connection (``device.*``).
-        calibration: Host calibration (``calibration.*``).
-        limits: Motor command limits (``limits.*``).
-        autostart: Configure and activate on start.
-        frame_id: Header frame_id of the wrench and cycle messages (the vehicle body frame).
-        poll_rate_hz: Rate of the device poll timer [Hz].
-        heartbeat_period_s: Period of HEARTBEAT frames to the device [s].
-        watchdog_timeout_s: Node-side command watchdog [s].
-        ack_timeout_s: A motor command not ACKed within this trips ``no_ack`` [s].
-        link_timeout_s: No data from an open device for this long counts as a lost device [s].
-        reconnect_backoff_initial_s: First reconnect delay [s] (doubles per failed attempt).
-        reconnect_backoff_max_s: Largest reconnect delay [s].
-        publish_decimation: rig/wrench carries block means of N samples (1: every sample).
-        state_decimation: rig/flap_state and rig/power every N samples (power: block means).
-        sample_queue_depth: KEEP_LAST depth of the sample topics (reliable) [messages].
-        diagnostics_period_s: /diagnostics period [s].
-        clock_resync_threshold_s: Device-clock offset error tolerated before re-estimation [s]
-            (see :class:`~flapwing_rig.signal_chain.DeviceClock`).
-        flap_phase_offset_rad: Crank phase at the cycle-start tachometer pulse [rad].
-        flap_rate_window: Samples spanned by the flap-rate difference.
-        settle_rel_tol: Relative settling tolerance of cycle metrics [-].
-        settle_abs_tol_n: Absolute thrust settling tolerance [N].
-        tare_mode: ``'auto'``, ``'device'`` or ``'host'``.
-        tare_samples: Samples averaged per tare.
-        tare_timeout_s: A tare not finished within this fails [s].
-        estimate_mechanical_power: Publish an estimate of the mechanical power.
-        friction_power_w: Frictional power subtracted for the estimate [W].
-        mechanism_efficiency: Mechanism efficiency of the estimate [-].
-    """
-
-    device: DeviceConfig
-    calibration: Calibration
-    limits: CommandLimits
-    autostart: bool = False
-    frame_id: str = 'base_link'
-    poll_rate_hz: float = 100.0
-    heartbeat_period_s: float = 0.05
-    watchdog_timeout_s: float = 0.2
-    ack_timeout_s: float = 0.5
-    link_timeout_s: float = 0.5
-    reconnect_backoff_initial_s: float = 0.1
-    reconnect_backoff_max_s: float = 2.0
-    publish_decimation: int = 1
-    state_decimation: int = 4
-    sample_queue_depth: int = 1024
-    diagnostics_period_s: float = 1.0
-    clock_resync_threshold_s: float = 0.05
-    flap_phase_offset_rad: float = 0.0
-    flap_rate_window: int = 4
-    settle_rel_tol: float = 0.02
-    settle_abs_tol_n: float = 0.005
-    tare_mode: str = 'auto'
-    tare_samples: int = 1000
-    tare_timeout_s: float = 3.0
-    estimate_mechanical_power: bool = False
-    friction_power_w: float = 4.8
-    mechanism_efficiency: float = 0.8
-
-
-# ---------------------------------------------------------------------------------------------
-# Parameters
-# ---------------------------------------------------------------------------------------------
-def _attribute_docs(cls: type) -> dict[str, str]:
-    """``name -> description`` from the Google-style ``Attributes:`` section of a docstring."""
-    out: dict[str, str] = {}
-    current = ''
-    inside = False
-    for line in (inspect.getdoc(cls) or '').splitlines():
-        if line.strip() == 'Attributes:':
-            inside = True
-            continue
-        if not inside:
-            continue
-        m = re.match(r'^ {4}(\w+): (.*)$', line)
-        if m:
-            current = m[1]
-            out[current] = m[2].strip()
-        elif line.startswith(' ' * 8) and current:
-            out[current] += ' ' + line.strip()
-        elif line.strip():
-            break
-    return out
-
-
-def _default(f: dataclasses.Field[Any]) -> Any:
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    if f.default_factory is not dataclasses.MISSING:
-        return f.default_factory()
-    msg = f'field {f.name} has no default'
-    raise TypeError(msg)
-
-
-def _device_leaves() -> Iterator[tuple[str, Any, str]]:
-    """``(dotted key under device., default, description)`` of every device parameter.
-
-    The tree is the one :meth:`DeviceConfig.from_mapping` reads: DeviceConfig's fields, then
-    ``virtual.*`` (VirtualDeviceConfig without ``rig``, and VirtualRigConfig's fields at the same
-    level, recursing into motor/mechanism/sensor/firmware/faults).
-    """
-
-    def walk(cls: type, prefix: str, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, Any, str]]:
-        docs = _attribute_docs(cls)
-        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-            if not f.init or f.name in skip:
-                continue
-            default = _default(f)
-            if dataclasses.is_dataclass(default):
-                yield from walk(type(default), f'{prefix}{f.name}.')
-                continue
-            if isinstance(default, tuple):
-                default = list(default)
-            if default is None:
-                default = -1
-            yield f'{prefix}{f.name}', default, docs.get(f.name, f.name)
-
-    yield from walk(DeviceConfig, '', skip=('virtual',))
-    yield from walk(VirtualDeviceConfig, 'virtual.', skip=('rig',))
-    yield from walk(VirtualRigConfig, 'virtual.')
-
-
-_DEVICE_CHOICES: Final = {
-    'backend': ('serial', 'virtual', 'replay'),
-    'virtual.transport': ('pty', 'socketpair'),
-    'virtual.faults.saturate_axis': ('x', 'z', 'both'),
-}
-
-
-class _Declarer:
-    """Declares parameters once, read-only, and turns every failure into a ConfigError."""
-
-    def __init__(self, node: LifecycleNode) -> None:
-        self.node = node
-        self.names: list[str] = []
-
-    def _override(self, name: str) -> Any:
-        overrides = getattr(self.node, '_parameter_overrides', {}) or {}
-        param = overrides.get(name)
-        return param.value if param is not None else '?'
-
-    def __call__(
-        self,
-        name: str,
-        default: Any,
-        description: str,
-        *,
-        unit: str = '',
-        lo: float | None = None,
-        hi: float | None = None,
-        choices: Sequence[str] = (),
-    ) -> Any:
-        self.names.append(name)
-        rng = ''
-        if lo is not None or hi is not None:
-            rng = f' [{"-inf" if lo is None else f"{lo:g}"}, {"inf" if hi is None else f"{hi:g}"}]'
-        try:
-            value = declare_typed(
-                self.node,
-                name,
-                default,
-                description,
-                unit=unit,
-                min_value=lo,
-                max_value=hi,
-                choices=choices,
-                read_only=True,
-            )
-        except InvalidParameterValueException:
-            # rclpy's own range check (declare_typed puts finite ranges in the descriptor).
-            value = self._override(name)
-            msg = f'parameter {name}={value!r} is outside{rng}{" " + unit if unit else ""}'
-            raise ConfigError(msg) from None
-        except ParameterException as err:
-            kind = type(default).__name__
-            if isinstance(default, list) and default:
-                kind = f'list of {type(default[0]).__name__}'
-            msg = (
-                f'parameter {name}: {err} (expected {kind}{rng}'
-                f'{" " + unit if unit else ""}; write floats with a decimal point, e.g. 12.0)'
-            )
-            raise ConfigError(msg) from None
-        numeric = isinstance(value, int | float) and not isinstance(value, bool)
-        if numeric and ((lo is not None and value < lo) or (hi is not None and value > hi)):
-            msg = f'parameter {name}={value!r} is outside{rng}{" " + unit if unit else ""}'
-            raise ConfigError(msg)
-        if choices and value not in choices:
-            msg = f'parameter {name}={value!r} is not one of {list(choices)}'
-            raise ConfigError(msg)
-        return value
-
-
-def declare_rig_parameters(node: LifecycleNode) -> RigNodeConfig:
-    """Declare every parameter of the rig node (read-only) and build the frozen config.
-
-    Raises:
-        ConfigError: A value is invalid; the message names the parameter and its valid range.
-    """
-    p = _Declarer(node)
-    # Device: one parameter per field of the device dataclasses (descriptions from their docs).
-    device: dict[str, Any] = {}
-    for key, default, doc in _device_leaves():
-        device[key] = p(f'device.{key}', default, doc, choices=_DEVICE_CHOICES.get(key, ()))
-    try:
-        device_config = DeviceConfig.from_mapping(device)
-    except ConfigError as err:
-        msg = f'parameter {err}'
-        raise ConfigError(msg) from None
-    d = Calibration()
-    try:
-        calibration = Calibration(
-            load_scale_n_per_count=tuple(
-                p(
-                    'calibration.load_scale_n_per_count',
-                    list(d.load_scale_n_per_count),
-                    'Load scale (x thrust, z lift)',
-                    unit='N/count',
-                )
-            ),  # type: ignore[arg-type]
-            load_offset_counts=tuple(
-                p(
-                    'calibration.load_offset_counts',
-                    list(d.load_offset_counts),
-                    'Zero-load readings (x, z); not used while the device reports TARED',
-                    unit='counts',
-                )
-            ),  # type: ignore[arg-type]
-            crosstalk_matrix=tuple(
-                p(
-                    'calibration.crosstalk_matrix',
-                    list(d.crosstalk_matrix),
-                    'Cross-talk decoupling matrix M, row-major (xx, xz, zx, zz): F = M @ scaled',
-                )
-            ),  # type: ignore[arg-type]
-            flap_scale_rad_per_count=p(
-                'calibration.flap_scale_rad_per_count',
-                d.flap_scale_rad_per_count,
-                'Flap sensor scale',
-                unit='rad/count',
-            ),
-            flap_offset_counts=p(
-                'calibration.flap_offset_counts',
-                d.flap_offset_counts,
-                'Flap sensor reading at zero flap angle',
-                unit='counts',
-            ),
-            tach_pulses_per_cycle=p(
-                'calibration.tach_pulses_per_cycle',
-                d.tach_pulses_per_cycle,
-                'Tachometer pulses per flapping cycle',
-                lo=1,
-                hi=255,
-            ),
-        )
-        lim = CommandLimits()
-        limits = CommandLimits(
-            voltage_max_v=p(
-                'limits.voltage_max_v',
-                lim.voltage_max_v,
-                'Largest voltage set-point',
-                unit='V',
-                lo=0.0,
-                hi=48.0,
-            ),
-            frequency_max_hz=p(
-                'limits.frequency_max_hz',
-                lim.frequency_max_hz,
-                'Largest frequency set-point',
-                unit='Hz',
-                lo=0.0,
-                hi=100.0,
-            ),
-            ramp_rate_max_v_per_s=p(
-                'limits.ramp_rate_max_v_per_s',
-                lim.ramp_rate_max_v_per_s,
-                'Largest voltage ramp rate',
-                unit='V/s',
-                lo=1e-3,
-                hi=1e4,
-            ),
-            ramp_rate_max_hz_per_s=p(
-                'limits.ramp_rate_max_hz_per_s',
-                lim.ramp_rate_max_hz_per_s,
-                'Largest frequency ramp rate',
-                unit='Hz/s',
-                lo=1e-3,
-                hi=1e4,
-            ),
-            default_ramp_v_per_s=p(
-                'limits.default_ramp_v_per_s',
-                lim.default_ramp_v_per_s,
-                'Voltage ramp used for ramp_rate 0 (<= ramp_rate_max_v_per_s)',
-                unit='V/s',
-                lo=1e-3,
-                hi=1e4,
-            ),
-            default_ramp_hz_per_s=p(
-                'limits.default_ramp_hz_per_s',
-                lim.default_ramp_hz_per_s,
-                'Frequency ramp used for ramp_rate 0 (<= ramp_rate_max_hz_per_s)',
-                unit='Hz/s',
-                lo=1e-3,
-                hi=1e4,
-            ),
-            over_force_n=p(
-                'limits.over_force_n',
-                lim.over_force_n,
-                '|thrust| or |lift| above this stops the motor',
-                unit='N',
-                lo=1e-3,
-                hi=1e4,
-            ),
-        )
-    except ConfigError as err:
-        text = str(err)
-        msg = text if text.startswith('parameter ') else f'parameter {text}'
-        raise ConfigError(msg) from None
-    c = RigNodeConfig(device=device_config, calibration=calibration, limits=limits)
-    config = dataclasses.replace(
-        c,
-        autostart=p('autostart', c.autostart, 'Configure and activate on start (unattended use)'),
-        frame_id=p('frame_id', c.frame_id, 'frame_id of rig/wrench and rig/cycle (body frame)'),
-        poll_rate_hz=p(
-            'poll_rate_hz', c.poll_rate_hz, 'Device poll timer rate', unit='Hz', lo=20.0, hi=2000.0
-        ),
-        heartbeat_period_s=p(
-            'heartbeat_period_s',
-            c.heartbeat_period_s,
-            'Heartbeat period to the device (<= device watchdog / 4)',
-            unit='s',
-            lo=0.005,
-            hi=1.0,
-        ),
-        watchdog_timeout_s=p(
-            'watchdog_timeout_s',
-            c.watchdog_timeout_s,
-            'Node-side watchdog: no motor command for this long stops the motor',
-            unit='s',
-            lo=0.02,
-            hi=10.0,
-        ),
-        ack_timeout_s=p(
-            'ack_timeout_s',
-            c.ack_timeout_s,
-            'A motor command the device does not ACK within this stops the motor',
-            unit='s',
-            lo=0.01,
-            hi=10.0,
-        ),
-        link_timeout_s=p(
-            'link_timeout_s',
-            c.link_timeout_s,
-            'No data from the device for this long counts as a lost device',
-            unit='s',
-            lo=0.02,
-            hi=60.0,
-        ),
-        reconnect_backoff_initial_s=p(
-            'reconnect.backoff_initial_s',
-            c.reconnect_backoff_initial_s,
-            'First reconnect delay after a lost device (doubles per failed attempt)',
-            unit='s',
-            lo=0.0,
-            hi=60.0,
-        ),
-        reconnect_backoff_max_s=p(
-            'reconnect.backoff_max_s',
-            c.reconnect_backoff_max_s,
-            'Largest reconnect delay',
-            unit='s',
-            lo=0.01,
-            hi=600.0,
-        ),
-        publish_decimation=p(
-            'publish_decimation',
-            c.publish_decimation,
-            'rig/wrench carries block means of N samples (1: every sample)',
-            lo=1,
-            hi=10000,
-        ),
-        state_decimation=p(
-            'state_decimation',
-            c.state_decimation,
-            'rig/flap_state and rig/power every N samples (power: block means)',
-            lo=1,
-            hi=10000,
-        ),
-        sample_queue_depth=p(
-            'sample_queue_depth',
-            c.sample_queue_depth,
-            'Reliable KEEP_LAST depth of rig/wrench, rig/flap_state, rig/power (0.5 s at 2 kHz)',
-            lo=1,
-            hi=100000,
-        ),
-        diagnostics_period_s=p(
-            'diagnostics_period_s',
-            c.diagnostics_period_s,
-            'Period of /diagnostics',
-            unit='s',
-            lo=0.05,
-            hi=60.0,
-        ),
-        clock_resync_threshold_s=p(
-            'clock.resync_threshold_s',
-            c.clock_resync_threshold_s,
-            'Device-clock offset error tolerated before it is re-estimated',
-            unit='s',
-            lo=1e-3,
-            hi=60.0,
-        ),
-        flap_phase_offset_rad=p(
-            'flap.phase_offset_rad',
-            c.flap_phase_offset_rad,
-            'Crank phase of the cycle-start tachometer pulse',
-            unit='rad',
-            lo=-_TWO_PI,
-            hi=_TWO_PI,
-        ),
-        flap_rate_window=p(
-            'flap.rate_window_samples',
-            c.flap_rate_window,
-            'Samples spanned by the flap-rate difference',
-            lo=1,
-            hi=1000,
-        ),
-        settle_rel_tol=p(
-            'cycle.settle_rel_tol',
-            c.settle_rel_tol,
-            'Relative cycle-to-cycle change of frequency and mean thrust for "settled"',
-            lo=0.0,
-            hi=1.0,
-        ),
-        settle_abs_tol_n=p(
-            'cycle.settle_abs_tol_n',
-            c.settle_abs_tol_n,
-            'Absolute cycle-to-cycle change of mean thrust for "settled"',
-            unit='N',
-            lo=0.0,
-            hi=100.0,
-        ),
-        tare_mode=p(
-            'tare.mode',
-            c.tare_mode,
-            'Where rig/tare zeroes the loads (auto: on the device if it can)',
-            choices=('auto', 'device', 'host'),
-        ),
-        tare_samples=p(
-            'tare.samples', c.tare_samples, 'Samples averaged by a tare', lo=1, hi=65535
-        ),
-        tare_timeout_s=p(
-            'tare.timeout_s',
-            c.tare_timeout_s,
-            'A tare not finished within this fails',
-            unit='s',
-            lo=0.05,
-            hi=600.0,
-        ),
-        estimate_mechanical_power=p(
-            'power.estimate_mechanical',
-            c.estimate_mechanical_power,
-            'Estimate mechanical power as efficiency * (V I - friction) (else NaN)',
-        ),
-        friction_power_w=p(
-            'power.friction_w',
-            c.friction_power_w,
-            'Frictional power of the mechanism (paper Sec. 6: 4.8 W)',
-            unit='W',
-            lo=0.0,
-            hi=1e4,
-        ),
-        mechanism_efficiency=p(
-            'power.mechanism_efficiency',
-            c.mechanism_efficiency,
-            'Wing power / shaft power of the mechanism',
-            lo=0.01,
-            hi=1.0,
-        ),
-    )
-    if config.reconnect_backoff_initial_s > config.reconnect_backoff_max_s:
-        msg = (
-            f'parameter reconnect.backoff_initial_s={config.reconnect_backoff_initial_s!r} is '
-            f'outside [0, reconnect.backoff_max_s={config.reconnect_backoff_max_s!r}]'
-        )
-        raise ConfigError(msg)
-    if not config.frame_id:
-        msg = "parameter frame_id='' must not be empty"
-        raise ConfigError(msg)
-    if config.heartbeat_period_s >= config.watchdog_timeout_s:
-        msg = (
-            f'parameter heartbeat_period_s={config.heartbeat_period_s!r} is outside '
-            f'[0.005, watchdog_timeout_s={config.watchdog_timeout_s!r})'
-        )
-        raise ConfigError(msg)
-    overrides = getattr(node, '_parameter_overrides', {}) or {}
-    unknown = sorted(
-        k
-        for k in overrides
-        if k not in p.names and k not in _RCL_PARAMETERS and not k.startswith('qos_overrides.')
-    )
-    if unknown:
-        node.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
-    return config
 
 
 # ---------------------------------------------------------------------------------------------
@@ -657,8 +150,10 @@ class RigNode(LifecycleNode):
         self.device: StreamingDevice | None = None
         self.hello: Hello | None = None
         self.link = LinkState.CLOSED
-        self.supervisor = MotorSupervisor(cfg.limits, cfg.watchdog_timeout_s, cfg.ack_timeout_s)
-        self.clock_map = DeviceClock(cfg.clock_resync_threshold_s)
+        self.supervisor = MotorSupervisor(
+            cfg.limits, cfg.watchdog_timeout_s, cfg.ack_timeout_s, cfg.ack_retries
+        )
+        self.clock_map = DeviceClock(cfg.clock_resync_threshold_s, settle_s=CLOCK_SETTLE_S)
         self.flap = FlapTracker(cfg.calibration, cfg.flap_phase_offset_rad, cfg.flap_rate_window)
         self.cycles = CycleTracker(cfg.settle_rel_tol, cfg.settle_abs_tol_n)
         self.host_tare = HostTare(cfg.tare_samples)
@@ -666,15 +161,21 @@ class RigNode(LifecycleNode):
         self.reconnects = 0
         self.reconnect_attempts = 0
         self.last_lost_reason = ''
+        # The node's own event times (time.monotonic(); -inf: never), for latency checks.
+        self.last_trip_monotonic = -math.inf
+        self.last_lost_monotonic = -math.inf
+        self.reconnect_attempt_times: collections.deque[float] = collections.deque(maxlen=64)
         self._last_status_int = 0
         self.samples_processed = 0
+        self.samples_settling = 0
         self.saturated_samples = 0
         self._last_rx = -math.inf
         self._samples_this_link = 0
         self._heartbeats = 0
         self._tare: _TareJob | None = None
         self._closing = False
-        self._last_reject_log = -math.inf
+        self._reject_log = RejectLogThrottle(1.0)
+        self._last_device_seq = -1
         self._max_frames = 64
         self._reconnect_thread: threading.Thread | None = None
         self._reconnect_stop = threading.Event()
@@ -746,12 +247,16 @@ class RigNode(LifecycleNode):
         return super().on_configure(state)
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
-        """Start publishing and accepting motor commands."""
+        """Start publishing and accepting motor commands (disarmed until a STOP command)."""
         self.cycles.restart_index()
         self._clear_blocks()
+        self.supervisor.trip('activated')
         self.active = True
         ret = super().on_activate(state)
-        self.get_logger().info('activated: publishing rig/*, accepting rig/motor_command')
+        self.get_logger().info(
+            'activated: publishing rig/*, accepting rig/motor_command; disarmed until a STOP '
+            'command'
+        )
         return ret
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
@@ -880,7 +385,13 @@ class RigNode(LifecycleNode):
         self.cycles.reset()
         self._clear_blocks()
         self._samples_this_link = 0
+        self._last_device_seq = -1
         self._last_rx = time.monotonic()
+        self.supervisor.new_link()
+        # A device this node did not start may still run an old command (a previous node
+        # process was killed within the device watchdog period): stop it. STOP keeps the
+        # device's latched bits, and the node stays disarmed.
+        self._send_stop()
 
     def _clear_blocks(self) -> None:
         self._wblock[:] = [0, 0.0, 0.0, 0]
@@ -906,8 +417,13 @@ class RigNode(LifecycleNode):
             self._lost(f'STOP: {err}')
 
     def _trip(self, reason: str) -> None:
+        was_armed = self.supervisor.armed
+        if self.supervisor.running:
+            self.last_trip_monotonic = time.monotonic()
         if self.supervisor.trip(reason):
-            self.get_logger().warning(f'motor stopped: {reason}')
+            self.get_logger().warning(f'motor stopped: {reason}; disarmed until a STOP command')
+        elif was_armed and reason not in ('activated', 'deactivated'):
+            self.get_logger().info(f'disarmed ({reason}): the next command must be STOP')
         self._send_stop()
 
     def _on_poll(self) -> None:
@@ -922,7 +438,10 @@ class RigNode(LifecycleNode):
             # Bounded: after a stall the backlog is worked off over several polls, so the
             # heartbeat timer (same executor) keeps its period. Heartbeats deliberately stay on
             # the executor: a hung executor must stop feeding the device's watchdog.
-            frames = device.poll(self._max_frames)
+            # The first batch of a link is drained whole: the clock offset comes from its newest
+            # sample and the arrival of the newest bytes, which only match when nothing is left
+            # behind (a partial first batch would make every later batch look early).
+            frames = device.poll(self._max_frames if self.clock_map.synced else None)
         except DeviceLostError as err:
             self._lost(str(err))
             return
@@ -935,9 +454,24 @@ class RigNode(LifecycleNode):
         reason = self.supervisor.check_timeouts(now)
         if reason:
             self._trip(reason)
+        else:
+            self._resend(now)
         tare = self._tare
         if tare is not None and now > tare.deadline:
             self._fail_tare(f'not finished within tare.timeout_s={self.config.tare_timeout_s:g}')
+
+    def _resend(self, now: float) -> None:
+        """Re-send the motor command in force when its ACK is overdue (bounded retries)."""
+        frame = self.supervisor.resend_due(now)
+        if frame is None or self.device is None:
+            return
+        try:
+            seq = self.device.send(frame)
+        except DeviceError as err:
+            self._lost(f'motor command re-send: {err}')
+            return
+        self.supervisor.resent(frame, seq, now)
+        self.get_logger().debug(f'motor command re-sent as seq {seq}: no ACK yet for {frame}')
 
     def _process(self, device: StreamingDevice, frames: list[Any]) -> None:
         times = [f.device_time_us for f in frames if type(f) is Sample]
@@ -949,9 +483,14 @@ class RigNode(LifecycleNode):
             rx = device.last_rx_monotonic
             age = max(0.0, time.monotonic() - rx) if math.isfinite(rx) else 0.0
             stamps = self.clock_map.map_batch(times, ros_now - round(age * 1e9))
+            if not stamps:  # the clock of a new link is settling: hold these samples back
+                self.samples_settling += len(times)
         k = 0
         for frame in frames:
             if type(frame) is Sample:
+                if not stamps:
+                    self._last_device_seq = frame.seq
+                    continue
                 self._sample(frame, stamps[k])
                 k += 1
                 if self.link is not LinkState.UP:
@@ -961,7 +500,8 @@ class RigNode(LifecycleNode):
             elif type(frame) is Nack:
                 self._nack(frame)
             elif type(frame) is Hello:
-                self._hello_frame(frame)
+                self._hello_frame(frame, self._last_device_seq)
+            self._last_device_seq = frame.seq
 
     def _sample(self, s: Sample, stamp_ns: int) -> None:
         # Hot path (2 kHz): plain ints for the status bits (IntFlag arithmetic is slow).
@@ -988,10 +528,9 @@ class RigNode(LifecycleNode):
                 if flap.frequency_hz > 0
                 else 0.0
             )
-        if self.supervisor.running:
-            trip = self.supervisor.on_sample(status, fx, fz)
-            if trip:
-                self._trip(trip)
+        trip = self.supervisor.on_sample(status, fx, fz)
+        if trip:
+            self._trip(trip)
         cycle = self.cycles.update(
             stamp_ns, flap.cycle_start, fx, fz, flap.frequency_hz, p_mech, p_el,
             bool(status & _RAMPING),
@@ -1072,11 +611,14 @@ class RigNode(LifecycleNode):
         ):
             self._fail_tare(f'the device refused the tare ({frame.reason.name})')
 
-    def _hello_frame(self, hello: Hello) -> None:
-        if self._samples_this_link == 0:
-            return  # the link-up / handshake HELLO
+    def _hello_frame(self, hello: Hello, prev_seq: int) -> None:
+        if self._samples_this_link == 0 or not hello_is_restart(prev_seq, hello.seq):
+            # The handshake HELLO, or the answer to a repeated GET_VERSION: its sequence
+            # number continues the device's stream, so the device did not restart.
+            return
         self.get_logger().warning(
-            f'the device announced itself again ({hello.model}): it restarted; motor stopped'
+            f'the device announced itself again ({hello.model}) with sequence number '
+            f'{hello.seq} after {prev_seq}: it restarted; motor stopped'
         )
         self._trip('device_reset')
         self.hello = hello
@@ -1093,6 +635,9 @@ class RigNode(LifecycleNode):
             self.link = LinkState.CLOSED
             return
         self.last_lost_reason = reason
+        self.last_lost_monotonic = time.monotonic()
+        if self.supervisor.running:
+            self.last_trip_monotonic = self.last_lost_monotonic
         was_running = self.supervisor.trip('device_lost')
         self._fail_tare('the device was lost')
         log = self.get_logger()
@@ -1123,6 +668,7 @@ class RigNode(LifecycleNode):
         while not self._reconnect_stop.wait(delay):
             with self._reconnect_lock:
                 self.reconnect_attempts += 1
+                self.reconnect_attempt_times.append(time.monotonic())
             try:
                 device.open()
                 hello = device.handshake(cfg.device.handshake_timeout_s)
@@ -1149,8 +695,8 @@ class RigNode(LifecycleNode):
         self._connected(hello)
         assert self.device is not None
         self.get_logger().info(
-            f'reconnected to {self.device.port!r} ({hello.model}); the motor stays stopped '
-            'until a new command'
+            f'reconnected to {self.device.port!r} ({hello.model}); the motor stays stopped: '
+            'disarmed until a STOP command'
         )
 
     def _stop_reconnect(self) -> None:
@@ -1164,46 +710,43 @@ class RigNode(LifecycleNode):
     def _on_motor_command(self, msg: MotorCommand) -> None:
         mode, value, ramp = motor_command_fields(msg)
         now = time.monotonic()
-        unavailable = ''
         hello = self.hello
-        if self.link is not LinkState.UP or self.device is None or hello is None:
-            unavailable = 'device_unavailable'
-        elif not self.active:
-            unavailable = 'inactive'
-        elif hello.watchdog_ms == 0:
-            unavailable = 'no_device_watchdog'
+        link_up = self.link is LinkState.UP and self.device is not None
+        unavailable = unavailable_reason(link_up, hello, self.active)
         frequency_mode = hello is not None and bool(hello.capabilities & Capability.FREQUENCY_MODE)
         decision = self.supervisor.request(
             mode, value, ramp, now, unavailable=unavailable, frequency_mode=frequency_mode
         )
         if decision.action == 'reject':
-            # Own throttle: rclpy's inspects the caller's frame (and stats files) on every call.
-            if now - self._last_reject_log >= 1.0:
-                self._last_reject_log = now
+            # Once per reason per second (own throttle: rclpy's inspects the caller's frame
+            # and stats files on every call).
+            reason = decision.reason
+            if self._reject_log.should_log(reason, now):
                 self.get_logger().warning(
-                    f'motor command rejected ({decision.reason}): {decision.detail} '
-                    f'({sum(self.supervisor.rejected.values())} rejected so far)'
+                    f'motor command rejected ({reason}): {decision.detail} '
+                    f'({self.supervisor.rejected.get(reason, 0)} {reason} so far)'
                 )
             return
         if decision.action == 'refresh' or decision.frame is None or self.device is None:
             return
+        was_running, was_armed = self.supervisor.running, self.supervisor.armed
         try:
             seq = self.device.send(decision.frame)
         except DeviceError as err:
             self._lost(f'motor command: {err}')
             return
         self.supervisor.sent(decision.frame, seq, now)
-        f = decision.frame
-        if f.mode == MotorMode.STOP:
-            self.get_logger().info('motor: STOP')
-        else:
-            unit = 'V' if f.mode == MotorMode.VOLTAGE else 'Hz'
-            self.get_logger().info(
-                f'motor: {f.mode.name} {f.value:g} {unit}, ramp {f.ramp_rate:g} {unit}/s'
-            )
+        # INFO on state changes only (armed, started, stopped); set-point changes at DEBUG.
+        line = command_log(decision.frame, was_running, was_armed)
+        if line is not None:
+            level, text = line
+            log = self.get_logger()
+            (log.info if level == INFO else log.debug)(text)
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         del request
+        if self.supervisor.running:
+            self.last_trip_monotonic = time.monotonic()
         was_running = self.supervisor.trip('stop_service')
         self._send_stop()
         response.success = True
@@ -1339,9 +882,12 @@ class RigNode(LifecycleNode):
         rep.add('status_flags', '|'.join(f.name or '' for f in Status if self.last_status & f))
         rep.add('saturated_samples', self.saturated_samples)
         rep.add('samples_processed', self.samples_processed)
+        rep.add('samples_settling', self.samples_settling)
         offset = self.clock_map.offset_ns
         rep.add('clock_offset_s', math.nan if offset is None else offset / _NS)
         rep.add('clock_resyncs', self.clock_map.resyncs)
+        rep.add('clock_resyncs_early', self.clock_map.resyncs_early)
+        rep.add('frames_discarded', st.frames_discarded)
         rep.add('heartbeats_sent', self._heartbeats)
         worse = (
             dec.frames_lost > prev.get('lost', 0)
@@ -1376,10 +922,13 @@ class RigNode(LifecycleNode):
         rep.add('mode', cmd.mode.name if cmd is not None else 'STOP')
         rep.add('value', cmd.value if cmd is not None else 0.0)
         rep.add('ramp_rate', cmd.ramp_rate if cmd is not None else 0.0)
+        rep.add('armed', sup.armed)
+        rep.add('disarm_reason', sup.disarm_reason)
         rep.add('trip_reason', sup.trip_reason)
         rep.add('last_reject', sup.last_reject)
         rep.add('accepted', sup.accepted)
         rep.add('refreshes', sup.refreshes)
+        rep.add('ack_resends', sup.resends)
         rep.add('rejected_total', sum(sup.rejected.values()))
         for reason, count in sup.rejected.items():
             rep.add(f'rejected.{reason}', count)
