@@ -40,6 +40,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter
 
+from flapwing_sim.core.bench import backlash_window, biquad_lowpass
+
 from flapwing_rig.devices.load_model import HarmonicLoadModel, LoadModel
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.protocol import (
@@ -188,6 +190,8 @@ class SensorParams:
         crosstalk_zx: Fraction of the x load that appears on channel z [-].
         natural_frequency_hz: Load-cell/mount natural frequency [Hz].
         damping_ratio: Load-cell/mount damping ratio [-].
+        delay_s: Time shift of the load channels behind the crank phase [s] (amplifier,
+            transport; the bench model's ``bench.delay_s``, flapwing_sim.core.bench).
         noise_x_n: White-noise standard deviation on channel x [N].
         noise_z_n: White-noise standard deviation on channel z [N].
         drift_x_counts_per_s: Linear offset drift of channel x [counts/s].
@@ -209,6 +213,7 @@ class SensorParams:
     crosstalk_zx: float = -0.02
     natural_frequency_hz: float = 120.0
     damping_ratio: float = 0.4
+    delay_s: float = 0.0
     noise_x_n: float = 0.002
     noise_z_n: float = 0.002
     drift_x_counts_per_s: float = 20.0
@@ -229,6 +234,7 @@ class SensorParams:
             _check(c, name, getattr(self, name), -0.5, 0.5)
         _check(c, 'natural_frequency_hz', self.natural_frequency_hz, 1.0, 1e4)
         _check(c, 'damping_ratio', self.damping_ratio, 0.01, 10.0)
+        _check(c, 'delay_s', self.delay_s, 0.0, 0.1)
         _check(c, 'adc_full_scale_counts', self.adc_full_scale_counts, 1, 0x7FFFFFFF)
         for name in (
             'noise_x_n',
@@ -455,16 +461,6 @@ class RigStats:
     rx_rejected: int = 0
 
 
-def _biquad_lowpass(fn_hz: float, zeta: float, dt: float) -> tuple[list[float], list[float]]:
-    """Bilinear-transform coefficients of wn^2 / (s^2 + 2 zeta wn s + wn^2) (unit DC gain)."""
-    wn = TWO_PI * fn_hz
-    k = 2.0 / dt
-    a0 = k * k + 2.0 * zeta * wn * k + wn * wn
-    b = [wn * wn / a0, 2.0 * wn * wn / a0, wn * wn / a0]
-    a = [1.0, (2.0 * wn * wn - 2.0 * k * k) / a0, (k * k - 2.0 * zeta * wn * k + wn * wn) / a0]
-    return b, a
-
-
 class VirtualRig:
     """Emulated rig device (firmware + physics), driven by explicit time steps; thread-safe.
 
@@ -482,7 +478,7 @@ class VirtualRig:
         self._rng = np.random.default_rng(cfg.seed)
         fw = cfg.firmware
         self._dt = 1.0 / fw.sample_rate_hz
-        self._b, self._a = _biquad_lowpass(
+        self._b, self._a = biquad_lowpass(
             cfg.sensor.natural_frequency_hz, cfg.sensor.damping_ratio, self._dt
         )
         self._zi = np.zeros((2, 2))
@@ -911,12 +907,18 @@ class VirtualRig:
         ns = self.config.noise_scale
         dt = self._dt
         thrust, lift, power = self.load_model.loads(ph_arr, f_arr)
+        if sensor.delay_s > 0:
+            # The load channels lag the crank by delay_s: loads of the phase delay_s ago (the
+            # frequency changes slowly against the delay, motor time constant >> 10 ms).
+            ph_load = ph_arr - TWO_PI * f_arr * sensor.delay_s
+            thrust, lift, _ = self.load_model.loads(ph_load, f_arr)
+        else:
+            ph_load = ph_arr
         thrust = np.array(thrust, dtype=float)
         if mech.backlash_fraction > 0:
-            # Smoothed window, 1 over most of the downstroke (cos(phase) < 0), 0 on the upstroke.
-            window = np.clip((0.2 - np.cos(ph_arr)) / 0.4, 0.0, 1.0)
+            # The bench model's window (flapwing_sim.core.bench): 1 over most of the downstroke.
             gap = mech.backlash_fraction * self._peak_thrust(float(np.mean(f_arr)))
-            thrust -= gap * window
+            thrust -= gap * backlash_window(ph_load)
         loads = np.vstack([thrust, np.asarray(lift, dtype=float)])
         y, self._zi = lfilter(self._b, self._a, loads, axis=1, zi=self._zi)
         measured = sensor.crosstalk_matrix @ y
