@@ -253,7 +253,7 @@ def load_virtual_bench(
 
 def _sample_loads(
     samples: Sequence[Sample], cal: Calibration
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, ...]:
     tracker = FlapTracker(cal)
     n = len(samples)
     t = np.empty(n)
@@ -262,6 +262,7 @@ def _sample_loads(
     phase = np.empty(n)
     freq = np.empty(n)
     power = np.empty(n)
+    angle = np.empty(n)
     wrap = 0
     last = None
     for i, s in enumerate(samples):
@@ -274,9 +275,10 @@ def _sample_loads(
         est = tracker.update(us, s.flap_counts, s.tach_count, s.tach_period_us)
         t[i] = us * 1e-6
         phase[i] = est.phase_rad
+        angle[i] = est.angle_rad
         freq[i] = est.frequency_hz
         power[i] = s.motor_voltage_mv * s.motor_current_ma * 1e-6
-    return t, thrust, lift, phase, freq, power
+    return t, thrust, lift, phase, freq, power, angle
 
 
 def record_steps(
@@ -348,7 +350,7 @@ def record_steps(
         send(MotorCommand(MotorMode.FREQUENCY, float(f), 20.0))
         run(settle_s + abs(f) / 20.0)
         samples = run(step_s)
-        t, thrust, lift, phase, freq, power = _sample_loads(samples, cal)
+        t, thrust, lift, phase, freq, power, angle = _sample_loads(samples, cal)
         if distort is not None:
             thrust, lift = distort(t, thrust, lift)
         good = np.isfinite(phase)
@@ -361,6 +363,7 @@ def record_steps(
                 thrust_n=np.asarray(thrust)[good],
                 lift_n=np.asarray(lift)[good],
                 power_w=power[good],
+                flap_angle_rad=angle[good],
                 label=f'{f:g} Hz',
             )
         )

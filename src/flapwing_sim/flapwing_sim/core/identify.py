@@ -66,6 +66,7 @@ __all__ = [
     'StepSummary',
     'WingModel',
     'identify',
+    'phase_correction',
     'summarise_step',
 ]
 
@@ -118,6 +119,8 @@ class StepData:
         thrust_n: Measured thrust [N], (N,).
         lift_n: Measured lift [N], (N,).
         power_w: Measured electrical power [W], (N,) or None.
+        flap_angle_rad: Measured flap angle [rad], (N,) or None. When present, the recorded
+            phase is re-referenced to it (:func:`phase_correction`).
         excluded_cycles: Cycles already left out by the caller (touched by a gap).
         label: Name used in reports.
     """
@@ -128,6 +131,7 @@ class StepData:
     thrust_n: FloatArray
     lift_n: FloatArray
     power_w: FloatArray | None = None
+    flap_angle_rad: FloatArray | None = None
     excluded_cycles: int = 0
     label: str = ''
 
@@ -140,9 +144,39 @@ class StepData:
             if np.asarray(getattr(self, name)).shape != n:
                 msg = f'StepData.{name} has shape {np.shape(getattr(self, name))}, expected {n}'
                 raise ParameterError(msg)
-        if self.power_w is not None and np.asarray(self.power_w).shape != n:
-            msg = f'StepData.power_w has shape {np.shape(self.power_w)}, expected {n}'
-            raise ParameterError(msg)
+        for name in ('power_w', 'flap_angle_rad'):
+            value = getattr(self, name)
+            if value is not None and np.asarray(value).shape != n:
+                msg = f'StepData.{name} has shape {np.shape(value)}, expected {n}'
+                raise ParameterError(msg)
+
+    def phase(self) -> FloatArray:
+        """The phase the identification uses: recorded phase + :func:`phase_correction` [rad]."""
+        return np.asarray(self.phase_rad, dtype=float) + phase_correction(self)
+
+
+def phase_correction(step: StepData) -> float:
+    """Constant offset that puts the recorded phase on the flap-angle sensor's phase [rad].
+
+    A phase interpolated from tachometer pulses lags the crank by the time from the pulse to
+    the first sample after it (0 to 1 sample period); at a frequency whose period is a whole
+    number of samples that lag is the same in every cycle, a per-step bias of up to 0.5 ms at
+    2 kHz. The flap angle ``gamma = A sin(theta) + gamma_0`` (paper Eq. 5) fixes it: the least
+    squares fit of ``a + b sin(theta) + c cos(theta)`` gives the offset ``atan2(c, b)``.
+
+    Returns:
+        0 without a flap angle or with too few samples.
+    """
+    if step.flap_angle_rad is None:
+        return 0.0
+    theta = np.asarray(step.phase_rad, dtype=float)
+    gamma = np.asarray(step.flap_angle_rad, dtype=float)
+    ok = np.isfinite(theta) & np.isfinite(gamma)
+    if np.count_nonzero(ok) < 16:
+        return 0.0
+    x = np.column_stack([np.ones(np.count_nonzero(ok)), np.sin(theta[ok]), np.cos(theta[ok])])
+    coef, *_ = np.linalg.lstsq(x, gamma[ok], rcond=None)
+    return float(math.atan2(coef[2], coef[1]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,7 +239,7 @@ def summarise_step(step: StepData, n_harmonics: int) -> StepSummary:
         IdentifyError: Too few finite samples for the fit.
     """
     t = np.asarray(step.time_s, dtype=float)
-    theta = np.asarray(step.phase_rad, dtype=float)
+    theta = step.phase()
     y = np.vstack([np.asarray(step.thrust_n, dtype=float), np.asarray(step.lift_n, dtype=float)])
     ok = np.isfinite(t) & np.isfinite(theta) & np.all(np.isfinite(y), axis=0)
     t, theta, y = t[ok], theta[ok], y[:, ok]
@@ -432,7 +466,8 @@ class StepFit:
         bench_mean_thrust: Measured mean thrust [N] (at the step's mid time).
         model_mean_thrust: Identified model through the identified bench [N].
         wing_mean_thrust: Identified model's own mean thrust (no bench) [N].
-        thrust_nrmse: RMS(measured - predicted) / RMS(measured - mean), thrust [-].
+        thrust_nrmse: RMS(measured - predicted) / peak-to-peak of measured, thrust [-]
+            (the convention of :mod:`flapwing_sim.core.compare`).
         lift_nrmse: Same for lift [-].
         residual_fraction: RMS of the harmonic residual / RMS of the measured waveform [-].
         samples: Samples used.
@@ -729,6 +764,22 @@ def identify(
     assert best is not None
     p0 = np.clip(best[1], prob.lower, prob.upper)
     scan_best = prob.wing_of(p0)
+    # Multi-start of the bench at the best scan point: the load cell's natural frequency,
+    # damping and the delay trade against each other and the misfit has local minima in them.
+    (waves0,) = prob.waves_for([scan_best])
+    wing0 = p0[:nw]
+    cost0 = float(np.sum(prob.residual_with(waves0, p0) ** 2))
+    for fn in (80.0, 140.0, 250.0):
+        for zeta in (0.3, 0.8):
+            start_b = p0[nw:].copy()
+            for key, value in (('bench.natural_frequency_hz', fn), ('bench.damping_ratio', zeta)):
+                if key in bench_keys:
+                    start_b[bench_keys.index(key)] = value
+            p_b = _fit_bench(prob, waves0, wing0, start_b)
+            q = np.concatenate([wing0, p_b])
+            cost = float(np.sum(prob.residual_with(waves0, q) ** 2))
+            if cost < cost0:
+                p0, cost0 = q, cost
     say(f'identify: best scan point U = {scan_best[0]:g} m/s, GJ = {scan_best[1]:g} N m^2')
 
     # 2. Local fit of everything from the best scan point.
@@ -867,6 +918,7 @@ def _finish(
             key, float(p[i]), float(se[i]), not reasons, False,
             '; '.join(reasons) if reasons else None, spec.unit,
         )  # fmt: skip
+    _group_delay(prob, p, cov, params)
     if GJ_KEY not in prob.wing_keys:
         params[GJ_KEY] = ParameterEstimate(
             GJ_KEY, g, math.nan, False, True, None, _SPECS[GJ_KEY].unit
@@ -904,6 +956,33 @@ def _finish(
     )
 
 
+GROUP_DELAY_KEY: Final = 'bench.group_delay_s'
+
+
+def _group_delay(
+    prob: _Problem, p: FloatArray, cov: FloatArray, params: dict[str, ParameterEstimate]
+) -> None:
+    """Derived: the bench's total lag at low frequency, delay + zeta / (pi f_n) [s].
+
+    At flap harmonics well below the load cell's natural frequency its phase is that of a delay
+    ``2 zeta / w_n``; the data then fix the sum of the two lags better than the split (the
+    delay, natural frequency and damping correlate), so the sum is reported on its own.
+    """
+    names = ('bench.delay_s', 'bench.natural_frequency_hz', 'bench.damping_ratio')
+    if not all(n in prob.keys for n in names):
+        return
+    idx = [prob.keys.index(n) for n in names]
+    d, fn, zeta = (float(p[i]) for i in idx)
+    value = d + zeta / (math.pi * fn)
+    grad = np.array([1.0, -zeta / (math.pi * fn * fn), 1.0 / (math.pi * fn)])
+    sub = cov[np.ix_(idx, idx)]
+    se = float(math.sqrt(max(float(grad @ sub @ grad), 0.0)))
+    need = _SPECS['bench.delay_s'].precision
+    ok = math.isfinite(se) and se <= need
+    reason = None if ok else f'the data do not constrain it: standard error {se:.3g} s > {need:g} s'
+    params[GROUP_DELAY_KEY] = ParameterEstimate(GROUP_DELAY_KEY, value, se, ok, False, reason, 's')
+
+
 def _synth(
     prob: _Problem, w: _Wave, bench: BenchParams, f: float, t: FloatArray, phase: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -922,14 +1001,14 @@ def _nrmse(
     prob: _Problem, j: int, s: StepData, bench: BenchParams, w: _Wave
 ) -> tuple[float, float]:
     t = np.asarray(s.time_s, dtype=float)
-    ph = np.asarray(s.phase_rad, dtype=float)
+    ph = s.phase()
     ok = np.isfinite(t) & np.isfinite(ph)
     thrust, lift = _synth(prob, w, bench, float(prob.freqs[j]), t[ok], ph[ok])
     out = []
     for meas, pred in ((s.thrust_n, thrust), (s.lift_n, lift)):
         m = np.asarray(meas, dtype=float)[ok]
         good = np.isfinite(m)
-        scale = float(np.std(m[good]))
+        scale = float(np.ptp(m[good])) if good.any() else 0.0
         rms = float(np.sqrt(np.mean((m[good] - pred[good]) ** 2)))
         out.append(rms / scale if scale > 0 else math.inf)
     return out[0], out[1]
