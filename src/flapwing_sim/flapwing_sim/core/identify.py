@@ -398,7 +398,7 @@ class IdentifyOptions:
     n_harmonics: int = 20
     steps_per_cycle: int = 64
     cycles: int = 15
-    scan_speeds: tuple[float, ...] = (1.5, 2.25, 3.25, 4.5, 6.0, 8.0)
+    scan_speeds: tuple[float, ...] = (1.5, 2.5, 4.0, 6.0, 9.0)
     scan_stiffness: tuple[float, ...] = (0.025, 0.05, 0.1)
     max_correlation: float = 0.95
     max_residual_fraction: float = 0.05
@@ -612,6 +612,7 @@ class _Problem:
             se.append(np.concatenate([s.thrust_se, s.lift_se, np.asarray(s.slopes_se)]))
         self.meas = np.array(meas)
         self.se = np.maximum(np.array(se), 1e-12)
+        self._stack_cache: dict[tuple[int, ...], tuple[ComplexArray, ComplexArray, ComplexArray]] = {}
         self.lower = np.array([_SPECS[k_].low for k_ in self.keys])
         self.upper = np.array([_SPECS[k_].high for k_ in self.keys])
 
@@ -631,37 +632,95 @@ class _Problem:
         n = self.freqs.size
         return [flat[i * n : (i + 1) * n] for i in range(len(ug))]
 
+    def _stack(self, waves: Sequence[_Wave]) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
+        """(thrust, window * peak, lift) harmonics of the steps, each (steps, K + 1)."""
+        key = tuple(id(w) for w in waves)
+        hit = self._stack_cache.get(key)
+        if hit is None:
+            hit = (
+                np.array([w.thrust for w in waves]),
+                np.array([w.window * w.peak for w in waves]),
+                np.array([w.lift for w in waves]),
+            )
+            if len(self._stack_cache) > 64:
+                self._stack_cache.clear()
+            self._stack_cache[key] = hit
+        return hit
+
+    def _forward(
+        self, waves: Sequence[_Wave], bench: BenchParams, want_jac: bool
+    ) -> tuple[FloatArray, dict[str, FloatArray]]:
+        """Predicted measurement vectors (steps, 4K + 4) and d/d(bench term) of each."""
+        a, win, lift = self._stack(waves)
+        fk = self.freqs[:, None] * np.arange(self.k + 1)[None, :]
+        fw = fk
+        if self.sample_rate is not None:
+            fs = self.sample_rate
+            fw = (fs / math.pi) * np.tan(math.pi * np.minimum(fk / fs, 0.49))
+        r = fw / bench.natural_frequency_hz
+        den = 1.0 - r * r + 2j * bench.damping_ratio * r
+        h = 1.0 / den
+        e = np.exp(-1j * TWO_PI * fk * bench.delay_s)
+        he = h * e
+        xt = a - bench.backlash_fraction * win
+        ct = he * xt * bench.gain_x
+        cl = he * lift * bench.gain_z
+        n = self.freqs.size
+        tm = self.t_mid
+
+        def pack(t_c: ComplexArray, l_c: ComplexArray, sx: FloatArray, sz: FloatArray) -> FloatArray:
+            return np.concatenate([_ri2(t_c), _ri2(l_c), sx[:, None], sz[:, None]], axis=1)
+
+        zeros = np.zeros(n)
+        ct0 = ct.copy()
+        cl0 = cl.copy()
+        ct0[:, 0] += bench.offset_x_n + bench.drift_x_n_per_s * tm
+        cl0[:, 0] += bench.offset_z_n + bench.drift_z_n_per_s * tm
+        pred = pack(ct0, cl0, zeros + bench.drift_x_n_per_s, zeros + bench.drift_z_n_per_s)
+        jac: dict[str, FloatArray] = {}
+        if want_jac:
+            zc = np.zeros_like(ct)
+            dd = -1j * TWO_PI * fk
+            jac['bench.delay_s'] = pack(ct * dd, cl * dd, zeros, zeros)
+            # dH/dfn = -H^2 dD/dfn, dD/dfn = (-2 r + 2 i zeta)(-r / fn); dD/dzeta = 2 i r.
+            d_fn = -h * ((-2.0 * r + 2j * bench.damping_ratio) * (-r / bench.natural_frequency_hz))
+            jac['bench.natural_frequency_hz'] = pack(ct * d_fn, cl * d_fn, zeros, zeros)
+            d_z = -h * (2j * r)
+            jac['bench.damping_ratio'] = pack(ct * d_z, cl * d_z, zeros, zeros)
+            jac['bench.gain_x'] = pack(he * xt, zc, zeros, zeros)
+            jac['bench.gain_z'] = pack(zc, he * lift, zeros, zeros)
+            jac['bench.backlash_fraction'] = pack(-he * win * bench.gain_x, zc, zeros, zeros)
+            one = zc.copy()
+            one[:, 0] = 1.0
+            tcol = zc.copy()
+            tcol[:, 0] = tm
+            jac['bench.offset_x_n'] = pack(one, zc, zeros, zeros)
+            jac['bench.offset_z_n'] = pack(zc, one, zeros, zeros)
+            jac['bench.drift_x_n_per_s'] = pack(tcol, zc, zeros + 1.0, zeros)
+            jac['bench.drift_z_n_per_s'] = pack(zc, tcol, zeros, zeros + 1.0)
+        return pred, jac
+
     def predicted(self, waves: Sequence[_Wave], bench: BenchParams) -> FloatArray:
         """Predicted measurement vectors, shape (steps, 4K + 4)."""
-        out = np.empty_like(self.meas)
-        ks = np.arange(self.k + 1)
-        for j, (w, f) in enumerate(zip(waves, self.freqs, strict=True)):
-            fk = f * ks
-            tr = load_cell_response(
-                fk, bench.natural_frequency_hz, bench.damping_ratio, self.sample_rate
-            )
-            tr = tr * np.exp(-1j * TWO_PI * fk * bench.delay_s)
-            ct = (w.thrust - bench.backlash_fraction * w.peak * w.window) * tr * bench.gain_x
-            cl = w.lift * tr * bench.gain_z
-            ct = ct.copy()
-            cl = cl.copy()
-            ct[0] += bench.offset_x_n + bench.drift_x_n_per_s * self.t_mid[j]
-            cl[0] += bench.offset_z_n + bench.drift_z_n_per_s * self.t_mid[j]
-            out[j] = np.concatenate(
-                [_ri(ct), _ri(cl), [bench.drift_x_n_per_s, bench.drift_z_n_per_s]]
-            )
-        return out
+        return self._forward(waves, bench, want_jac=False)[0]
 
     def residual_with(self, waves: Sequence[_Wave], p: FloatArray) -> FloatArray:
         pred = self.predicted(waves, self.bench_of(p))
         return np.asarray(((pred - self.meas) / self.se).ravel())
+
+    def bench_jacobian(self, waves: Sequence[_Wave], p: FloatArray) -> FloatArray:
+        """Analytic d(residual)/d(bench terms), shape (residuals, bench keys)."""
+        _, jac = self._forward(waves, self.bench_of(p), want_jac=True)
+        cols = [(jac[k] / self.se).ravel() for k in self.bench_keys]
+        return np.column_stack(cols) if cols else np.zeros((self.meas.size, 0))
 
     def residual(self, p: FloatArray) -> FloatArray:
         (waves,) = self.waves_for([self.wing_of(p)])
         return self.residual_with(waves, p)
 
     def jacobian(self, p: FloatArray) -> FloatArray:
-        """Forward differences; the model runs of all wing perturbations go in one batch."""
+        """Forward differences in the wing parameters (their model runs in one batch),
+        analytic in the bench terms."""
         nw = len(self.wing_keys)
         steps = _diff_steps(self.keys, p, self.lower, self.upper)
         points = [p]
@@ -673,11 +732,10 @@ class _Problem:
         base_waves = all_waves[0]
         r0 = self.residual_with(base_waves, p)
         jac = np.empty((r0.size, p.size))
-        for i in range(p.size):
-            q = p.copy()
-            q[i] += steps[i]
-            waves = all_waves[1 + i] if i < nw else base_waves
-            jac[:, i] = (self.residual_with(waves, q) - r0) / steps[i]
+        for i in range(nw):
+            q = points[1 + i]
+            jac[:, i] = (self.residual_with(all_waves[1 + i], q) - r0) / steps[i]
+        jac[:, nw:] = self.bench_jacobian(base_waves, p)
         return jac
 
 
@@ -687,6 +745,15 @@ def _ri(c: ComplexArray) -> FloatArray:
     out[0] = c[0].real
     out[1::2] = c[1:].real
     out[2::2] = c[1:].imag
+    return out
+
+
+def _ri2(c: ComplexArray) -> FloatArray:
+    """Row-wise :func:`_ri` of a (steps, K + 1) array."""
+    out = np.empty((c.shape[0], 2 * c.shape[1] - 1))
+    out[:, 0] = c[:, 0].real
+    out[:, 1::2] = c[:, 1:].real
+    out[:, 2::2] = c[:, 1:].imag
     return out
 
 
@@ -782,34 +849,72 @@ def identify(
                 p0, cost0 = q, cost
     say(f'identify: best scan point U = {scan_best[0]:g} m/s, GJ = {scan_best[1]:g} N m^2')
 
-    # 2. Local fit of everything from the best scan point.
+    # 2. Local fit by variable projection: the outer least squares moves the wing parameters
+    #    (model runs), the bench terms are re-fitted at every outer point (no model runs).
+    state = {'bench': p0[nw:].copy()}
+
+    def inner(wing: FloatArray, waves: Sequence[_Wave]) -> FloatArray:
+        p_b = _fit_bench(prob, waves, wing, state['bench'], multistart=False)
+        return np.concatenate([wing, p_b])
+
+    def outer_residual(wing: FloatArray) -> FloatArray:
+        (waves,) = prob.waves_for([prob.wing_of(np.concatenate([wing, p0[nw:]]))])
+        q = inner(wing, waves)
+        state['bench'] = q[nw:]
+        return prob.residual_with(waves, q)
+
+    def outer_jac(wing: FloatArray) -> FloatArray:
+        steps_w = _diff_steps(wing_keys, wing, prob.lower[:nw], prob.upper[:nw])
+        points = [wing] + [wing + np.eye(nw)[i] * steps_w[i] for i in range(nw)]
+        pads = [prob.wing_of(np.concatenate([w, p0[nw:]])) for w in points]
+        all_waves = prob.waves_for(pads)
+        base_bench = state['bench'].copy()
+        r0 = prob.residual_with(all_waves[0], inner(wing, all_waves[0]))
+        jac = np.empty((r0.size, nw))
+        for i in range(nw):
+            state['bench'] = base_bench
+            q = inner(points[1 + i], all_waves[1 + i])
+            jac[:, i] = (prob.residual_with(all_waves[1 + i], q) - r0) / steps_w[i]
+        state['bench'] = base_bench
+        return jac
+
     fit = least_squares(
-        prob.residual, p0, jac=prob.jacobian, bounds=(prob.lower, prob.upper),
-        x_scale='jac', xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=30,
+        outer_residual, p0[:nw], jac=outer_jac, bounds=(prob.lower[:nw], prob.upper[:nw]),
+        x_scale='jac', xtol=1e-6, ftol=1e-8, max_nfev=25,
     )  # fmt: skip
-    p = np.asarray(fit.x)
+    wing = np.asarray(fit.x)
+    (waves,) = prob.waves_for([prob.wing_of(np.concatenate([wing, p0[nw:]]))])
+    p = np.concatenate([wing, _fit_bench(prob, waves, wing, state['bench'], multistart=False)])
     say(f'identify: local fit {fit.nfev} evaluations, {model.runs} model runs')
     return _finish(prob, p, steps, summaries, opt, scan_best, say)
 
 
-def _fit_bench(prob: _Problem, waves: Sequence[_Wave], wing: FloatArray, p_b0: FloatArray) -> FloatArray:
+def _fit_bench(
+    prob: _Problem, waves: Sequence[_Wave], wing: FloatArray, p_b0: FloatArray, *,
+    multistart: bool = True,
+) -> FloatArray:
+    """Bench terms at fixed wing parameters (model runs given): bounded least squares."""
     nw = wing.size
     lo, hi = prob.lower[nw:], prob.upper[nw:]
 
     def fun(pb: FloatArray) -> FloatArray:
         return prob.residual_with(waves, np.concatenate([wing, pb]))
 
+    def jac(pb: FloatArray) -> FloatArray:
+        return prob.bench_jacobian(waves, np.concatenate([wing, pb]))
+
     best: FloatArray | None = None
     best_cost = math.inf
     starts = [p_b0]
-    if 'bench.delay_s' in prob.bench_keys:
+    if multistart and 'bench.delay_s' in prob.bench_keys:
         i = prob.bench_keys.index('bench.delay_s')
         for d in (0.005, 0.012):
             q = p_b0.copy()
             q[i] = d
             starts.append(q)
     for s in starts:
-        r = least_squares(fun, np.clip(s, lo, hi), bounds=(lo, hi), x_scale='jac', max_nfev=40)
+        r = least_squares(fun, np.clip(s, lo, hi), jac=jac, bounds=(lo, hi), x_scale='jac',
+                          max_nfev=100, xtol=1e-10, ftol=1e-12)  # fmt: skip
         if r.cost < best_cost:
             best, best_cost = np.asarray(r.x), float(r.cost)
     assert best is not None
