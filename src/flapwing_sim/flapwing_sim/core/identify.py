@@ -388,6 +388,8 @@ class IdentifyOptions:
             which the model is said not to explain the data [-].
         max_reduced_chi2: Residual check: reduced chi-square beyond which the model is said not
             to explain the data even when the residual fraction is small [-].
+        min_significant_chi2: A residual fraction beyond ``max_residual_fraction`` fails the
+            check only when the reduced chi-square exceeds this (else it is noise) [-].
         fit_power: Fit mechanism efficiency and friction power from the mean power per step.
     """
 
@@ -398,11 +400,12 @@ class IdentifyOptions:
     n_harmonics: int = 20
     steps_per_cycle: int = 64
     cycles: int = 15
-    scan_speeds: tuple[float, ...] = (1.5, 2.5, 4.0, 6.0, 9.0)
+    scan_speeds: tuple[float, ...] = (1.5, 2.5, 4.0, 6.5)
     scan_stiffness: tuple[float, ...] = (0.025, 0.05, 0.1)
     max_correlation: float = 0.95
     max_residual_fraction: float = 0.05
     max_reduced_chi2: float = 1e4
+    min_significant_chi2: float = 3.0
     fit_power: bool = True
 
     def __post_init__(self) -> None:
@@ -801,6 +804,16 @@ def identify(
     if not steps:
         msg = 'identify: no steady steps to identify from'
         raise IdentifyError(msg)
+    # Harmonics above 0.45 x the data rate alias (e.g. a decimated wrench stream): keep below.
+    k_max = opt.n_harmonics
+    for s in steps:
+        t = np.asarray(s.time_s, dtype=float)
+        if t.size > 2:
+            rate = 1.0 / float(np.median(np.diff(t)))
+            k_max = min(k_max, max(1, int(0.45 * rate / s.frequency_hz)))
+    if k_max < opt.n_harmonics:
+        say(f'identify: {k_max} harmonics (the data rate does not carry {opt.n_harmonics})')
+        opt = replace(opt, n_harmonics=k_max)
     summaries = [summarise_step(s, opt.n_harmonics) for s in steps]
     n_freq = len({round(s.frequency_hz, 2) for s in steps})
     fit_gj = opt.fit_stiffness if opt.fit_stiffness is not None else n_freq >= 3
@@ -980,7 +993,11 @@ def _finish(
                 bench_mean_power_w=p_bench,
             )
         )
-    residual_ok = worst <= opt.max_residual_fraction and chi2 <= opt.max_reduced_chi2
+    # Failed when the residual is both large against the waveform and well beyond the noise.
+    residual_ok = not (
+        (worst > opt.max_residual_fraction and chi2 > opt.min_significant_chi2)
+        or chi2 > opt.max_reduced_chi2
+    )
     if residual_ok:
         note = (
             f'largest per-step residual {100 * worst:.2g} % of the waveform RMS '

@@ -54,7 +54,16 @@ from flapwing_sim.core.compare import (
     compare_window,
     summarise_cycles,
 )
+from flapwing_sim.core.identify import Identification, IdentifyError, IdentifyOptions, StepData
 from flapwing_sim.core.params import ModelParams, load_params
+from flapwing_sim.core.pipeline import (
+    MIN_FREQUENCY,
+    Step,
+    distinct_frequencies,
+    identify_run,
+    segment_steps,
+    step_data,
+)
 from flapwing_sim.core.signals import (
     SignalError,
     cycle_edges_from_frequency,
@@ -94,18 +103,17 @@ TWO_PI = 2.0 * math.pi
 SCHEMA = 'flapwing.validation/1'
 
 #: Relative topic names (architecture.md, "The graph").
-RIG_WRENCH, RIG_FLAP, SIM_WRENCH, SIM_TWIST = (
+RIG_WRENCH, RIG_FLAP, SIM_WRENCH, SIM_TWIST, RIG_POWER = (
     'rig/wrench',
     'rig/flap_state',
     'sim/wrench',
     'sim/twist',
+    'rig/power',
 )
 WRENCH_FIELDS = ('wrench.force.x', 'wrench.force.z')
-FLAP_FIELDS = ('frequency', 'flap_phase')
+FLAP_FIELDS = ('frequency', 'flap_phase', 'flap_angle')
+POWER_FIELDS = ('electrical',)
 TWIST_FIELDS = ('flap_frequency', 'flap_phase')
-
-#: Below this flapping frequency [Hz] the motor counts as stopped (no cycle to compare).
-MIN_FREQUENCY = 0.2
 
 #: Units of the per-step keys of report.json (written into the report itself).
 STEP_UNITS = {
@@ -154,7 +162,10 @@ class ValidationOptions:
         abs_tol: Absolute floor of that tolerance [Hz] (tachometer resolution at low f).
         skip_cycles: Cycles dropped at the start of each step (transient after a change) [-].
         min_cycles: Fewest cycles a step must keep after ``skip_cycles`` [-].
-        trim: Fit the forward speed (per step and over a sweep).
+        trim: Identify the wing and the bench jointly over all steady steps
+            (:mod:`flapwing_sim.core.identify`).
+        per_step_trim: Also run the per-step waveform fits and the mean-thrust fit over a
+            sweep of the first round (reported as per-step fits, not as the identification).
         trim_max_cycles: Cycles from the middle of a step used for its waveform trim [-]
             (model runs, not samples, dominate the cost; more cycles mainly add correlated
             residuals).
@@ -170,6 +181,7 @@ class ValidationOptions:
     skip_cycles: float = 3.0
     min_cycles: float = 5.0
     trim: bool = True
+    per_step_trim: bool = False
     trim_max_cycles: float = 20.0
     plot_cycles: float = 4.0
     figure_frequency: float = 5.0
@@ -201,12 +213,14 @@ class PhaseTrack:
         phase: Unwrapped flap phase θ [rad], shape (n,) (integrated from the frequency when
             the recorded phase carries no information).
         topic: Source topic.
+        angle: Flap angle [rad], shape (n,), when recorded.
     """
 
     t: FloatArray
     frequency: FloatArray
     phase: FloatArray
     topic: str
+    angle: FloatArray | None = None
 
     def phase_at(self, t: FloatArray) -> FloatArray:
         """Unwrapped phase [rad] at times ``t`` [s] (linear interpolation)."""
@@ -226,6 +240,7 @@ class BagData:
         topics: Role -> topic name of what was read.
         origin_ns: Time origin of all stamps [ns since the epoch].
         messages: Messages read.
+        power: Electrical power ``(t [s], P [W])`` from ``rig/power`` (None when not recorded).
     """
 
     path: Path
@@ -236,6 +251,7 @@ class BagData:
     topics: Mapping[str, str]
     origin_ns: int
     messages: int
+    power: tuple[FloatArray, FloatArray] | None = None
 
     @property
     def frequency_track(self) -> PhaseTrack:
@@ -271,8 +287,16 @@ def _loads(data: StampedFields) -> LoadSeries | None:
     return LoadSeries(t, fx, fz)
 
 
-def _phase_track(data: StampedFields, f_name: str, phase_name: str) -> PhaseTrack | None:
-    t, f, ph = _increasing(data.stamp, data[f_name], data[phase_name])
+def _phase_track(
+    data: StampedFields, f_name: str, phase_name: str, angle_name: str | None = None
+) -> PhaseTrack | None:
+    if angle_name is not None:
+        t, f, ph, angle = _increasing(
+            data.stamp, data[f_name], data[phase_name], data[angle_name]
+        )
+    else:
+        t, f, ph = _increasing(data.stamp, data[f_name], data[phase_name])
+        angle = None
     if t.size < 2:
         return None
     if np.ptp(ph) > 0.0:
@@ -280,7 +304,9 @@ def _phase_track(data: StampedFields, f_name: str, phase_name: str) -> PhaseTrac
     else:
         # No phase recorded (e.g. a tachometer-only rig): integrate the frequency.
         theta = np.concatenate([[0.0], np.cumsum(TWO_PI * 0.5 * (f[1:] + f[:-1]) * np.diff(t))])
-    return PhaseTrack(t, f, theta, data.topic)
+    if angle is not None and not np.ptp(angle) > 0.0:
+        angle = None
+    return PhaseTrack(t, f, theta, data.topic, angle)
 
 
 def load_bag(
@@ -307,7 +333,7 @@ def load_bag(
     topics = bag_topics(path)
     names = {
         role: find_topic(topics, role, namespace)
-        for role in (RIG_WRENCH, RIG_FLAP, SIM_WRENCH, SIM_TWIST)
+        for role in (RIG_WRENCH, RIG_FLAP, SIM_WRENCH, SIM_TWIST, RIG_POWER)
     }
     if names[RIG_WRENCH] is None:
         msg = f'{path}: no {RIG_WRENCH} topic (bench loads) to validate; topics: {sorted(topics)}'
@@ -319,7 +345,7 @@ def load_bag(
         )
         raise ValidationError(msg)
     fields_of = {RIG_WRENCH: WRENCH_FIELDS, SIM_WRENCH: WRENCH_FIELDS}
-    fields_of |= {RIG_FLAP: FLAP_FIELDS, SIM_TWIST: TWIST_FIELDS}
+    fields_of |= {RIG_FLAP: FLAP_FIELDS, SIM_TWIST: TWIST_FIELDS, RIG_POWER: POWER_FIELDS}
     wanted = {name: fields_of[role] for role, name in names.items() if name is not None}
     data = read_fields(path, wanted, progress=progress)
     measured = _loads(data[str(names[RIG_WRENCH])])
@@ -329,6 +355,11 @@ def load_bag(
     sim_w, rig_f, sim_t = names[SIM_WRENCH], names[RIG_FLAP], names[SIM_TWIST]
     simulated = _loads(data[sim_w]) if sim_w else None
     rig = _phase_track(data[rig_f], *FLAP_FIELDS) if rig_f else None
+    power = None
+    if names[RIG_POWER] is not None:
+        pw = data[str(names[RIG_POWER])]
+        p_t, p_w = _increasing(pw.stamp, pw[POWER_FIELDS[0]])
+        power = (p_t, p_w) if p_t.size > 1 else None
     sim = _phase_track(data[sim_t], *TWIST_FIELDS) if sim_t else None
     if rig is None and sim is None:
         msg = f'{path}: the flap-state topics hold fewer than 2 usable samples'
@@ -343,138 +374,13 @@ def load_bag(
         topics={role: name for role, name in names.items() if name is not None},
         origin_ns=origin,
         messages=sum(len(d) for d in data.values()),
+        power=power,
     )
 
 
 # --------------------------------------------------------------------------------------------
 # Steady frequency steps
 # --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Step:
-    """A span of steady flapping frequency.
-
-    Attributes:
-        index: Position in the run (0-based).
-        start: First instant used [s] (after the skipped settling cycles).
-        end: Last instant [s].
-        frequency: Mean recorded frequency over ``[start, end]`` [Hz].
-        frequency_std: Its standard deviation [Hz].
-    """
-
-    index: int
-    start: float
-    end: float
-    frequency: float
-    frequency_std: float
-
-    @property
-    def cycles(self) -> float:
-        """Cycles in the step [-]."""
-        return (self.end - self.start) * self.frequency
-
-
-def _median_smooth(f: FloatArray, t: FloatArray, span: float) -> FloatArray:
-    from scipy.ndimage import median_filter
-
-    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    size = int(min(max(1, round(span * rate)), 501)) | 1
-    return np.asarray(median_filter(f, size=size, mode='nearest'))
-
-
-def segment_steps(
-    t: FloatArray,
-    frequency: FloatArray,
-    *,
-    rel_tol: float = 0.02,
-    abs_tol: float = 0.05,
-    skip_cycles: float = 3.0,
-    min_cycles: float = 5.0,
-    min_frequency: float = MIN_FREQUENCY,
-) -> list[Step]:
-    """Split a recorded frequency history into steps of steady frequency.
-
-    The frequency is median-filtered over 0.25 s (tachometer outliers), then cut greedily: a
-    step grows while each new value stays within ``max(rel_tol f̄, abs_tol)`` of the step's
-    running mean f̄; its ends are then pulled in to the first and last values within a quarter
-    of that tolerance of the step's median (so it does not reach into the ramps). Ramps break
-    into short pieces that fail the length test. Each step then loses its first
-    ``skip_cycles`` cycles (the wing, the simulator and the load cell settle after a change)
-    and is kept if ``min_cycles`` remain.
-
-    Args:
-        t: Stamps [s], shape (n,), strictly increasing.
-        frequency: Recorded flapping frequency [Hz], shape (n,).
-        rel_tol: Relative tolerance [-].
-        abs_tol: Absolute tolerance floor [Hz].
-        skip_cycles: Settling cycles dropped at each step's start [-].
-        min_cycles: Fewest cycles kept per step [-].
-        min_frequency: Frequencies below this count as stopped [Hz].
-
-    Returns:
-        The steps in time order.
-    """
-    t = np.asarray(t, dtype=np.float64)
-    f = np.asarray(frequency, dtype=np.float64)
-    if t.size < 2:
-        return []
-    fs = _median_smooth(f, t, 0.25)
-    bounds: list[tuple[int, int]] = []
-    i, n = 0, t.size
-    while i < n:
-        if not fs[i] >= min_frequency:
-            i += 1
-            continue
-        total, j = fs[i], i + 1
-        while j < n:
-            mean = total / (j - i)
-            if abs(fs[j] - mean) > max(rel_tol * mean, abs_tol):
-                break
-            total += fs[j]
-            j += 1
-        bounds.append((i, j))
-        i = j
-    steps: list[Step] = []
-    for j0, j1 in bounds:
-        # The greedy cut lets a step reach into the ramps around it by up to the tolerance;
-        # shrink it to the values within a quarter of the tolerance of the step's median.
-        f_med = float(np.median(fs[j0:j1]))
-        band = 0.25 * max(rel_tol * f_med, abs_tol)
-        inside = np.flatnonzero(np.abs(fs[j0:j1] - f_med) <= band)
-        if inside.size == 0:
-            continue
-        i0, i1 = j0 + int(inside[0]), j0 + int(inside[-1]) + 1
-        f_mean = float(np.mean(fs[i0:i1]))
-        start = float(t[i0]) + skip_cycles / f_mean
-        end = float(t[i1 - 1])
-        if (end - start) * f_mean < min_cycles:
-            continue
-        sel = (t >= start) & (t <= end)
-        # Mean and scatter of the raw readings, without dropouts and outliers (the filter
-        # removed them from the cut, not from the readings).
-        raw = f[sel]
-        good = raw[np.abs(raw - f_mean) <= max(rel_tol * f_mean, abs_tol)]
-        raw = good if good.size else fs[sel]
-        steps.append(
-            Step(
-                index=len(steps),
-                start=start,
-                end=end,
-                frequency=float(np.mean(raw)),
-                frequency_std=float(np.std(raw)),
-            )
-        )
-    return steps
-
-
-def distinct_frequencies(steps: Sequence[Step], rel_tol: float, abs_tol: float) -> list[float]:
-    """Step frequencies [Hz] merged where they agree within the step tolerance, sorted."""
-    out: list[float] = []
-    for f in sorted(s.frequency for s in steps):
-        if not out or f - out[-1] > max(rel_tol * f, abs_tol):
-            out.append(f)
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -525,6 +431,9 @@ class Validation:
             ``{label: (frequencies [Hz], mean thrust [N], settled)}``, shapes (m,); where
             ``settled`` is False the model's response was not periodic at that frequency.
         report: The JSON-ready report.
+        identification: Joint identification over the steps (None: not run or failed).
+        step_data: The data each step gave the identification (None: step unusable).
+        identification_error: Why the identification could not run.
     """
 
     data: BagData
@@ -535,6 +444,9 @@ class Validation:
     params: ModelParams
     curves: Mapping[str, Curve] = field(default_factory=dict)
     report: dict[str, Any] = field(default_factory=dict)
+    identification: Identification | None = None
+    step_data: tuple[StepData | None, ...] = ()
+    identification_error: str | None = None
 
     def figure_step(self, frequency: float) -> StepResult | None:
         """The compared step nearest ``frequency`` [Hz] (longest among equals)."""
@@ -756,8 +668,24 @@ def validate_bag(
         raise ValidationError(msg)
     lap('compare')
 
-    sweep_trim: TrimResult | None = None
+    ident: Identification | None = None
+    ident_error: str | None = None
+    sdata: list[StepData | None] = []
     if opts.trim:
+        say(f'identifying the wing and the bench over {len(steps)} step(s)')
+        sdata = [_step_data(data, s) for s in steps]
+        usable = [d for d in sdata if d is not None]
+        try:
+            if not usable:
+                raise IdentifyError('no step has two or more cycles without a gap')
+            ident = identify_run(usable, prm, IdentifyOptions(), progress=say)
+        except IdentifyError as err:
+            ident_error = str(err)
+            say(f'identification failed: {err}')
+    lap('identify')
+
+    sweep_trim: TrimResult | None = None
+    if opts.trim and opts.per_step_trim:
         trimmed = []
         for k, r in enumerate(results):
             if r.comparison is None:
@@ -788,11 +716,23 @@ def validate_bag(
 
     curves: dict[str, Curve] = {}
     if kind == 'sweep' and opts.figures:
-        curves = _model_curves(model, results, prm, sweep_trim)
+        curves = _model_curves(model, results, prm, sweep_trim, ident)
     lap('curves')
-    val = Validation(data, tuple(results), kind, source, sweep_trim, prm, curves)
+    val = Validation(data, tuple(results), kind, source, sweep_trim, prm, curves, {}, ident,
+                     tuple(sdata), ident_error)  # fmt: skip
     report = build_report(val, opts, timing)
-    return Validation(data, val.steps, kind, source, sweep_trim, prm, curves, report)
+    return replace(val, report=report)
+
+
+def _step_data(data: BagData, step: Step) -> StepData | None:
+    """One step's samples for the identification (pipeline.step_data on the bag's arrays)."""
+    track = data.frequency_track
+    m = data.measured
+    p_t, p_w = data.power if data.power is not None else (None, None)
+    return step_data(
+        step, m.t, m.thrust, m.lift, track.t, track.phase, flap_angle=track.angle,
+        power_t=p_t, power=p_w,
+    )  # fmt: skip
 
 
 def _model_curves(
@@ -800,22 +740,46 @@ def _model_curves(
     results: Sequence[StepResult],
     params: ModelParams,
     sweep_trim: TrimResult | None,
+    ident: Identification | None = None,
 ) -> dict[str, Curve]:
-    """Model mean thrust over the swept frequency range at the configured (and trimmed) U."""
+    """Model mean thrust over the swept range: the prior, and the identified model."""
     freqs = [r.step.frequency for r in results]
     grid = np.linspace(min(freqs), max(freqs), 13)
     gj = params.vehicle.torsional_stiffness
-    speeds = {f'model, U = {params.flight.forward_speed:.3g} m/s': params.flight.forward_speed}
+    speeds = {
+        f'prior model, U = {params.flight.forward_speed:.3g} m/s': (
+            params.flight.forward_speed, gj)
+    }  # fmt: skip
     if sweep_trim is not None and math.isfinite(sweep_trim.forward_speed):
-        speeds[f'model, trimmed U = {sweep_trim.forward_speed:.3g} m/s'] = sweep_trim.forward_speed
+        speeds[f'per-step fit (mean thrust), U = {sweep_trim.forward_speed:.3g} m/s'] = (
+            sweep_trim.forward_speed, gj)  # fmt: skip
     out = {}
-    for label, u in speeds.items():
+    for label, (u, g) in speeds.items():
         try:
-            waves = model.many([(u, gj, float(f)) for f in grid])
+            waves = model.many([(u, g, float(f)) for f in grid])
         except TrimError:
             continue
         thrust = np.array([w.mean_thrust for w in waves])
         out[label] = (grid, thrust, np.array([w.settled for w in waves], dtype=bool))
+    if ident is not None:
+        # The identified model through the identified bench (gain, backlash; mean thrust).
+        from flapwing_sim.core.identify import WingModel
+
+        u = ident.wing.flight.forward_speed
+        g = ident.wing.vehicle.torsional_stiffness
+        wm = WingModel(params, n_harmonics=4)
+        try:
+            waves_i = wm.waves([(u, g, float(f)) for f in grid])
+        except IdentifyError:
+            return out
+        b = ident.bench
+        mean = np.array(
+            [b.gain_x * (w.thrust[0].real - b.backlash_fraction * w.peak * w.window[0].real)
+             for w in waves_i]
+        )  # fmt: skip
+        ok = ident.parameters['flight.forward_speed'].identified
+        label = f'identified model + bench, U = {u:.3g} m/s' + ('' if ok else ' (NOT identified)')
+        out[label] = (grid, mean, np.array([w.settled for w in waves_i], dtype=bool))
     return out
 
 
@@ -923,6 +887,23 @@ def build_report(
         overall_trim = _trim_dict(best.trim if best else None, 'waveform')
     if not options.trim:
         overall_trim['message'] = 'trim disabled (--no-trim)'
+    elif not options.per_step_trim:
+        overall_trim['message'] = (
+            'per-step fits not run (--per-step-trim runs them); see "identification"'
+        )
+    overall_trim['label'] = 'per-step fit (not the joint identification)'
+    identification: dict[str, Any]
+    if val.identification is not None:
+        identification = val.identification.to_dict()
+        for key, reason in val.identification.not_identified.items():
+            warnings.append(f'{key} not identified: {reason}')
+        if not val.identification.residual_ok:
+            warnings.append(f'identification: {val.identification.residual_note}')
+    elif not options.trim:
+        identification = {'error': 'identification disabled (--no-trim)'}
+    else:
+        identification = {'error': val.identification_error or 'not run'}
+        warnings.append(f'identification failed: {identification["error"]}')
     m = data.measured
     return {
         'schema': SCHEMA,
@@ -955,6 +936,7 @@ def build_report(
         },
         'summary': {k: _num(v) for k, v in summary.items()},
         'trim': overall_trim,
+        'identification': identification,
         'steps': [_step_dict(r) for r in val.steps],
         'units': STEP_UNITS,
         'cycles': [_cycle_dict(r.step.index, c) for r in val.steps for c in r.cycles],
@@ -964,6 +946,7 @@ def build_report(
             'skip_cycles': options.skip_cycles,
             'min_cycles': options.min_cycles,
             'trim': options.trim,
+            'per_step_trim': options.per_step_trim,
             'trim_max_cycles': options.trim_max_cycles,
         },
         'figures': {},
@@ -1012,7 +995,11 @@ def _parser() -> argparse.ArgumentParser:
         action='store_true',
         help='print report.json to stdout (instead of the per-step table)',
     )
-    p.add_argument('--no-trim', action='store_true', help='do not fit the forward speed')
+    p.add_argument('--no-trim', action='store_true',
+                   help='do not fit anything (no identification, no per-step fits)')
+    p.add_argument('--per-step-trim', action='store_true',
+                   help='also run the per-step waveform fits and the mean-thrust fit of a sweep '
+                        '(reported as per-step fits beside the joint identification)')
     p.add_argument('--no-figures', action='store_true', help='do not write PNG figures')
     p.add_argument(
         '--namespace',
@@ -1069,6 +1056,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             skip_cycles=args.skip_cycles,
             min_cycles=args.min_cycles,
             trim=not args.no_trim,
+            per_step_trim=args.per_step_trim,
             plot_cycles=args.plot_cycles,
             figure_frequency=args.figure_frequency,
             figures=not args.no_figures,

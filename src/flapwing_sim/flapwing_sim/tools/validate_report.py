@@ -21,7 +21,7 @@ import numpy as np
 
 from flapwing_sim.tools.validate import StepResult, Validation, ValidationOptions
 
-__all__ = ['format_steps_table', 'render_markdown', 'write_outputs']
+__all__ = ['format_identification', 'format_steps_table', 'render_markdown', 'write_outputs']
 
 
 def _fmt(x: Any, spec: str = '.4g') -> str:
@@ -38,6 +38,52 @@ def _pm(value: Any, err: Any, spec: str = '.4g') -> str:
     if value is None:
         return '–'
     return f'{_fmt(value, spec)} ± {_fmt(err, ".2g")}' if err is not None else _fmt(value, spec)
+
+
+def format_identification(report: dict[str, Any], *, markdown: bool = False) -> list[str]:
+    """Lines of the identification: every fitted or fixed parameter, then the steps."""
+    ident = report.get('identification') or {}
+    if 'error' in ident:
+        return [f'identification: not available ({ident["error"]})']
+    params = {k: v for k, v in ident.items() if isinstance(v, dict) and 'identified' in v}
+    bar = '|' if markdown else ''
+    lines = []
+    if markdown:
+        lines += ['| parameter | value | stderr | unit | status |', '|---|---|---|---|---|']
+    for key, p in params.items():
+        if p['fixed']:
+            status = 'fixed'
+        elif p['identified']:
+            status = 'identified'
+        else:
+            status = f'NOT identified: {p["reason"]}'
+        value = _fmt(p['value'], '.5g') if (p['identified'] or p['fixed']) else '–'
+        err = _fmt(p['stderr'], '.2g') if p['identified'] else '–'
+        if markdown:
+            lines.append(f'| `{key}` | {value} | {err} | {p["unit"]} | {status} |')
+        else:
+            lines.append(f'  {key:30s} {value:>11s} ± {err:<8s} {p["unit"]:<6s} {status}')
+    check = ident.get('residual_check', {})
+    lines.append(f'{bar}residual check: {"ok" if check.get("ok") else "FAILED"}: '
+                 f'{check.get("note", "")}')  # fmt: skip
+    head = ('f [Hz]', 'bench thrust [N]', 'identified [N]', 'diff', 'thrust NRMSE',
+            'lift NRMSE', 'excluded cycles')  # fmt: skip
+    rows = []
+    for st in ident.get('steps', []):
+        b, m = st['bench_mean_thrust'], st['model_mean_thrust']
+        diff = f'{100 * (m - b) / b:+.1f} %' if abs(b) >= 0.1 else f'{m - b:+.4f} N'
+        rows.append((_fmt(st['frequency_hz'], '.3g'), _fmt(b, '.4f'), _fmt(m, '.4f'), diff,
+                     _fmt(st['thrust_nrmse'], '.3f'), _fmt(st['lift_nrmse'], '.3f'),
+                     str(st['excluded_cycles'])))  # fmt: skip
+    if markdown:
+        lines += ['', '| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+        lines += ['| ' + ' | '.join(r) + ' |' for r in rows]
+    else:
+        widths = [max(len(c), *(len(r[i]) for r in rows)) if rows else len(c)
+                  for i, c in enumerate(head)]  # fmt: skip
+        lines.append('  '.join(c.rjust(w) for c, w in zip(head, widths, strict=True)))
+        lines += ['  '.join(x.rjust(w) for x, w in zip(r, widths, strict=True)) for r in rows]
+    return lines
 
 
 def render_markdown(report: dict[str, Any]) -> str:
@@ -65,17 +111,21 @@ def render_markdown(report: dict[str, Any]) -> str:
             f'(spread over steps {_fmt(_ms(ts["spread"]), ".2g")} ms)'
         ),
         (
-            f'- Trimmed forward speed ({trim["method"]}): '
-            f'**{_pm(trim["forward_speed"], trim["forward_speed_stderr"])} m/s** '
+            f'- Per-step fit ({trim["method"]}, not the identification): '
+            f'{_pm(trim["forward_speed"], trim["forward_speed_stderr"])} m/s '
             f'({"converged" if trim["success"] else "not reliable"}: {trim["message"]})'
         ),
         '',
-        '## Steps',
+        '## Identification (wing and bench, jointly over all steady steps)',
+        '',
+        *format_identification(report, markdown=True),
+        '',
+        '## Steps (prior model; per-step fits labelled as such)',
         '',
         (
             '| # | f [Hz] | cycles | mean thrust bench [N] | mean thrust model [N] '
             '| thrust RMSE [N] | thrust NRMSE | thrust corr. | lift RMSE [N] | lift NRMSE '
-            '| lift corr. | shift [ms] | trimmed U [m/s] | status |'
+            '| lift corr. | shift [ms] | per-step fit U [m/s] | status |'
         ),
         '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
@@ -134,7 +184,7 @@ def format_steps_table(report: dict[str, Any]) -> str:
     NRMSE and correlation, time shift [ms], trimmed forward speed ± stderr [m/s].
     """
     cols = ('f [Hz]', 'cycles', 'thrust bench [N]', 'thrust model [N]', 'RMSE [N]', 'NRMSE',
-            'corr', 'shift [ms]', 'trimmed U [m/s]')  # fmt: skip
+            'corr', 'shift [ms]', 'per-step U [m/s]')  # fmt: skip
     rows = [
         (
             _fmt(s['frequency'], '.3g'),
@@ -154,10 +204,12 @@ def format_steps_table(report: dict[str, Any]) -> str:
     lines += ['  '.join(v.rjust(w) for v, w in zip(r, widths, strict=True)) for r in rows]
     trim = report['trim']
     lines.append(
-        f'trim ({trim["method"]}): U = '
+        f'per-step fit ({trim["method"]}): U = '
         f'{_pm(trim["forward_speed"], trim["forward_speed_stderr"], ".4f")} m/s'
         f'{"" if trim["success"] else " (not reliable: " + str(trim["message"]) + ")"}'
     )
+    lines.append('identification (joint, all steady steps):')
+    lines += format_identification(report)
     return '\n'.join(lines)
 
 
@@ -194,6 +246,10 @@ def _overlay(val: Validation, res: StepResult, options: ValidationOptions, out: 
             lw=1.1,
             label=f'bench (shifted by {-1e3 * shift:.2f} ms)',
         )
+        ident = _identified_series(val, res, t0 + shift, t1 + shift)
+        if ident is not None:
+            ax.plot(ident[0] - shift - t0, ident[1 if key == 'thrust' else 2], '-',
+                    color='tab:blue', lw=1.0, label='identified model + bench')  # fmt: skip
         ax.set_xlabel('time [s]')
         ax.set_ylabel(label)
         src = 'recorded simulation' if val.source == 'bag' else 'model on the recorded phase'
@@ -205,6 +261,25 @@ def _overlay(val: Validation, res: StepResult, options: ValidationOptions, out: 
         plt.close(fig)
         written.append(key)
     return written
+
+
+def _identified_series(
+    val: Validation, res: StepResult, t0: float, t1: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(t, thrust, lift) of the identified model through the identified bench on ``[t0, t1]``."""
+    ident = val.identification
+    k = res.step.index
+    if ident is None or k >= len(val.step_data) or val.step_data[k] is None:
+        return None
+    j = sum(1 for d in val.step_data[:k] if d is not None)
+    data = val.step_data[k]
+    assert data is not None
+    sel = (data.time_s >= t0) & (data.time_s <= t1)
+    if np.count_nonzero(sel) < 2:
+        return None
+    t = data.time_s[sel]
+    thrust, lift = ident.predict(j, t, data.phase()[sel])
+    return t, thrust, lift
 
 
 def _mean_thrust(val: Validation, out: Path) -> None:
@@ -223,6 +298,11 @@ def _mean_thrust(val: Validation, out: Path) -> None:
                 label='bench')  # fmt: skip
     src = 'recorded simulation' if val.source == 'bag' else 'simulation'
     ax.plot(f, sim, 's', mfc='none', color='k', label=src)
+    ident = val.report.get('identification', {}) if val.report else {}
+    if ident.get('steps'):
+        fi = [st['frequency_hz'] for st in ident['steps']]
+        mi = [st['model_mean_thrust'] for st in ident['steps']]
+        ax.plot(fi, mi, 'D', mfc='none', color='tab:blue', label='identified model + bench')
     styles = iter(['-', '--', ':'])
     unsettled = False
     for label, (fg, thrust, settled) in val.curves.items():
