@@ -160,7 +160,7 @@ def steady_report(
     steady_bag: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp('out') / 'steady'
-    assert main([str(steady_bag), '--out', str(out), '--quiet']) == 0
+    assert main([str(steady_bag), '--out', str(out), '--quiet', '--per-step-trim']) == 0
     return out, json.loads((out / 'report.json').read_text())
 
 
@@ -197,7 +197,23 @@ def test_steady_run_report(steady_report: tuple[Path, dict[str, Any]], model: Ca
     assert step['trimmed_forward_speed'] == trim['forward_speed']
     assert 0.0 < trim['forward_speed_stderr'] < 0.02 * U_TRUE
     assert len(rep['cycles']) == step['cycles']
+    # The joint identification (one frequency: GJ stays at the prior, which is the truth here).
+    ident = rep['identification']
+    u = ident['flight.forward_speed']
+    assert u['identified'], u['reason']
+    assert u['value'] == pytest.approx(U_TRUE, rel=0.02)
+    assert ident['vehicle.torsional_stiffness']['fixed']
+    # One frequency: thrust offset, gain and U share the mean thrust; the lift offset is free.
+    assert ident['bench.offset_z_n']['value'] == pytest.approx(OFFSET[1], abs=3e-3)
+    lag = ident['bench.delay_s'] if ident['bench.delay_s']['identified'] else ident[
+        'bench.group_delay_s']
+    assert lag['identified'], lag
+    assert lag['value'] == pytest.approx(DELAY, abs=5e-4)
+    (ist,) = ident['steps']
+    assert ist['model_mean_thrust'] == pytest.approx(ist['bench_mean_thrust'], rel=0.05)
+    assert ident['residual_check']['ok'], ident['residual_check']
     md = (out / 'report.md').read_text()
+    assert '## Identification' in md and '`flight.forward_speed`' in md
     assert '| 0 | 4 |' in md
     assert '![lift](lift.png)' in md
 
@@ -208,7 +224,8 @@ def test_sweep_bag_steps_and_mean_thrust_trim(
     freqs = [2.0, 3.0, 4.0]
     bag = tmp_path / 'sweep'
     write_bag(bag, model, [(2.0, 5.0), (3.0, 4.0), (4.0, 4.0)], ramp=1.0)
-    code, stdout, stderr = run_cli([str(bag), '--out', str(tmp_path / 'out'), '--json'], capsys)
+    args = [str(bag), '--out', str(tmp_path / 'out'), '--json', '--per-step-trim']
+    code, stdout, stderr = run_cli(args, capsys)
     assert code == 0, stderr
     assert '[validate' in stderr  # progress on stderr, JSON alone on stdout
     rep = json.loads(stdout)
@@ -235,6 +252,17 @@ def test_sweep_bag_steps_and_mean_thrust_trim(
     assert rep['trim']['forward_speed'] == pytest.approx(U_TRUE, rel=0.05)
     assert 'mean_thrust' in rep['figures']
     assert (tmp_path / 'out' / 'mean_thrust.png').stat().st_size > 0
+    # Joint identification over the three steps fits GJ too (truth: the reference 0.0025).
+    ident = rep['identification']
+    assert ident['flight.forward_speed']['identified'], ident['flight.forward_speed']
+    assert ident['flight.forward_speed']['value'] == pytest.approx(U_TRUE, rel=0.05)
+    gj = ident['vehicle.torsional_stiffness']
+    assert not gj['fixed']
+    if gj['identified']:
+        assert gj['value'] == pytest.approx(GJ, rel=0.10)
+    else:
+        assert gj['reason']
+    assert len(ident['steps']) == 3
 
 
 def test_bag_without_simulation_runs_the_model(
@@ -260,6 +288,7 @@ def test_bag_without_simulation_runs_the_model(
     assert step['time_shift'] == pytest.approx(DELAY, abs=0.01 / RIG_RATE)
     assert step['trimmed_forward_speed'] is None
     assert rep['trim']['message'] == 'trim disabled (--no-trim)'
+    assert rep['identification'] == {'error': 'identification disabled (--no-trim)'}
 
 
 def test_segment_steps_finds_dwells_between_ramps() -> None:

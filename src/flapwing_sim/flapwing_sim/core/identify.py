@@ -82,7 +82,7 @@ GJ_KEY: Final = 'vehicle.torsional_stiffness'
 # ends is not reported "at a bound". GJ: 20x below to 10x above the bench set's 0.05 N m^2.
 WING_SPECS: Final[tuple[BenchSpec, ...]] = (
     BenchSpec(U_KEY, 4.0, 'm/s', 'Forward speed U of the model', 0.5, 15.0, 0.05, relative=True),
-    BenchSpec(GJ_KEY, 0.05, 'N m^2', 'Torsional stiffness GJ of the wing', 0.0025, 0.5, 0.1,
+    BenchSpec(GJ_KEY, 0.05, 'N m^2', 'Torsional stiffness GJ of the wing', 5e-4, 0.5, 0.1,
               relative=True),  # fmt: skip
 )
 _SPECS: Final = {s.key: s for s in (*WING_SPECS, *BENCH_SPECS)}
@@ -849,7 +849,7 @@ def identify(
     (waves0,) = prob.waves_for([scan_best])
     wing0 = p0[:nw]
     cost0 = float(np.sum(prob.residual_with(waves0, p0) ** 2))
-    for fn in (80.0, 140.0, 250.0):
+    for fn in (80.0, 140.0, 250.0, 800.0):
         for zeta in (0.3, 0.8):
             start_b = p0[nw:].copy()
             for key, value in (('bench.natural_frequency_hz', fn), ('bench.damping_ratio', zeta)):

@@ -166,6 +166,8 @@ class ValidationOptions:
             (:mod:`flapwing_sim.core.identify`).
         per_step_trim: Also run the per-step waveform fits and the mean-thrust fit over a
             sweep of the first round (reported as per-step fits, not as the identification).
+        identify: Run the joint identification when ``trim`` (False: the first round's
+            per-step fits alone, the baseline of benchmarks/validate_speed.py).
         trim_max_cycles: Cycles from the middle of a step used for its waveform trim [-]
             (model runs, not samples, dominate the cost; more cycles mainly add correlated
             residuals).
@@ -182,6 +184,7 @@ class ValidationOptions:
     min_cycles: float = 5.0
     trim: bool = True
     per_step_trim: bool = False
+    identify: bool = True
     trim_max_cycles: float = 20.0
     plot_cycles: float = 4.0
     figure_frequency: float = 5.0
@@ -671,7 +674,7 @@ def validate_bag(
     ident: Identification | None = None
     ident_error: str | None = None
     sdata: list[StepData | None] = []
-    if opts.trim:
+    if opts.trim and opts.identify:
         say(f'identifying the wing and the bench over {len(steps)} step(s)')
         sdata = [_step_data(data, s) for s in steps]
         usable = [d for d in sdata if d is not None]
@@ -901,6 +904,8 @@ def build_report(
             warnings.append(f'identification: {val.identification.residual_note}')
     elif not options.trim:
         identification = {'error': 'identification disabled (--no-trim)'}
+    elif not options.identify:
+        identification = {'error': 'identification disabled'}
     else:
         identification = {'error': val.identification_error or 'not run'}
         warnings.append(f'identification failed: {identification["error"]}')
