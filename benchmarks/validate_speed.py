@@ -109,10 +109,16 @@ def timed(bag: Path, **options: object) -> tuple[float, float, dict]:
 def main() -> int:
     """Run the benchmark; prints one block per bag."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--bag', type=Path, action='append', default=None,
-                        help='bag to validate (repeatable; default bags/sweep_2_8hz)')
-    parser.add_argument('--no-synthetic', action='store_true',
-                        help='skip the 60 s, 3-topic, 640 Hz bag')
+    parser.add_argument(
+        '--bag',
+        type=Path,
+        action='append',
+        default=None,
+        help='bag to validate (repeatable; default bags/sweep_2_8hz)',
+    )
+    parser.add_argument(
+        '--no-synthetic', action='store_true', help='skip the 60 s, 3-topic, 640 Hz bag'
+    )
     parser.add_argument('--no-baseline', action='store_true', help='time the new pipeline only')
     args = parser.parse_args()
     bags = args.bag or [REPO / 'bags' / 'sweep_2_8hz']
@@ -129,10 +135,14 @@ def main() -> int:
                   f' U = {u.get("value")} (identified: {u.get("identified")})')  # fmt: skip
             if not args.no_baseline:
                 bwall, bcpu, _ = timed(bag, identify=False, per_step_trim=True)
-                print(f'{bag.name}: baseline (first-round per-step fits): {bwall:.2f} s wall, '
-                      f'{bcpu:.2f} s CPU')
-                print(f'{bag.name}: ratio baseline / new: {bwall / wall:.2f} (wall), '
-                      f'{bcpu / cpu:.2f} (CPU); target: new < 10 s')
+                print(
+                    f'{bag.name}: baseline (first-round per-step fits): {bwall:.2f} s wall, '
+                    f'{bcpu:.2f} s CPU'
+                )
+                print(
+                    f'{bag.name}: ratio baseline / new: {bwall / wall:.2f} (wall), '
+                    f'{bcpu / cpu:.2f} (CPU); target: new < 10 s'
+                )
     return 0
 
 

@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="virtual rig's wing loads: 'core:FILE.yaml', 'harmonic' (default: the bench vehicle)",
     )
     p.add_argument(
+        '--bench',
+        type=Path,
+        help='virtual bench truth file (layout of flapwing_rig config/virtual_bench.yaml; keys '
+        'left out take its values); default: that file. Read only by the virtual rig.',
+    )
+    p.add_argument(
         '--rig-decimation',
         type=int,
         default=1,
@@ -67,13 +73,51 @@ def bench_vehicle() -> Path:
     return Path(get_package_share_directory('flapwing_sim')) / 'config' / 'bench_vehicle.yaml'
 
 
+def bench_file(args: argparse.Namespace) -> Path:
+    """The virtual bench's truth file (--bench, or the shipped default)."""
+    if args.bench is not None:
+        return Path(args.bench).resolve()
+    return Path(get_package_share_directory('flapwing_rig')) / 'config' / 'virtual_bench.yaml'
+
+
+def identification_summary(report: dict[str, Any], truth: dict[str, float] | None) -> list[str]:
+    """Identified parameters (and the virtual bench's truth beside them); last line: U."""
+    ident = report.get('identification') or {}
+    if 'error' in ident:
+        return [f'identification: not available ({ident["error"]})']
+    lines = [f'{"parameter":30s} {"identified":>24s} {"truth":>10s}  status']
+    for key, p in ident.items():
+        if not isinstance(p, dict) or 'identified' not in p or p.get('fixed'):
+            continue
+        val = (f'{_fmt(p.get("value"), ".5g")} ± {_fmt(p.get("stderr"), ".2g")}'
+               if p['identified'] else 'not identified')  # fmt: skip
+        tru = _fmt(truth.get(key), '.5g') if truth else '-'
+        status = 'ok' if p['identified'] else str(p.get('reason'))
+        lines.append(f'{key:30s} {val:>24s} {tru:>10s}  {status}')
+    u = ident.get('flight.forward_speed', {})
+    truth_u = f'{truth["flight.forward_speed"]:.3f} m/s' if truth else 'unknown'
+    if u.get('identified'):
+        value = f'{_fmt(u.get("value"), ".3f")} ± {_fmt(u.get("stderr"), ".3f")}'
+        last = f'identified forward speed: {value} m/s (virtual bench truth: {truth_u})'
+    else:
+        last = (f'forward speed NOT identified ({u.get("reason")}) '
+                f'(virtual bench truth: {truth_u})')  # fmt: skip
+    return [*lines, last]
+
+
 def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
     """The demo graph: virtual rig, rig node, simulator, estimator, recorder, programme."""
     rig_share = Path(get_package_share_directory('flapwing_rig'))
     sim_share = Path(get_package_share_directory('flapwing_sim'))
     tty = out / 'rig.tty'
     bench = bench_vehicle()
-    load_model = args.rig_load_model or f'core:{bench}'
+    # The virtual rig plays the bench the truth file describes (--rig-load-model: the first
+    # round's wing-only rig, without the bench terms of the file).
+    rig_source = (
+        ('--load-model', args.rig_load_model)
+        if args.rig_load_model
+        else ('--bench', str(bench_file(args)))
+    )
     return [
         ProcessSpec(
             name='virtual_rig',
@@ -82,8 +126,7 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             args=(
                 '--link',
                 str(tty),
-                '--load-model',
-                load_model,
+                *rig_source,
                 '--seed',
                 '7',
                 '--watchdog',
@@ -235,14 +278,17 @@ def _fmt(x: Any, spec: str) -> str:
 
 
 def summary_table(report: dict[str, Any]) -> str:
-    """Per-frequency table: measured vs simulated mean thrust, errors, trimmed speed."""
+    """Per-frequency table: bench vs prior-model mean thrust, errors, identified model thrust."""
     header = (
         f'{"f [Hz]":>7} {"thrust meas [N]":>15} {"thrust sim [N]":>14} {"rmse [N]":>9} '
-        f'{"nrmse":>6} {"corr":>6} {"shift [ms]":>10} {"U trim [m/s]":>12}'
+        f'{"nrmse":>6} {"corr":>6} {"shift [ms]":>10} {"identified [N]":>14}'
     )
     rows = [header]
+    ident_steps = (report.get('identification') or {}).get('steps', [])
     for s in report.get('steps', []):
         shift = s.get('time_shift')
+        f = s.get('frequency')
+        near = [st for st in ident_steps if f is not None and abs(st['frequency_hz'] - f) < 1e-6]
         rows.append(
             f'{_fmt(s.get("frequency"), ".2f"):>7} '
             f'{_fmt(s.get("measured_mean_thrust"), ".4f"):>15} '
@@ -251,7 +297,7 @@ def summary_table(report: dict[str, Any]) -> str:
             f'{_fmt(s.get("thrust_nrmse"), ".3f"):>6} '
             f'{_fmt(s.get("thrust_correlation"), ".3f"):>6} '
             f'{_fmt(None if shift is None else 1e3 * float(shift), ".2f"):>10} '
-            f'{_fmt(s.get("trimmed_forward_speed"), ".2f"):>12}'
+            f'{_fmt(near[0]["model_mean_thrust"] if near else None, ".4f"):>14}'
         )
     return '\n'.join(rows)
 
@@ -259,6 +305,9 @@ def summary_table(report: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point."""
     args = build_parser().parse_args(argv)
+    if args.bench is not None and not Path(args.bench).is_file():
+        print(f'demo: --bench {args.bench}: no such file', file=sys.stderr)
+        return 2
     if args.short:
         args.frequencies, args.dwell_cycles = '3,5', 10
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -307,19 +356,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     print()
     print(summary_table(report))
-    overall = report.get('trim', {}) or {}
-    if overall:
-        print(
-            f'\nforward speed trimmed over the sweep: '
-            f'{_fmt(overall.get("forward_speed"), ".3f")} '
-            f'± {_fmt(overall.get("forward_speed_stderr"), ".3f")} m/s '
-            f'(simulator started at {PRIOR_FORWARD_SPEED:.2f} m/s; fit: {overall.get("method")})'
-        )
     print(
         f'\nbag:     {bag}\nreport:  {out / "report" / "report.md"}\n'
         f'figures: {out / "report"}\nlog:     {log_path}\n'
         f'total time {time.monotonic() - t0:.0f} s'
     )
+    truth = None
+    if not args.rig_load_model:
+        from flapwing_rig.devices.virtual_bench import load_virtual_bench
+
+        truth = load_virtual_bench(bench_file(args)).truth()
+    print(f'\nidentification (simulator and estimator started from U = '
+          f'{PRIOR_FORWARD_SPEED:.2f} m/s; the truth is the virtual bench file):')  # fmt: skip
+    print('\n'.join(identification_summary(report, truth)))
     return 0
 
 

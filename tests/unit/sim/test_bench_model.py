@@ -61,9 +61,13 @@ def test_harmonic_bench_equals_time_domain_filtering_of_a_steady_cycle() -> None
     assert np.max(np.abs(xs - xm[tail])) < 0.01 * scale
     assert np.max(np.abs(zs - zm[tail])) < 0.01 * np.ptp(zm[tail])
     # Without the delay the signals would be far apart (the test can fail).
-    ct0, _ = measured_cycle(BenchParams(natural_frequency_hz=90.0, damping_ratio=0.3, gain_x=1.05,
-                                        backlash_fraction=0.2), phase, thrust, lift, f)  # fmt: skip
-    assert np.max(np.abs(synthesise(ct0 * ratio[: ct0.size], theta[tail]) - xm[tail])) > 0.05 * scale
+    no_delay = BenchParams(
+        natural_frequency_hz=90.0, damping_ratio=0.3, gain_x=1.05, backlash_fraction=0.2
+    )
+    ct0, _ = measured_cycle(no_delay, phase, thrust, lift, f)
+    assert (
+        np.max(np.abs(synthesise(ct0 * ratio[: ct0.size], theta[tail]) - xm[tail])) > 0.05 * scale
+    )
 
 
 def test_backlash_takes_the_gap_off_the_downstroke_only() -> None:

@@ -71,7 +71,8 @@ def _check_recovery(res, truth: dict[str, float], fit_gj: bool) -> None:
         else:
             assert gj.reason
     else:
-        assert gj.fixed and not gj.identified
+        assert gj.fixed
+        assert not gj.identified
     b = p['bench.backlash_fraction']
     assert b.identified, b.reason
     assert abs(b.value - truth['bench.backlash_fraction']) <= 0.03
@@ -80,7 +81,7 @@ def _check_recovery(res, truth: dict[str, float], fit_gj: bool) -> None:
         assert abs(d.value - truth['bench.delay_s']) <= 5e-4
     else:
         # The split between delay and load-cell lag is flagged; their sum must then be right.
-        assert d.reason and 'correlation' in d.reason or 'constrain' in d.reason
+        assert (d.reason and 'correlation' in d.reason) or 'constrain' in d.reason
         g = p['bench.group_delay_s']
         true_g = truth['bench.delay_s'] + truth['bench.damping_ratio'] / (
             math.pi * truth['bench.natural_frequency_hz']

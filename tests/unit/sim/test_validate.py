@@ -205,15 +205,19 @@ def test_steady_run_report(steady_report: tuple[Path, dict[str, Any]], model: Ca
     assert ident['vehicle.torsional_stiffness']['fixed']
     # One frequency: thrust offset, gain and U share the mean thrust; the lift offset is free.
     assert ident['bench.offset_z_n']['value'] == pytest.approx(OFFSET[1], abs=3e-3)
-    lag = ident['bench.delay_s'] if ident['bench.delay_s']['identified'] else ident[
-        'bench.group_delay_s']
+    lag = (
+        ident['bench.delay_s']
+        if ident['bench.delay_s']['identified']
+        else ident['bench.group_delay_s']
+    )
     assert lag['identified'], lag
     assert lag['value'] == pytest.approx(DELAY, abs=5e-4)
     (ist,) = ident['steps']
     assert ist['model_mean_thrust'] == pytest.approx(ist['bench_mean_thrust'], rel=0.05)
     assert ident['residual_check']['ok'], ident['residual_check']
     md = (out / 'report.md').read_text()
-    assert '## Identification' in md and '`flight.forward_speed`' in md
+    assert '## Identification' in md
+    assert '`flight.forward_speed`' in md
     assert '| 0 | 4 |' in md
     assert '![lift](lift.png)' in md
 

@@ -29,15 +29,22 @@ import yaml
 
 from flapwing_rig.devices.load_model import TableLoadModel
 from flapwing_rig.devices.virtual_rig import (
-    MechanismParams,
-    MotorParams,
     SensorParams,
     VirtualRig,
     VirtualRigConfig,
 )
 from flapwing_rig.errors import ConfigError
-from flapwing_rig.protocol import MotorCommand, MotorMode, Sample, Status, StreamDecoder, Tare
-from flapwing_rig.protocol import GetVersion, Heartbeat, encode
+from flapwing_rig.protocol import (
+    GetVersion,
+    Heartbeat,
+    MotorCommand,
+    MotorMode,
+    Sample,
+    Status,
+    StreamDecoder,
+    Tare,
+    encode,
+)
 from flapwing_rig.signal_chain import Calibration, FlapTracker
 
 __all__ = [
@@ -81,7 +88,7 @@ def _find_share_file() -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory('flapwing_rig')) / 'config' / 'virtual_bench.yaml'
-    except Exception:  # noqa: BLE001 - no ament index: report the source path below
+    except Exception:
         return DEFAULT_BENCH_FILE
 
 
@@ -97,7 +104,10 @@ def _read(path: Path) -> dict[str, Any]:
     unknown = set(data) - {*WING_SECTIONS, 'bench'}
     if unknown:
         valid = ', '.join((*WING_SECTIONS, 'bench'))
-        msg = f'virtual bench file {str(path)!r}: unknown section(s) {sorted(unknown)}; valid: {valid}'
+        msg = (
+            f'virtual bench file {str(path)!r}: unknown section(s) {sorted(unknown)}; '
+            f'valid: {valid}'
+        )
         raise ConfigError(msg)
     return data
 
@@ -148,7 +158,11 @@ class VirtualBench:
         return load_params(_prior_file(), dict(self.wing))  # type: ignore[arg-type]
 
     def rig_config(
-        self, *, seed: int | None = 0, noise_scale: float = 1.0, base: VirtualRigConfig | None = None
+        self,
+        *,
+        seed: int | None = 0,
+        noise_scale: float = 1.0,
+        base: VirtualRigConfig | None = None,
     ) -> VirtualRigConfig:
         """The virtual rig emulating this bench (other groups from ``base``)."""
         b = self.bench
@@ -174,7 +188,9 @@ class VirtualBench:
                 drift_z_counts_per_s=b['drift_z_n_per_s'] * kz,
                 random_walk_counts_per_sqrt_s=b['random_walk_n_per_sqrt_s'] * 0.5 * (kx + kz),
             )
-            mechanism = dataclasses.replace(base.mechanism, backlash_fraction=b['backlash_fraction'])
+            mechanism = dataclasses.replace(
+                base.mechanism, backlash_fraction=b['backlash_fraction']
+            )
             motor = dataclasses.replace(
                 base.motor,
                 mechanism_efficiency=b['mechanism_efficiency'],
@@ -251,9 +267,7 @@ def load_virtual_bench(
     return VirtualBench(wing, bench, ' + '.join(sources))
 
 
-def _sample_loads(
-    samples: Sequence[Sample], cal: Calibration
-) -> tuple[np.ndarray, ...]:
+def _sample_loads(samples: Sequence[Sample], cal: Calibration) -> tuple[np.ndarray, ...]:
     tracker = FlapTracker(cal)
     n = len(samples)
     t = np.empty(n)

@@ -40,8 +40,6 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter
 
-from flapwing_sim.core.bench import backlash_window, biquad_lowpass
-
 from flapwing_rig.devices.load_model import HarmonicLoadModel, LoadModel
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.protocol import (
@@ -62,6 +60,7 @@ from flapwing_rig.protocol import (
     Tare,
     encode,
 )
+from flapwing_sim.core.bench import backlash_window, biquad_lowpass
 
 __all__ = [
     'FaultConfig',

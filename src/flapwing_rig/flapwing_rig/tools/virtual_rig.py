@@ -80,6 +80,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         '--load-model', help="'harmonic' (default), 'core' (flapwing_sim model) or a .npz table"
     )
+    g.add_argument(
+        '--bench',
+        type=Path,
+        help='virtual bench truth (config/virtual_bench.yaml layout; keys left out take the '
+        "shipped default's values): the wing (model core table) and the bench terms; "
+        'overrides --load-model and the sensor/mechanism/motor defaults',
+    )
     f = p.add_argument_group('faults')
     f.add_argument('--corrupt-rate', type=float, help='per frame: flip one bit')
     f.add_argument('--truncate-rate', type=float, help='per frame: cut it short')
@@ -233,7 +240,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         rig_config, load_model = _rig_config(args)
-        rig = VirtualRig(rig_config, make_load_model(load_model))
+        if args.bench is not None:
+            from flapwing_rig.devices.virtual_bench import load_virtual_bench
+
+            bench = load_virtual_bench(args.bench)
+            rig_config = bench.rig_config(
+                seed=rig_config.seed, noise_scale=rig_config.noise_scale, base=rig_config
+            )
+            print(f'virtual_rig: bench {bench.source}: {bench.truth()}', file=sys.stderr)
+            rig = VirtualRig(rig_config, bench.load_model())
+        else:
+            rig = VirtualRig(rig_config, make_load_model(load_model))
         if args.record is not None:
             return _record(args, rig)
         return _serve(args, rig)

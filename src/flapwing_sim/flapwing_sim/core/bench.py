@@ -1,4 +1,4 @@
-"""The bench as a layer of its own: measured loads = bench(model loads) (architecture.md, Second round).
+"""The bench as a layer of its own: measured = bench(model loads) (architecture.md, Second round).
 
 A static test stand does not measure the wing's loads; it measures them through a mechanism, a
 load cell on a mount and an amplifier. This module holds the bench model that the virtual rig
@@ -331,4 +331,6 @@ def electrical_power(
     """Electrical power drawn by the motor [W] for a mechanical wing power [W] at ``f`` [Hz]."""
     f = np.maximum(np.asarray(frequency_hz, dtype=float), 0.0)
     friction = bench.friction_power_w * (1.0 - np.exp(-f / bench.friction_onset_hz))
-    return np.asarray(np.asarray(wing_power_w, dtype=float) / bench.mechanism_efficiency + friction)
+    return np.asarray(
+        np.asarray(wing_power_w, dtype=float) / bench.mechanism_efficiency + friction
+    )

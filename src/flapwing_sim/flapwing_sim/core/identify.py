@@ -57,9 +57,9 @@ from flapwing_sim.errors import ParameterError
 __all__ = [
     'DEFAULT_FREE_BENCH',
     'WING_SPECS',
-    'IdentifyOptions',
     'Identification',
     'IdentifyError',
+    'IdentifyOptions',
     'ParameterEstimate',
     'StepData',
     'StepFit',
@@ -82,8 +82,9 @@ GJ_KEY: Final = 'vehicle.torsional_stiffness'
 # ends is not reported "at a bound". GJ: 20x below to 10x above the bench set's 0.05 N m^2.
 WING_SPECS: Final[tuple[BenchSpec, ...]] = (
     BenchSpec(U_KEY, 4.0, 'm/s', 'Forward speed U of the model', 0.5, 15.0, 0.05, relative=True),
-    BenchSpec(GJ_KEY, 0.05, 'N m^2', 'Torsional stiffness GJ of the wing', 5e-4, 0.5, 0.1,
-              relative=True),  # fmt: skip
+    BenchSpec(
+        GJ_KEY, 0.05, 'N m^2', 'Torsional stiffness GJ of the wing', 5e-4, 0.5, 0.1, relative=True
+    ),
 )
 _SPECS: Final = {s.key: s for s in (*WING_SPECS, *BENCH_SPECS)}
 
@@ -368,6 +369,9 @@ class WingModel:
         return [self._cache[k] for k in keys]
 
 
+_START_BENCH: Final = BenchParams(natural_frequency_hz=150.0, damping_ratio=0.5)
+
+
 @dataclass(frozen=True)
 class IdentifyOptions:
     """What to fit and how.
@@ -381,7 +385,8 @@ class IdentifyOptions:
         steps_per_cycle: Fixed model steps per cycle.
         cycles: Fixed model cycles from rest.
         scan_speeds: U grid of the global start [m/s].
-        scan_stiffness: GJ grid of the global start [N m^2] (used when GJ is fitted).
+        scan_stiffness: GJ grid of the global start as factors of the prior's GJ [-] (used
+            when GJ is fitted).
         max_correlation: |r| beyond which both parameters are not identified.
         max_residual_fraction: Residual check: the largest per-step RMS of the harmonic
             residual relative to the RMS of the measured waveform (thrust and lift), beyond
@@ -395,13 +400,12 @@ class IdentifyOptions:
 
     fit_stiffness: bool | None = None
     free_bench: tuple[str, ...] = DEFAULT_FREE_BENCH
-    bench: BenchParams = field(default_factory=lambda: BenchParams(natural_frequency_hz=150.0,
-                                                                    damping_ratio=0.5))  # fmt: skip
+    bench: BenchParams = field(default_factory=lambda: _START_BENCH)
     n_harmonics: int = 20
     steps_per_cycle: int = 64
     cycles: int = 15
     scan_speeds: tuple[float, ...] = (1.5, 2.5, 4.0, 6.5)
-    scan_stiffness: tuple[float, ...] = (0.025, 0.05, 0.1)
+    scan_stiffness: tuple[float, ...] = (0.5, 1.0, 2.0)
     max_correlation: float = 0.95
     max_residual_fraction: float = 0.05
     max_reduced_chi2: float = 1e4
@@ -615,7 +619,9 @@ class _Problem:
             se.append(np.concatenate([s.thrust_se, s.lift_se, np.asarray(s.slopes_se)]))
         self.meas = np.array(meas)
         self.se = np.maximum(np.array(se), 1e-12)
-        self._stack_cache: dict[tuple[int, ...], tuple[ComplexArray, ComplexArray, ComplexArray]] = {}
+        self._stack_cache: dict[
+            tuple[int, ...], tuple[ComplexArray, ComplexArray, ComplexArray]
+        ] = {}
         self.lower = np.array([_SPECS[k_].low for k_ in self.keys])
         self.upper = np.array([_SPECS[k_].high for k_ in self.keys])
 
@@ -655,8 +661,8 @@ class _Problem:
     ) -> tuple[FloatArray, dict[str, FloatArray]]:
         """Predicted measurement vectors (steps, 4K + 4) and d/d(bench term) of each."""
         a, win, lift = self._stack(waves)
-        fk = self.freqs[:, None] * np.arange(self.k + 1)[None, :]
-        fw = fk
+        fk = self.freqs[:, None] * np.arange(self.k + 1, dtype=float)[None, :]
+        fw: FloatArray = fk
         if self.sample_rate is not None:
             fs = self.sample_rate
             fw = (fs / math.pi) * np.tan(math.pi * np.minimum(fk / fs, 0.49))
@@ -671,7 +677,9 @@ class _Problem:
         n = self.freqs.size
         tm = self.t_mid
 
-        def pack(t_c: ComplexArray, l_c: ComplexArray, sx: FloatArray, sz: FloatArray) -> FloatArray:
+        def pack(
+            t_c: ComplexArray, l_c: ComplexArray, sx: FloatArray, sz: FloatArray
+        ) -> FloatArray:
             return np.concatenate([_ri2(t_c), _ri2(l_c), sx[:, None], sz[:, None]], axis=1)
 
         zeros = np.zeros(n)
@@ -722,8 +730,7 @@ class _Problem:
         return self.residual_with(waves, p)
 
     def jacobian(self, p: FloatArray) -> FloatArray:
-        """Forward differences in the wing parameters (their model runs in one batch),
-        analytic in the bench terms."""
+        """d(residual)/d(parameters): differences in U, GJ (one batch), analytic in the bench."""
         nw = len(self.wing_keys)
         steps = _diff_steps(self.keys, p, self.lower, self.upper)
         points = [p]
@@ -829,7 +836,7 @@ def identify(
 
     # 1. Global start: scan (U, GJ), fitting the bench at each point (no model runs).
     speeds = list(opt.scan_speeds)
-    stiff = list(opt.scan_stiffness) if fit_gj else [start[GJ_KEY]]
+    stiff = [start[GJ_KEY] * k for k in opt.scan_stiffness] if fit_gj else [start[GJ_KEY]]
     grid = [(u, g) for u in speeds for g in stiff]
     say(f'identify: scanning {len(grid)} (U, GJ) points x {len(summaries)} steps')
     grid_waves = prob.waves_for(grid)
@@ -903,7 +910,11 @@ def identify(
 
 
 def _fit_bench(
-    prob: _Problem, waves: Sequence[_Wave], wing: FloatArray, p_b0: FloatArray, *,
+    prob: _Problem,
+    waves: Sequence[_Wave],
+    wing: FloatArray,
+    p_b0: FloatArray,
+    *,
     multistart: bool = True,
 ) -> FloatArray:
     """Bench terms at fixed wing parameters (model runs given): bounded least squares."""
@@ -1018,10 +1029,11 @@ def _finish(
         spec = _SPECS[key]
         reasons: list[str] = []
         span = spec.high - spec.low
-        if p[i] <= spec.low + 1e-4 * span or p[i] >= spec.high - 1e-4 * span:
-            if not (key == 'bench.backlash_fraction' and p[i] <= spec.low + 1e-4 * span
-                    and se[i] <= spec.precision):  # fmt: skip
-                reasons.append(f'at the bound of [{spec.low:g}, {spec.high:g}] {spec.unit}')
+        at_low = p[i] <= spec.low + 1e-4 * span
+        # No backlash is a valid answer at the bound when the data pin it there.
+        zero_backlash = key == 'bench.backlash_fraction' and at_low and se[i] <= spec.precision
+        if (at_low or p[i] >= spec.high - 1e-4 * span) and not zero_backlash:
+            reasons.append(f'at the bound of [{spec.low:g}, {spec.high:g}] {spec.unit}')
         for j2, other in enumerate(prob.keys):
             if j2 != i and math.isfinite(corr[i, j2]) and abs(corr[i, j2]) > opt.max_correlation:
                 reasons.append(f'correlation {corr[i, j2]:+.3f} with {other}')
@@ -1040,7 +1052,7 @@ def _finish(
             key, float(p[i]), float(se[i]), not reasons, False,
             '; '.join(reasons) if reasons else None, spec.unit,
         )  # fmt: skip
-    _group_delay(prob, p, cov, params)
+    _group_delay(prob, p, np.asarray(cov, dtype=float), params)
     if GJ_KEY not in prob.wing_keys:
         params[GJ_KEY] = ParameterEstimate(
             GJ_KEY, g, math.nan, False, True, None, _SPECS[GJ_KEY].unit
@@ -1101,7 +1113,9 @@ def _group_delay(
     se = float(math.sqrt(max(float(grad @ sub @ grad), 0.0)))
     need = _SPECS['bench.delay_s'].precision
     ok = math.isfinite(se) and se <= need
-    reason = None if ok else f'the data do not constrain it: standard error {se:.3g} s > {need:g} s'
+    reason = (
+        None if ok else f'the data do not constrain it: standard error {se:.3g} s > {need:g} s'
+    )
     params[GROUP_DELAY_KEY] = ParameterEstimate(GROUP_DELAY_KEY, value, se, ok, False, reason, 's')
 
 
@@ -1188,7 +1202,9 @@ def _fit_power(
         spec = specs[key]
         reasons = []
         if not (math.isfinite(value) and spec.low <= value <= spec.high):
-            reasons.append(f'estimate {value:.3g} outside [{spec.low:g}, {spec.high:g}] {spec.unit}')
+            reasons.append(
+                f'estimate {value:.3g} outside [{spec.low:g}, {spec.high:g}] {spec.unit}'
+            )
         need = spec.precision * (abs(value) if spec.relative else 1.0)
         if not math.isfinite(se) or se > need:
             reasons.append(f'the data do not constrain it: standard error {se:.3g} > {need:.3g}')
@@ -1205,5 +1221,8 @@ def _fit_power(
     if params[eff_key].identified and params[fric_key].identified:
         bench = replace(bench, mechanism_efficiency=eta, friction_power_w=fric)
     model_p = electrical_power(bench, p_wing, f)
-    fits = [replace(sf, model_mean_power_w=float(mp)) for sf, mp in zip(step_fits, model_p, strict=True)]
+    fits = [
+        replace(sf, model_mean_power_w=float(mp))
+        for sf, mp in zip(step_fits, model_p, strict=True)
+    ]
     return bench, fits

@@ -173,8 +173,8 @@ def _gap_cycles(t: FloatArray, theta: FloatArray, max_gap: float) -> set[int]:
     idx = np.flatnonzero(dt > max_gap)
     bad: set[int] = set()
     for i in idx:
-        c0 = int(math.floor(theta[i] / TWO_PI))
-        c1 = int(math.floor(theta[i + 1] / TWO_PI))
+        c0 = math.floor(theta[i] / TWO_PI)
+        c1 = math.floor(theta[i + 1] / TWO_PI)
         bad.update(range(c0, c1 + 1))
     return bad
 
@@ -211,7 +211,9 @@ def step_data(
         The step data, or None when fewer than two cycles remain.
     """
     sel = (load_t >= step.start) & (load_t <= step.end)
-    fsel = (flap_t >= step.start - 1.0 / step.frequency) & (flap_t <= step.end + 1.0 / step.frequency)
+    fsel = (flap_t >= step.start - 1.0 / step.frequency) & (
+        flap_t <= step.end + 1.0 / step.frequency
+    )
     if np.count_nonzero(sel) < 16 or np.count_nonzero(fsel) < 4:
         return None
     t = load_t[sel]

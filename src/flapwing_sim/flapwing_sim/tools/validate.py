@@ -57,7 +57,6 @@ from flapwing_sim.core.compare import (
 from flapwing_sim.core.identify import Identification, IdentifyError, IdentifyOptions, StepData
 from flapwing_sim.core.params import ModelParams, load_params
 from flapwing_sim.core.pipeline import (
-    MIN_FREQUENCY,
     Step,
     distinct_frequencies,
     identify_run,
@@ -294,9 +293,7 @@ def _phase_track(
     data: StampedFields, f_name: str, phase_name: str, angle_name: str | None = None
 ) -> PhaseTrack | None:
     if angle_name is not None:
-        t, f, ph, angle = _increasing(
-            data.stamp, data[f_name], data[phase_name], data[angle_name]
-        )
+        t, f, ph, angle = _increasing(data.stamp, data[f_name], data[phase_name], data[angle_name])
     else:
         t, f, ph = _increasing(data.stamp, data[f_name], data[phase_name])
         angle = None
@@ -347,7 +344,7 @@ def load_bag(
             f'frequency is unknown; topics: {sorted(topics)}'
         )
         raise ValidationError(msg)
-    fields_of = {RIG_WRENCH: WRENCH_FIELDS, SIM_WRENCH: WRENCH_FIELDS}
+    fields_of: dict[str, tuple[str, ...]] = {RIG_WRENCH: WRENCH_FIELDS, SIM_WRENCH: WRENCH_FIELDS}
     fields_of |= {RIG_FLAP: FLAP_FIELDS, SIM_TWIST: TWIST_FIELDS, RIG_POWER: POWER_FIELDS}
     wanted = {name: fields_of[role] for role, name in names.items() if name is not None}
     data = read_fields(path, wanted, progress=progress)
@@ -733,7 +730,8 @@ def _step_data(data: BagData, step: Step) -> StepData | None:
     m = data.measured
     p_t, p_w = data.power if data.power is not None else (None, None)
     return step_data(
-        step, m.t, m.thrust, m.lift, track.t, track.phase, flap_angle=track.angle,
+        step, np.asarray(m.t, dtype=float), np.asarray(m.thrust, dtype=float),
+        np.asarray(m.lift, dtype=float), track.t, track.phase, flap_angle=track.angle,
         power_t=p_t, power=p_w,
     )  # fmt: skip
 
@@ -1000,11 +998,17 @@ def _parser() -> argparse.ArgumentParser:
         action='store_true',
         help='print report.json to stdout (instead of the per-step table)',
     )
-    p.add_argument('--no-trim', action='store_true',
-                   help='do not fit anything (no identification, no per-step fits)')
-    p.add_argument('--per-step-trim', action='store_true',
-                   help='also run the per-step waveform fits and the mean-thrust fit of a sweep '
-                        '(reported as per-step fits beside the joint identification)')
+    p.add_argument(
+        '--no-trim',
+        action='store_true',
+        help='do not fit anything (no identification, no per-step fits)',
+    )
+    p.add_argument(
+        '--per-step-trim',
+        action='store_true',
+        help='also run the per-step waveform fits and the mean-thrust fit of a sweep '
+        '(reported as per-step fits beside the joint identification)',
+    )
     p.add_argument('--no-figures', action='store_true', help='do not write PNG figures')
     p.add_argument(
         '--namespace',
