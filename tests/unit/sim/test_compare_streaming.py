@@ -156,3 +156,26 @@ def test_overflowed_buffers_reanchor_instead_of_failing() -> None:
     assert res is not None
     assert res.window_start > 10.0 - 1024 * DT  # re-anchored on the retained data
     assert res.thrust.rmse < 1e-6  # shift estimated to the 1e-4-sample Brent tolerance
+
+
+def test_a_gap_excludes_only_the_cycles_it_touches_never_the_window() -> None:
+    """A 0.1 s hole in the bench stream (lost samples) inside a 6-cycle window."""
+    comp = WindowedComparator(window_cycles=6)
+    comp.set_frequency(F)
+    t_s = np.arange(0.0, 3.0, DT)
+    t_m = np.arange(0.0021, 3.0, DT / 1.5)
+    hole = (t_m > 0.93) & (t_m < 1.03)  # inside the first window (0.1 s = half a cycle)
+    t_m = t_m[~hole]
+    comp.add_simulated(t_s, *loads(t_s))
+    comp.add_measured(t_m, *(x + 0.05 for x in loads(t_m)))
+    first = comp.poll()
+    assert first is not None  # the window is reported, not failed
+    # The hole touches one or two of the six cycles; the rest is compared as usual.
+    assert 1 <= first.excluded_cycles <= 2
+    assert first.cycles == pytest.approx(6 - first.excluded_cycles, abs=1.0 / SPC)
+    assert not (first.window_start < 0.98 < first.window_end)
+    assert first.thrust.mean_difference == pytest.approx(0.05, abs=1e-3)
+    second = comp.poll()
+    assert second is not None
+    assert second.excluded_cycles == 0
+    assert second.cycles == pytest.approx(6.0, abs=1.0 / SPC)

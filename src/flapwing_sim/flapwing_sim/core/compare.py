@@ -20,7 +20,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -161,6 +161,9 @@ class WindowComparison:
         shift_estimate: The cross-correlation estimate when the shift was estimated, else None.
         thrust: Thrust metrics.
         lift: Lift metrics.
+        excluded_cycles: Whole cycles of the window left out because a gap in either stream
+            touched them (:class:`WindowedComparator`; the window is compared on its longest
+            gap-free run of whole cycles).
     """
 
     window_start: float
@@ -174,6 +177,45 @@ class WindowComparison:
     shift_estimate: TimeShift | None
     thrust: ChannelComparison
     lift: ChannelComparison
+    excluded_cycles: int = 0
+
+
+def _gap_free_span(
+    start: float, end: float, frequency: float, stamps: Sequence[InputArray], max_gap_periods: float
+) -> tuple[float, float, int]:
+    """The longest run of whole cycles in ``[start, end]`` that no stamp gap touches.
+
+    Returns:
+        ``(start, end, excluded)``: the run and how many of the window's cycles are left out
+        (0 and the window itself when nothing is gapped; excluded = all when no cycle is free).
+    """
+    n = max(1, round((end - start) * frequency))
+    period = (end - start) / n
+    bad = np.zeros(n, dtype=bool)
+    for t in stamps:
+        if t.size < 3:
+            continue
+        steps = np.diff(t)
+        limit = max_gap_periods * float(np.median(steps))
+        for i in np.flatnonzero(steps > limit):
+            k0 = math.floor((float(t[i]) - start) / period)
+            k1 = math.floor((float(t[i + 1]) - start) / period)
+            bad[max(k0, 0) : min(k1, n - 1) + 1] = True
+    if not bad.any():
+        return start, end, 0
+    best, best_k, run, run_k = 0, 0, 0, 0
+    for k in range(n):
+        if bad[k]:
+            run = 0
+            continue
+        if run == 0:
+            run_k = k
+        run += 1
+        if run > best:
+            best, best_k = run, run_k
+    if best == 0:
+        return start, end, n
+    return start + best_k * period, start + (best_k + best) * period, n - best
 
 
 def _check_gaps(name: str, t: InputArray, max_gap_periods: float) -> None:
@@ -680,6 +722,30 @@ class WindowedComparator:
         if t_s.size < 2 or t_m.size < 2:
             msg = f'window [{start!r}, {end!r}] s holds {t_s.size} simulated, {t_m.size} measured'
             raise SignalError(msg)
+        # A gap excludes the cycles it touches, never the whole window: compare the longest
+        # gap-free run of whole cycles (and say how many were left out).
+        c_start, c_end, excluded = _gap_free_span(
+            start, end, f, (t_m, t_s), self.max_gap_periods
+        )
+        if excluded:
+            if c_end - c_start < 1.0 / f - 1e-9:
+                msg = f'window [{start!r}, {end!r}] s: gaps touch every cycle'
+                raise SignalError(msg)
+            keep_s = (t_s >= c_start - margin) & (t_s <= c_end + margin)
+            keep_m = (t_m >= c_start - bound) & (t_m <= c_end + bound)
+            t_s, v_s, t_m, v_m = t_s[keep_s], v_s[keep_s], t_m[keep_m], v_m[keep_m]
+            res = compare_window(
+                LoadSeries(t_m, v_m[:, 0], v_m[:, 1]),
+                LoadSeries(t_s, v_s[:, 0], v_s[:, 1]),
+                frequency=f,
+                time_shift=None if self.estimate_shift else self.fixed_shift,
+                max_shift=bound,
+                start=c_start,
+                end=c_end,
+                n_harmonics=self.n_harmonics,
+                max_gap_periods=math.inf,
+            )
+            return replace(res, excluded_cycles=excluded)
         return compare_window(
             LoadSeries(t_m, v_m[:, 0], v_m[:, 1]),
             LoadSeries(t_s, v_s[:, 0], v_s[:, 1]),

@@ -10,7 +10,8 @@ Topics (relative names, so ``__ns`` and remaps work):
 * subscribes ``sim/wrench`` and ``rig/wrench`` (geometry_msgs/WrenchStamped: thrust on force.x,
   lift on force.z, vehicle totals), ``rig/flap_state`` (flapwing_msgs/FlapState: frequency and
   flap phase) and, optionally, ``sim/twist`` (flapwing_msgs/WingTwist: the frequency when the
-  rig's is missing). All with :func:`~flapwing_sim.ros_common.sample_qos` (reliable, depth 256),
+  rig's is missing). All with :func:`~flapwing_sim.ros_common.sample_qos` (reliable, depth 8192:
+  4 s at 2 kHz),
   so every sample of a publisher we keep up with arrives; samples are aligned by their header
   stamps, never by arrival order.
 * publishes ``estimator/report`` (flapwing_msgs/ValidationReport, reliable depth 50) once per
@@ -100,6 +101,8 @@ POLL_PERIOD = 0.05
 RESCAN_FREQUENCY_CHANGE = 0.05
 #: The rig's frequency counts as present when its last message is at most this old [s].
 RIG_FRESH = 1.0
+#: Depth of the sample-stream subscriptions [samples]: 4 s at the rig's 2 kHz.
+STREAM_QUEUE_DEPTH = 8192
 
 
 @dataclass(frozen=True)
@@ -277,6 +280,7 @@ class EstimatorNode(Node):
         self._stats = {k: _StreamStats() for k in ('sim/wrench', 'rig/wrench', 'flap', 'twist')}
         self.reports = 0
         self.failed_windows = 0
+        self.excluded_cycles = 0
         self.last_comparison: WindowComparison | None = None
         self.last_status = 'waiting for data'
         self._last_rig_frequency_wall = -math.inf
@@ -290,7 +294,10 @@ class EstimatorNode(Node):
         self.pushes_ok = 0
         self.pushes_failed = 0
 
-        qos = sample_qos()
+        # Queues sized for the full demo graph: rig/wrench and rig/flap_state arrive at up to
+        # 2 kHz and this process also runs the fits; 8192 samples ride out 4 s of executor
+        # stall at 2 kHz (the default depth of 256 lost samples under load: 0.13 s).
+        qos = sample_qos(STREAM_QUEUE_DEPTH)
         self.create_subscription(WrenchStamped, 'sim/wrench', self._on_sim_wrench, qos)
         self.create_subscription(WrenchStamped, 'rig/wrench', self._on_rig_wrench, qos)
         self.create_subscription(FlapState, 'rig/flap_state', self._on_flap_state, qos)
@@ -456,6 +463,9 @@ class EstimatorNode(Node):
         parts = ['ok']
         if res.shift_estimate is not None and res.shift_estimate.at_bound:
             parts = ['time shift at the search bound (half a period)']
+        if res.excluded_cycles:
+            self.excluded_cycles += res.excluded_cycles
+            parts.append(f'{res.excluded_cycles} cycle(s) touched by a gap excluded')
         parts.append(trim_note)
         self.last_status = '; '.join(parts)
         msg = conv.validation_report_msg(
