@@ -219,9 +219,23 @@ def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -
     def trimmed_report() -> bool:
         return bool(bench.reports) and math.isfinite(bench.reports[-1].trimmed_forward_speed)
 
+    # push_trim waits for the simulator's settled flag (sim/cycle): none yet, so nothing moves.
     deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline and (pushed() == 3.0 or not trimmed_report()):
+    while time.monotonic() < deadline and not trimmed_report():
         bench.publish(32, est)  # 0.1 s of data: a window every 8 chunks
+        executor.spin_once(timeout_sec=0.01)
+    for _ in range(20):
+        bench.publish(32, est)
+        executor.spin_once(timeout_sec=0.01)
+    assert trimmed_report()
+    assert pushed() == 3.0
+    assert 'settle' in est.push_blocked
+    from flapwing_msgs.msg import CycleMetrics
+
+    cycle_pub = fake_sim.create_publisher(CycleMetrics, 'sim/cycle', 50)
+    while time.monotonic() < deadline and pushed() == 3.0:
+        cycle_pub.publish(CycleMetrics(settled=True))
+        bench.publish(32, est)
         executor.spin_once(timeout_sec=0.01)
     # Noise-free data at the model's own U: the 2 % target of issue 6 holds with margin.
     assert pushed() == pytest.approx(4.0, rel=0.02)

@@ -408,7 +408,7 @@ class IdentifyOptions:
     scan_stiffness: tuple[float, ...] = (0.5, 1.0, 2.0)
     max_correlation: float = 0.95
     max_residual_fraction: float = 0.05
-    max_reduced_chi2: float = 1e4
+    max_reduced_chi2: float = math.inf
     min_significant_chi2: float = 3.0
     fit_power: bool = True
 

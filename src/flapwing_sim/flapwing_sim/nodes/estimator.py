@@ -55,7 +55,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from flapwing_msgs.msg import FlapState, ValidationReport, WingTwist
+from flapwing_msgs.msg import CycleMetrics, FlapState, ValidationReport, WingTwist
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue, SetParametersResult
@@ -68,7 +68,9 @@ from rclpy.task import Future
 
 from flapwing_sim import conversions as conv
 from flapwing_sim.core.compare import LoadSeries, RingBuffer, WindowComparison, WindowedComparator
+from flapwing_sim.core.identify import IdentifyError, IdentifyOptions, StepData, identify
 from flapwing_sim.core.params import ModelParams, load_params
+from flapwing_sim.core.pipeline import Step, step_data
 from flapwing_sim.core.signals import SignalError
 from flapwing_sim.core.trim import (
     SCAN_SPEEDS_TABLE1,
@@ -221,6 +223,7 @@ class _TrimJob:
     t_origin: float
     initial: float
     scan: bool
+    step: StepData | None = None
 
 
 @dataclass
@@ -302,6 +305,10 @@ class EstimatorNode(Node):
         self.create_subscription(WrenchStamped, 'rig/wrench', self._on_rig_wrench, qos)
         self.create_subscription(FlapState, 'rig/flap_state', self._on_flap_state, qos)
         self.create_subscription(WingTwist, 'sim/twist', self._on_twist, qos)
+        # The simulator's settled flag (per cycle): push_trim waits for it.
+        self.sim_settled = False
+        self.push_blocked = ''
+        self.create_subscription(CycleMetrics, 'sim/cycle', self._on_sim_cycle, cycle_qos())
         self._pub = self.create_publisher(ValidationReport, 'estimator/report', cycle_qos())
         self._timer = self.create_timer(POLL_PERIOD, self._on_poll)
         self._diagnostics = DiagnosticsPublisher(self, 'none', self.config.diagnostics_period)
@@ -413,6 +420,9 @@ class EstimatorNode(Node):
             self._last_rig_frequency_wall = time.monotonic()
             self.comparator.set_frequency(f)
 
+    def _on_sim_cycle(self, msg: CycleMetrics) -> None:
+        self.sim_settled = bool(msg.settled)
+
     def _on_twist(self, msg: WingTwist) -> None:
         self._stats['twist'].seen()
         source = self.config.frequency_source
@@ -511,11 +521,22 @@ class EstimatorNode(Node):
         if t.size < 16:
             return
         series, origin = self._phase_time(t, v, f, mid - half)
+        step = self._step_data(t, v, f)
         with self._trim.lock:
             last, last_f = self._trim.last_good, self._trim.result_frequency
         close = last is not None and abs(f - last_f) <= RESCAN_FREQUENCY_CHANGE * f
         initial = last.forward_speed if close and last else self.model_params.flight.forward_speed
-        self._pending_job = _TrimJob(self.reports, series, f, origin, initial, scan=not close)
+        self._pending_job = _TrimJob(
+            self.reports, series, f, origin, initial, scan=not close, step=step
+        )
+
+    def _step_data(self, t: np.ndarray, v: np.ndarray, f: float) -> StepData | None:
+        """The window's bench samples for the joint identification (pipeline.step_data)."""
+        tp, pv = self._phase.between(t[0] - 1.0 / f, t[-1] + 1.0 / f)
+        if tp.size < 4:
+            return None
+        step = Step(self.reports, float(t[0]), float(t[-1]), f, 0.0)
+        return step_data(step, t, v[:, 0], v[:, 1], tp, np.unwrap(pv[:, 0]), max_gap_periods=4.0)
 
     def _phase_time(
         self, t: np.ndarray, v: np.ndarray, f: float, t0: float
@@ -544,6 +565,9 @@ class EstimatorNode(Node):
     def _run_trim(self, job: _TrimJob) -> None:
         """Worker thread: one fit; results go to the shared state (never touches rclpy)."""
         p = self.model_params
+        if job.step is not None:
+            self._run_identification(job, job.step)
+            return
         try:
             res = trim_waveform(
                 job.series,
@@ -577,6 +601,63 @@ class EstimatorNode(Node):
             self._trim.done += 1
             self._trim.running = False
 
+    def _run_identification(self, job: _TrimJob, step: StepData) -> None:
+        """Worker thread: the joint identification (wing U + bench) on one window."""
+        scan = (1.5, 2.5, 4.0, 6.5) if job.scan else (job.initial,)
+        opts = IdentifyOptions(fit_stiffness=False, fit_power=False, scan_speeds=scan)
+        try:
+            ident = identify([step], self.model_params, opts)
+        except (IdentifyError, ValueError) as err:
+            with self._trim.lock:
+                self._trim.error = str(err)
+                self._trim.failed += 1
+                self._trim.last_good = None
+                self._trim.running = False
+            return
+        except Exception as err:  # a worker must never die silently
+            with self._trim.lock:
+                self._trim.error = f'{type(err).__name__}: {err}'
+                self._trim.failed += 1
+                self._trim.last_good = None
+                self._trim.running = False
+            return
+        u = ident.parameters['flight.forward_speed']
+        excluded = (
+            f'; {step.excluded_cycles} cycle(s) excluded (gaps)' if step.excluded_cycles else ''
+        )
+        res = TrimResult(
+            forward_speed=u.value,
+            forward_speed_stderr=u.stderr,
+            torsional_stiffness=self.model_params.vehicle.torsional_stiffness,
+            torsional_stiffness_stderr=math.nan,
+            phase_offset=math.nan,
+            phase_offset_stderr=math.nan,
+            speed_stiffness_correlation=math.nan,
+            fit_stiffness=False,
+            residual_rms=math.sqrt(ident.reduced_chi2),
+            channel_rmse={},
+            dof=0,
+            unsettled=sum(1 for s in ident.steps if not s.settled),
+            evaluations=ident.model_runs,
+            requests=ident.model_runs,
+            nfev=0,
+            success=u.identified,
+            message=(
+                'identified (joint wing + bench)'
+                if u.identified
+                else f'not identified: {u.reason}'
+            )
+            + excluded,
+        )
+        with self._trim.lock:
+            self._trim.result = res
+            self._trim.result_window = job.window
+            self._trim.result_frequency = job.frequency
+            self._trim.last_good = res if res.success else None
+            self._trim.error = '' if res.success else res.message
+            self._trim.done += 1
+            self._trim.running = False
+
     # ------------------------------------------------------------------- push to simulator
     def _collect_pushes(self) -> None:
         if not self._push_futures and self.config.push_trim:
@@ -601,6 +682,22 @@ class EstimatorNode(Node):
             res, win = self._trim.result, self._trim.result_window
             if res is None or not res.success or win == self._trim.pushed_window:
                 return
+        # Never push an estimate the data do not identify (the identification's precision for
+        # U, 5 %, flapwing_sim.core.identify.WING_SPECS), nor before the simulator settled.
+        blocked = ''
+        if not (math.isfinite(res.forward_speed_stderr)
+                and res.forward_speed_stderr <= 0.05 * abs(res.forward_speed)):  # fmt: skip
+            blocked = f'U not identified (stderr {res.forward_speed_stderr:.3g} m/s)'
+        elif res.unsettled:
+            blocked = f'{res.unsettled} model run(s) of the fit did not settle'
+        elif not self.sim_settled:
+            blocked = 'waiting for the simulator to settle (sim/cycle settled flag)'
+        if blocked:
+            if blocked != self.push_blocked:
+                self.get_logger().info(f'push_trim held: {blocked}')
+            self.push_blocked = blocked
+            return
+        self.push_blocked = ''
         if self._push_client is None:
             name = f'{self.config.simulator_node.rstrip("/")}/set_parameters'
             self._push_client = self.create_client(SetParameters, name)
