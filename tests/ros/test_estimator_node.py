@@ -229,7 +229,7 @@ def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -
         executor.spin_once(timeout_sec=0.01)
     assert trimmed_report()
     assert pushed() == 3.0
-    assert 'settle' in est.push_blocked
+    assert 'settle' in est.push_blocked, bench.reports[-1].status
     from flapwing_msgs.msg import CycleMetrics
 
     cycle_pub = fake_sim.create_publisher(CycleMetrics, 'sim/cycle', 50)

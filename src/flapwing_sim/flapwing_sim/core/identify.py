@@ -826,10 +826,12 @@ def identify(
     fit_gj = opt.fit_stiffness if opt.fit_stiffness is not None else n_freq >= 3
     wing_keys = [U_KEY, *([GJ_KEY] if fit_gj else [])]
     bench_keys = list(opt.free_bench)
+    cycles = _cycles_needed(prior, steps, opt)
+    if cycles > opt.cycles:
+        say(f'identify: the prior needs {cycles} cycles to settle; every model run uses them')
     model = WingModel(
-        prior, steps_per_cycle=opt.steps_per_cycle, cycles=opt.cycles,
-        n_harmonics=opt.n_harmonics,
-    )  # fmt: skip
+        prior, steps_per_cycle=opt.steps_per_cycle, cycles=cycles, n_harmonics=opt.n_harmonics
+    )
     start = {U_KEY: prior.flight.forward_speed, GJ_KEY: prior.vehicle.torsional_stiffness}
     prob = _Problem(summaries, model, wing_keys, bench_keys, start, opt.bench)
     bench0 = np.array([getattr(opt.bench, k.split('.', 1)[1]) for k in bench_keys])
@@ -907,6 +909,24 @@ def identify(
     p = np.concatenate([wing, _fit_bench(prob, waves, wing, state['bench'], multistart=False)])
     say(f'identify: local fit {fit.nfev} evaluations, {model.runs} model runs')
     return _finish(prob, p, steps, summaries, opt, scan_best, say)
+
+
+def _cycles_needed(prior: ModelParams, steps: Sequence[StepData], opt: IdentifyOptions) -> int:
+    """The fixed cycle count of the fit: ``opt.cycles``, or 1.5 x what the prior needs to settle.
+
+    One batch of the prior at the step frequencies runs to its settle test; every later run then
+    uses the same count (a count that varied with U and GJ would make the misfit jump).
+    """
+    from flapwing_sim.core.simulation import run_batch
+
+    freqs = sorted({round(float(s.frequency_hz), 6) for s in steps})
+    base = prior.with_values({'numerics.steps_per_cycle': opt.steps_per_cycle})
+    try:
+        results = run_batch([base.with_values({'kinematics.frequency': f}) for f in freqs])
+    except ParameterError as err:
+        raise IdentifyError(str(err)) from err
+    need = max(r.cycles_run for r in results)
+    return int(min(max(opt.cycles, math.ceil(1.5 * need)), prior.numerics.max_cycles))
 
 
 def _fit_bench(

@@ -23,17 +23,21 @@ aligned to the simulation by stamps and then by the time shift estimated by cros
 normalised RMSE, correlation and the mean thrusts are computed. A window whose data are unusable
 (a gap, no overlap) still produces a report, with NaN metrics and the reason in ``status``.
 
-Trim (``trim_enabled``, default true): after each window the forward speed U is fitted to the
-window's bench loads (:func:`~flapwing_sim.core.trim.trim_waveform` against the model core, with
-the bench's recorded flap phase as the time base). Fits take from a fraction of a second to a
-few seconds, so they run in one worker thread; callbacks never wait for them. While a fit runs,
-newer windows queue only their latest data. Reports carry the latest finished fit
-(``trimmed_forward_speed`` ± ``trimmed_forward_speed_std``, NaN until one is available). The
-first fit, and any after a failure or a frequency change above 5 %, scans Table 1's speeds
-first (the waveform misfit has local minima in U); later fits start from the last estimate.
-With ``push_trim`` (default false) each successful fit is sent to the simulator named by
-``simulator_node`` as its ``flight.forward_speed`` parameter, through its ``set_parameters``
-service (an asynchronous call; the result is logged and counted in /diagnostics).
+Trim (``trim_enabled``, default true): after each window the model's forward speed U is
+identified jointly with the bench (delay, load-cell dynamics, gains, offsets, drift, backlash) on
+the window's bench loads (:func:`flapwing_sim.core.identify.identify` through the shared
+pipeline, :func:`flapwing_sim.core.pipeline.step_data`, the same code ``validate`` runs; the
+recorded flap phase is the time base and only the cycles a stamp gap touches are left out).
+Fits take about a second, so they run in one worker thread; callbacks never wait for them.
+While a fit runs, newer windows queue only their latest data. Reports carry the latest finished
+fit (``trimmed_forward_speed`` ± ``trimmed_forward_speed_std``, NaN until one is available; the
+status says "not identified" with the reason when the data do not identify U). The first fit,
+and any after a failure or a frequency change above 5 %, scans the speeds first; later fits start
+from the last estimate. With ``push_trim`` (default false) an identified U is sent to the
+simulator named by ``simulator_node`` as its ``flight.forward_speed`` parameter, through its
+``set_parameters`` service (an asynchronous call; the result is logged and counted in
+/diagnostics), and only once the simulator's ``sim/cycle`` reports ``settled``; an estimate that
+is not identified is never pushed.
 
 Parameters (``ros2 param describe`` shows description, unit and range) are listed in
 :data:`NODE_PARAMS`. Invalid values at start make the node refuse to start (the constructor
