@@ -31,6 +31,10 @@ def test_demo_short_mode_end_to_end(tmp_path: Path) -> None:
     # The summary table and the paths are printed.
     assert 'thrust meas [N]' in proc.stdout
     assert str(out / 'report' / 'report.md') in proc.stdout
+    # The summary ends with the identified forward speed beside the virtual bench's truth.
+    last = proc.stdout.strip().splitlines()[-1]
+    assert 'forward speed' in last, last
+    assert 'virtual bench truth: 2.750 m/s' in last, last
 
     report = json.loads((out / 'report' / 'report.json').read_text())
     steps = report['steps']
