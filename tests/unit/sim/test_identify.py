@@ -7,13 +7,14 @@ faster than real time. The identification starts from the model prior (bench_veh
 never sees the truth.
 
 The matrix is a 6-level Latin hypercube over the ranges of the issue (U 2-6 m/s, GJ 0.03-0.1 N
-m^2, backlash 0-0.3, delay 0-10 ms, load-cell natural frequency 80-200 Hz), each range cut into six
-strata and each stratum used exactly once per parameter, with the levels permuted by hand (the
-largest |rank correlation| between two columns is 0.6, delay against natural frequency; the U
-column is within 0.37 of every other); noise alternates between the default and 3x. So every sixth of every range is exercised, the ends
-included, in 6 runs instead of 6^5. Two more cases cover a 3-frequency run and a single-frequency
-run (where GJ is not fitted and stays at the prior, so that bench uses the prior's GJ), and one a
-bench with an effect neither the wing nor the bench model has.
+m^2, backlash 0-0.3, delay 0-10 ms, load-cell natural frequency 80-200 Hz): each range is cut into
+six strata and each stratum is used exactly once per parameter, with the levels permuted by hand
+(the largest |rank correlation| between two columns is 0.6, delay against natural frequency; the
+U column is within 0.37 of every other); noise alternates between the default and 3x. So every
+sixth of every range is exercised, the ends included, in 6 runs instead of 6^5. Two more cases
+cover a 3-frequency run and a single-frequency run (where GJ is not fitted and stays at the
+prior, so that bench uses the prior's GJ), and one a bench with an effect neither the wing nor
+the bench model has.
 """
 
 from __future__ import annotations

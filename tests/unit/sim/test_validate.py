@@ -72,6 +72,7 @@ def write_bag(
     ramp: float = 0.5,
     with_sim: bool = True,
     seed: int = 0,
+    gap: tuple[float, float] | None = None,
 ) -> None:
     """A bench run as the recorder writes it (MCAP, /flapwing namespace, epoch stamps)."""
     from flapwing_rig.bags import BagWriter, BagWriterOptions, flapwing_typestore
@@ -129,7 +130,8 @@ def write_bag(
             bag.add_topic('/flapwing/sim/wrench', wrench_t)
         for i in range(t_rig.size):
             ns, h = stamp(float(t_rig[i]))
-            bag.write('/flapwing/rig/wrench', ns, wmsg(h, rig[i]))
+            if gap is None or not gap[0] <= t_rig[i] < gap[1]:
+                bag.write('/flapwing/rig/wrench', ns, wmsg(h, rig[i]))
             fs = flap(
                 header=h, flap_angle=0.5 * math.sin(phase_rig[i]), flap_rate=0.0,
                 flap_phase=float(phase_rig[i]), frequency=float(f_rig[i]), motor_voltage=6.0,
@@ -293,6 +295,26 @@ def test_bag_without_simulation_runs_the_model(
     assert step['trimmed_forward_speed'] is None
     assert rep['trim']['message'] == 'trim disabled (--no-trim)'
     assert rep['identification'] == {'error': 'identification disabled (--no-trim)'}
+
+
+def test_a_gap_excludes_cycles_not_the_step(
+    tmp_path: Path, model: CachedModel, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """0.2 s of bench loads lost mid-step: the step is compared and identified without them."""
+    bag = tmp_path / 'gapped'
+    write_bag(bag, model, [(4.0, 8.0)], gap=(4.0, 4.2))
+    out = tmp_path / 'o'
+    code, _, stderr = run_cli([str(bag), '--out', str(out), '--no-figures', '-q'], capsys)
+    assert code == 0, stderr
+    rep = json.loads((out / 'report.json').read_text())
+    (step,) = rep['steps']
+    assert 'excluded' in step['status']
+    assert step['thrust_correlation'] > 0.95
+    (ist,) = rep['identification']['steps']
+    assert ist['excluded_cycles'] >= 1
+    assert rep['identification']['flight.forward_speed']['value'] == pytest.approx(
+        U_TRUE, rel=0.02
+    )
 
 
 def test_segment_steps_finds_dwells_between_ramps() -> None:

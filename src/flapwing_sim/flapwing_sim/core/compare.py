@@ -180,7 +180,7 @@ class WindowComparison:
     excluded_cycles: int = 0
 
 
-def _gap_free_span(
+def gap_free_span(
     start: float,
     end: float,
     frequency: float,
@@ -728,7 +728,7 @@ class WindowedComparator:
             raise SignalError(msg)
         # A gap excludes the cycles it touches, never the whole window: compare the longest
         # gap-free run of whole cycles (and say how many were left out).
-        c_start, c_end, excluded = _gap_free_span(start, end, f, (t_m, t_s), self.max_gap_periods)
+        c_start, c_end, excluded = gap_free_span(start, end, f, (t_m, t_s), self.max_gap_periods)
         if excluded:
             if c_end - c_start < 1.0 / f - 1e-9:
                 msg = f'window [{start!r}, {end!r}] s: gaps touch every cycle'

@@ -48,10 +48,12 @@ from numpy.typing import NDArray
 
 from flapwing_sim.bagio import BagReadError, StampedFields, bag_topics, find_topic, read_fields
 from flapwing_sim.core.compare import (
+    DEFAULT_MAX_GAP_PERIODS,
     LoadSeries,
     WindowComparison,
     compare_cycles,
     compare_window,
+    gap_free_span,
     summarise_cycles,
 )
 from flapwing_sim.core.identify import Identification, IdentifyError, IdentifyOptions, StepData
@@ -537,6 +539,7 @@ def _trim_step(
 def _compare_step(step: Step, data: BagData, sim_wave: Waveform | None) -> StepResult:
     bound = 0.5 / step.frequency
     margin = 0.05 / step.frequency
+    excluded = 0
     try:
         measured = data.measured.between(step.start - bound, step.end + bound)
         if sim_wave is not None:
@@ -546,14 +549,27 @@ def _compare_step(step: Step, data: BagData, sim_wave: Waveform | None) -> StepR
         else:
             assert data.simulated is not None
             simulated = data.simulated.between(step.start - margin, step.end + margin)
+        # A gap (lost samples) excludes the cycles it touches, not the step: compare the
+        # longest gap-free run of whole cycles.
+        c_start, c_end, excluded = gap_free_span(
+            step.start, step.end, step.frequency, (measured.t, simulated.t),
+            DEFAULT_MAX_GAP_PERIODS,
+        )  # fmt: skip
+        if excluded and c_end - c_start < 2.0 / step.frequency:
+            msg = f'gaps leave fewer than 2 whole cycles ({excluded} cycles excluded)'
+            raise SignalError(msg)
+        if excluded:
+            measured = measured.between(c_start - bound, c_end + bound)
+            simulated = simulated.between(c_start - margin, c_end + margin)
         comp = compare_window(
             measured,
             simulated,
             frequency=step.frequency,
             max_shift=bound,
-            start=step.start,
-            end=step.end,
+            start=c_start,
+            end=c_end,
             t_origin=step.start,
+            max_gap_periods=math.inf if excluded else DEFAULT_MAX_GAP_PERIODS,
         )
         cycles = compare_cycles(
             measured,
@@ -566,6 +582,8 @@ def _compare_step(step: Step, data: BagData, sim_wave: Waveform | None) -> StepR
     status = 'ok'
     if comp.shift_estimate is not None and comp.shift_estimate.at_bound:
         status = 'time shift at the search bound (half a period): phase match is doubtful'
+    if excluded:
+        status = f'{status}; {excluded} cycle(s) touched by a gap excluded'
     return StepResult(step, comp, tuple(cycles), measured, simulated, status=status)
 
 
