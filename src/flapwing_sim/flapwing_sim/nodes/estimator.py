@@ -312,7 +312,12 @@ class EstimatorNode(Node):
         # The simulator's settled flag (per cycle): push_trim waits for it.
         self.sim_settled = False
         self.push_blocked = ''
-        self.create_subscription(CycleMetrics, 'sim/cycle', self._on_sim_cycle, cycle_qos())
+        # Raw: the flag is decoded here, so a message this process cannot convert is counted
+        # and skipped instead of raising inside the executor.
+        self._bad_cycle_msgs = 0
+        self.create_subscription(
+            CycleMetrics, 'sim/cycle', self._on_sim_cycle, cycle_qos(), raw=True
+        )
         self._pub = self.create_publisher(ValidationReport, 'estimator/report', cycle_qos())
         self._timer = self.create_timer(POLL_PERIOD, self._on_poll)
         self._diagnostics = DiagnosticsPublisher(self, 'none', self.config.diagnostics_period)
@@ -424,7 +429,16 @@ class EstimatorNode(Node):
             self._last_rig_frequency_wall = time.monotonic()
             self.comparator.set_frequency(f)
 
-    def _on_sim_cycle(self, msg: CycleMetrics) -> None:
+    def _on_sim_cycle(self, data: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+
+        try:
+            msg = deserialize_message(data, CycleMetrics)
+        except Exception as err:  # malformed: count and skip (never stop the node)
+            self._bad_cycle_msgs += 1
+            if self._bad_cycle_msgs == 1:
+                self.get_logger().warning(f'sim/cycle message not decodable: {err}')
+            return
         self.sim_settled = bool(msg.settled)
 
     def _on_twist(self, msg: WingTwist) -> None:
