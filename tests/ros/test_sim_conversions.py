@@ -95,3 +95,29 @@ def test_flap_state_reading() -> None:
     msg.header.stamp.nanosec = 250_000_000
     stamp_s, phase, frequency = conv.flap_state_reading(msg)
     assert (stamp_s, phase, frequency) == (10.25, 1.25, 7.5)
+
+
+def test_raw_cdr_readers_match_the_message_conversions() -> None:
+    """The estimator's struct readers give the fields rclpy's serializer wrote."""
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import serialize_message
+
+    cv = conv
+
+    for frame in ('', 'base_link', 'a-much-longer-frame-id'):
+        w = WrenchStamped()
+        w.header.stamp.sec, w.header.stamp.nanosec = 1_700_000_123, 456_789_012
+        w.header.frame_id = frame
+        w.wrench.force.x, w.wrench.force.y, w.wrench.force.z = 0.25, -9.0, -1.5
+        ns, fx, fz = cv.wrench_from_cdr(serialize_message(w))
+        assert (ns, fx, fz) == (1_700_000_123_456_789_012, 0.25, -1.5)
+        f = FlapState()
+        f.header.stamp.sec, f.header.stamp.nanosec = 12, 34
+        f.header.frame_id = frame
+        f.flap_angle, f.flap_rate, f.flap_phase, f.frequency = 0.1, 2.0, 3.25, 5.5
+        ns, phase, freq = cv.flap_state_from_cdr(serialize_message(f))
+        assert (ns, phase, freq) == (12_000_000_034, 3.25, 5.5)
+    import struct
+
+    with pytest.raises(struct.error):
+        cv.wrench_from_cdr(serialize_message(w)[:20])

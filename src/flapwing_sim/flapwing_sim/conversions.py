@@ -327,3 +327,45 @@ def validation_report_msg(
     msg.mean_thrust_measured = float(th.mean_measured)
     msg.mean_thrust_simulated = float(th.mean_simulated)
     return msg
+
+
+# --------------------------------------------------------------------------------------------
+# Raw CDR readers of the 2 kHz streams (the estimator takes them raw: a struct read costs a few
+# microseconds, a message conversion tens, and at 2 kHz that difference decides whether a node
+# on a loaded machine keeps up).
+# --------------------------------------------------------------------------------------------
+
+import struct  # noqa: E402
+
+__all__ += ['flap_state_from_cdr', 'wrench_from_cdr']
+
+
+def _cdr_header_end(raw: bytes) -> tuple[str, int, int, int]:
+    """(endian, stamp sec, stamp nanosec, offset of the first 8-byte field) of a stamped msg."""
+    endian = '<' if raw[1] & 1 else '>'
+    sec, nsec, strlen = struct.unpack_from(endian + 'iII', raw, 4)
+    pos = 12 + strlen  # relative to the end of the 4-byte encapsulation header
+    pos = (pos + 7) & ~7
+    return endian, sec, nsec, 4 + pos
+
+
+def wrench_from_cdr(raw: bytes) -> tuple[int, float, float]:
+    """``(stamp ns, force.x, force.z)`` of a serialized geometry_msgs/WrenchStamped.
+
+    Raises:
+        struct.error: Truncated or malformed bytes.
+    """
+    endian, sec, nsec, off = _cdr_header_end(raw)
+    fx, _fy, fz = struct.unpack_from(endian + 'ddd', raw, off)
+    return sec * NS_PER_S + nsec, fx, fz
+
+
+def flap_state_from_cdr(raw: bytes) -> tuple[int, float, float]:
+    """``(stamp ns, flap_phase [rad], frequency [Hz])`` of a serialized flapwing_msgs/FlapState.
+
+    Raises:
+        struct.error: Truncated or malformed bytes.
+    """
+    endian, sec, nsec, off = _cdr_header_end(raw)
+    _angle, _rate, phase, freq = struct.unpack_from(endian + 'dddd', raw, off)
+    return sec * NS_PER_S + nsec, phase, freq

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import math
+import struct
 import sys
 import threading
 import time
@@ -306,8 +307,10 @@ class EstimatorNode(Node):
         # stall at 2 kHz (the default depth of 256 lost samples under load: 0.13 s).
         qos = sample_qos(STREAM_QUEUE_DEPTH)
         self.create_subscription(WrenchStamped, 'sim/wrench', self._on_sim_wrench, qos)
-        self.create_subscription(WrenchStamped, 'rig/wrench', self._on_rig_wrench, qos)
-        self.create_subscription(FlapState, 'rig/flap_state', self._on_flap_state, qos)
+        # The two 2 kHz streams are taken raw and read with struct (conversions.*_from_cdr).
+        self._bad_raw = 0
+        self.create_subscription(WrenchStamped, 'rig/wrench', self._on_rig_wrench, qos, raw=True)
+        self.create_subscription(FlapState, 'rig/flap_state', self._on_flap_state, qos, raw=True)
         self.create_subscription(WingTwist, 'sim/twist', self._on_twist, qos)
         # The simulator's settled flag (per cycle): push_trim waits for it.
         self.sim_settled = False
@@ -409,22 +412,41 @@ class EstimatorNode(Node):
         self.comparator.add_simulated(t, msg.wrench.force.x, msg.wrench.force.z)
         self._stats['sim/wrench'].seen()
 
-    def _on_rig_wrench(self, msg: WrenchStamped) -> None:
-        _, t = self._t(msg.header.stamp)
-        fx, fz = msg.wrench.force.x, msg.wrench.force.z
+    def _t_ns(self, ns: int) -> float:
+        """Stamp [ns] -> s since this node's first stamp."""
+        if self._origin_ns is None:
+            self._origin_ns = ns
+        return (ns - self._origin_ns) / 1e9
+
+    def _raw_failed(self, topic: str, err: Exception) -> None:
+        self._bad_raw += 1
+        if self._bad_raw == 1:
+            self.get_logger().warning(f'{topic}: malformed message skipped ({err}); counting')
+
+    def _on_rig_wrench(self, data: bytes) -> None:
+        try:
+            ns, fx, fz = conv.wrench_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('rig/wrench', err)
+            return
+        t = self._t_ns(ns)
         self.comparator.add_measured(t, fx, fz)
         newer = not len(self._meas) or t > self._meas.last_time
         if newer and math.isfinite(fx) and math.isfinite(fz):
             self._meas.append(t, (fx, fz))
         self._stats['rig/wrench'].seen()
 
-    def _on_flap_state(self, msg: FlapState) -> None:
-        _, t = self._t(msg.header.stamp)
-        f = float(msg.frequency)
+    def _on_flap_state(self, data: bytes) -> None:
+        try:
+            ns, phase, f = conv.flap_state_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('rig/flap_state', err)
+            return
+        t = self._t_ns(ns)
         self._stats['flap'].seen()
         newer = not len(self._phase) or t > self._phase.last_time
-        if newer and math.isfinite(msg.flap_phase) and math.isfinite(f):
-            self._phase.append(t, (float(msg.flap_phase), f))
+        if newer and math.isfinite(phase) and math.isfinite(f):
+            self._phase.append(t, (float(phase), f))
         if self.config.frequency_source in ('rig', 'auto'):
             self._last_rig_frequency_wall = time.monotonic()
             self.comparator.set_frequency(f)
