@@ -10,8 +10,8 @@ Topics (relative names, so ``__ns`` and remaps work):
 * subscribes ``sim/wrench`` and ``rig/wrench`` (geometry_msgs/WrenchStamped: thrust on force.x,
   lift on force.z, vehicle totals), ``rig/flap_state`` (flapwing_msgs/FlapState: frequency and
   flap phase) and, optionally, ``sim/twist`` (flapwing_msgs/WingTwist: the frequency when the
-  rig's is missing). All with :func:`~flapwing_sim.ros_common.sample_qos` (reliable, depth 8192:
-  4 s at 2 kHz),
+  rig's is missing). All with :func:`~flapwing_sim.ros_common.sample_qos` (reliable, depth 2048:
+  1 s at 2 kHz),
   so every sample of a publisher we keep up with arrives; samples are aligned by their header
   stamps, never by arrival order.
 * publishes ``estimator/report`` (flapwing_msgs/ValidationReport, reliable depth 50) once per
@@ -108,8 +108,8 @@ POLL_PERIOD = 0.05
 RESCAN_FREQUENCY_CHANGE = 0.05
 #: The rig's frequency counts as present when its last message is at most this old [s].
 RIG_FRESH = 1.0
-#: Depth of the sample-stream subscriptions [samples]: 4 s at the rig's 2 kHz.
-STREAM_QUEUE_DEPTH = 8192
+#: Depth of the sample-stream subscriptions [samples]: 1 s at the rig's 2 kHz.
+STREAM_QUEUE_DEPTH = 2048
 
 
 @dataclass(frozen=True)
@@ -303,7 +303,7 @@ class EstimatorNode(Node):
         self.pushes_failed = 0
 
         # Queues sized for the full demo graph: rig/wrench and rig/flap_state arrive at up to
-        # 2 kHz and this process also runs the fits; 8192 samples ride out 4 s of executor
+        # 2 kHz and this process also runs the fits; 2048 samples ride out 1 s of executor
         # stall at 2 kHz (the default depth of 256 lost samples under load: 0.13 s).
         qos = sample_qos(STREAM_QUEUE_DEPTH)
         self.create_subscription(WrenchStamped, 'sim/wrench', self._on_sim_wrench, qos)
