@@ -560,8 +560,13 @@ class EstimatorNode(Node):
         t, v = self._meas.between(mid - half, mid + half)
         if t.size < 16:
             return
-        series, origin = self._phase_time(t, v, f, mid - half)
-        step = self._step_data(t, v, f)
+        try:
+            series, origin = self._phase_time(t, v, f, mid - half)
+            step = self._step_data(t, v, f)
+        except (SignalError, ValueError) as err:  # never let one window stop the node
+            with self._trim.lock:
+                self._trim.error = f'window {self.reports}: {err}'
+            return
         with self._trim.lock:
             last, last_f = self._trim.last_good, self._trim.result_frequency
         close = last is not None and abs(f - last_f) <= RESCAN_FREQUENCY_CHANGE * f
@@ -586,7 +591,8 @@ class EstimatorNode(Node):
         if tp.size >= 4 and tp[0] <= t[0] and tp[-1] >= t[-1]:
             theta = np.interp(t, tp, np.unwrap(pv[:, 0]))
             tau = theta / (TWO_PI * f)
-            keep = np.concatenate([[True], np.diff(tau) > 0.0])
+            # Strictly increasing against the running maximum (a phase glitch can step back).
+            keep = np.concatenate([[True], tau[1:] > np.maximum.accumulate(tau)[:-1]])
             if np.count_nonzero(keep) >= 16:
                 return LoadSeries(tau[keep], v[keep, 0], v[keep, 1]), 0.0
         return LoadSeries(t, v[:, 0], v[:, 1]), t0
