@@ -10,7 +10,8 @@ Topics (relative names, so ``__ns`` and remaps work):
 * subscribes ``sim/wrench`` and ``rig/wrench`` (geometry_msgs/WrenchStamped: thrust on force.x,
   lift on force.z, vehicle totals), ``rig/flap_state`` (flapwing_msgs/FlapState: frequency and
   flap phase) and, optionally, ``sim/twist`` (flapwing_msgs/WingTwist: the frequency when the
-  rig's is missing). All with :func:`~flapwing_sim.ros_common.sample_qos` (reliable, depth 256),
+  rig's is missing). All with :func:`~flapwing_sim.ros_common.sample_qos` (reliable, depth 2048:
+  1 s at 2 kHz),
   so every sample of a publisher we keep up with arrives; samples are aligned by their header
   stamps, never by arrival order.
 * publishes ``estimator/report`` (flapwing_msgs/ValidationReport, reliable depth 50) once per
@@ -22,17 +23,21 @@ aligned to the simulation by stamps and then by the time shift estimated by cros
 normalised RMSE, correlation and the mean thrusts are computed. A window whose data are unusable
 (a gap, no overlap) still produces a report, with NaN metrics and the reason in ``status``.
 
-Trim (``trim_enabled``, default true): after each window the forward speed U is fitted to the
-window's bench loads (:func:`~flapwing_sim.core.trim.trim_waveform` against the model core, with
-the bench's recorded flap phase as the time base). Fits take from a fraction of a second to a
-few seconds, so they run in one worker thread; callbacks never wait for them. While a fit runs,
-newer windows queue only their latest data. Reports carry the latest finished fit
-(``trimmed_forward_speed`` ± ``trimmed_forward_speed_std``, NaN until one is available). The
-first fit, and any after a failure or a frequency change above 5 %, scans Table 1's speeds
-first (the waveform misfit has local minima in U); later fits start from the last estimate.
-With ``push_trim`` (default false) each successful fit is sent to the simulator named by
-``simulator_node`` as its ``flight.forward_speed`` parameter, through its ``set_parameters``
-service (an asynchronous call; the result is logged and counted in /diagnostics).
+Trim (``trim_enabled``, default true): after each window the model's forward speed U is
+identified jointly with the bench (delay, load-cell dynamics, gains, offsets, drift, backlash) on
+the window's bench loads (:func:`flapwing_sim.core.identify.identify` through the shared
+pipeline, :func:`flapwing_sim.core.pipeline.step_data`, the same code ``validate`` runs; the
+recorded flap phase is the time base and only the cycles a stamp gap touches are left out).
+Fits take about a second, so they run in one worker thread; callbacks never wait for them.
+While a fit runs, newer windows queue only their latest data. Reports carry the latest finished
+fit (``trimmed_forward_speed`` ± ``trimmed_forward_speed_std``, NaN until one is available; the
+status says "not identified" with the reason when the data do not identify U). The first fit,
+and any after a failure or a frequency change above 5 %, scans the speeds first; later fits start
+from the last estimate. With ``push_trim`` (default false) an identified U is sent to the
+simulator named by ``simulator_node`` as its ``flight.forward_speed`` parameter, through its
+``set_parameters`` service (an asynchronous call; the result is logged and counted in
+/diagnostics), and only once the simulator's ``sim/cycle`` reports ``settled``; an estimate that
+is not identified is never pushed.
 
 Parameters (``ros2 param describe`` shows description, unit and range) are listed in
 :data:`NODE_PARAMS`. Invalid values at start make the node refuse to start (the constructor
@@ -45,6 +50,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import math
+import struct
 import sys
 import threading
 import time
@@ -54,7 +60,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from flapwing_msgs.msg import FlapState, ValidationReport, WingTwist
+from flapwing_msgs.msg import CycleMetrics, FlapState, ValidationReport, WingTwist
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue, SetParametersResult
@@ -67,7 +73,9 @@ from rclpy.task import Future
 
 from flapwing_sim import conversions as conv
 from flapwing_sim.core.compare import LoadSeries, RingBuffer, WindowComparison, WindowedComparator
+from flapwing_sim.core.identify import IdentifyError, IdentifyOptions, StepData, identify
 from flapwing_sim.core.params import ModelParams, load_params
+from flapwing_sim.core.pipeline import Step, step_data
 from flapwing_sim.core.signals import SignalError
 from flapwing_sim.core.trim import (
     SCAN_SPEEDS_TABLE1,
@@ -100,6 +108,8 @@ POLL_PERIOD = 0.05
 RESCAN_FREQUENCY_CHANGE = 0.05
 #: The rig's frequency counts as present when its last message is at most this old [s].
 RIG_FRESH = 1.0
+#: Depth of the sample-stream subscriptions [samples]: 1 s at the rig's 2 kHz.
+STREAM_QUEUE_DEPTH = 2048
 
 
 @dataclass(frozen=True)
@@ -218,6 +228,7 @@ class _TrimJob:
     t_origin: float
     initial: float
     scan: bool
+    step: StepData | None = None
 
 
 @dataclass
@@ -277,6 +288,7 @@ class EstimatorNode(Node):
         self._stats = {k: _StreamStats() for k in ('sim/wrench', 'rig/wrench', 'flap', 'twist')}
         self.reports = 0
         self.failed_windows = 0
+        self.excluded_cycles = 0
         self.last_comparison: WindowComparison | None = None
         self.last_status = 'waiting for data'
         self._last_rig_frequency_wall = -math.inf
@@ -290,11 +302,25 @@ class EstimatorNode(Node):
         self.pushes_ok = 0
         self.pushes_failed = 0
 
-        qos = sample_qos()
+        # Queues sized for the full demo graph: rig/wrench and rig/flap_state arrive at up to
+        # 2 kHz and this process also runs the fits; 2048 samples ride out 1 s of executor
+        # stall at 2 kHz (the default depth of 256 lost samples under load: 0.13 s).
+        qos = sample_qos(STREAM_QUEUE_DEPTH)
         self.create_subscription(WrenchStamped, 'sim/wrench', self._on_sim_wrench, qos)
-        self.create_subscription(WrenchStamped, 'rig/wrench', self._on_rig_wrench, qos)
-        self.create_subscription(FlapState, 'rig/flap_state', self._on_flap_state, qos)
+        # The two 2 kHz streams are taken raw and read with struct (conversions.*_from_cdr).
+        self._bad_raw = 0
+        self.create_subscription(WrenchStamped, 'rig/wrench', self._on_rig_wrench, qos, raw=True)
+        self.create_subscription(FlapState, 'rig/flap_state', self._on_flap_state, qos, raw=True)
         self.create_subscription(WingTwist, 'sim/twist', self._on_twist, qos)
+        # The simulator's settled flag (per cycle): push_trim waits for it.
+        self.sim_settled = False
+        self.push_blocked = ''
+        # Raw: the flag is decoded here, so a message this process cannot convert is counted
+        # and skipped instead of raising inside the executor.
+        self._bad_cycle_msgs = 0
+        self.create_subscription(
+            CycleMetrics, 'sim/cycle', self._on_sim_cycle, cycle_qos(), raw=True
+        )
         self._pub = self.create_publisher(ValidationReport, 'estimator/report', cycle_qos())
         self._timer = self.create_timer(POLL_PERIOD, self._on_poll)
         self._diagnostics = DiagnosticsPublisher(self, 'none', self.config.diagnostics_period)
@@ -386,25 +412,56 @@ class EstimatorNode(Node):
         self.comparator.add_simulated(t, msg.wrench.force.x, msg.wrench.force.z)
         self._stats['sim/wrench'].seen()
 
-    def _on_rig_wrench(self, msg: WrenchStamped) -> None:
-        _, t = self._t(msg.header.stamp)
-        fx, fz = msg.wrench.force.x, msg.wrench.force.z
+    def _t_ns(self, ns: int) -> float:
+        """Stamp [ns] -> s since this node's first stamp."""
+        if self._origin_ns is None:
+            self._origin_ns = ns
+        return (ns - self._origin_ns) / 1e9
+
+    def _raw_failed(self, topic: str, err: Exception) -> None:
+        self._bad_raw += 1
+        if self._bad_raw == 1:
+            self.get_logger().warning(f'{topic}: malformed message skipped ({err}); counting')
+
+    def _on_rig_wrench(self, data: bytes) -> None:
+        try:
+            ns, fx, fz = conv.wrench_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('rig/wrench', err)
+            return
+        t = self._t_ns(ns)
         self.comparator.add_measured(t, fx, fz)
         newer = not len(self._meas) or t > self._meas.last_time
         if newer and math.isfinite(fx) and math.isfinite(fz):
             self._meas.append(t, (fx, fz))
         self._stats['rig/wrench'].seen()
 
-    def _on_flap_state(self, msg: FlapState) -> None:
-        _, t = self._t(msg.header.stamp)
-        f = float(msg.frequency)
+    def _on_flap_state(self, data: bytes) -> None:
+        try:
+            ns, phase, f = conv.flap_state_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('rig/flap_state', err)
+            return
+        t = self._t_ns(ns)
         self._stats['flap'].seen()
         newer = not len(self._phase) or t > self._phase.last_time
-        if newer and math.isfinite(msg.flap_phase) and math.isfinite(f):
-            self._phase.append(t, (float(msg.flap_phase), f))
+        if newer and math.isfinite(phase) and math.isfinite(f):
+            self._phase.append(t, (float(phase), f))
         if self.config.frequency_source in ('rig', 'auto'):
             self._last_rig_frequency_wall = time.monotonic()
             self.comparator.set_frequency(f)
+
+    def _on_sim_cycle(self, data: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+
+        try:
+            msg = deserialize_message(data, CycleMetrics)
+        except Exception as err:  # malformed: count and skip (never stop the node)
+            self._bad_cycle_msgs += 1
+            if self._bad_cycle_msgs == 1:
+                self.get_logger().warning(f'sim/cycle message not decodable: {err}')
+            return
+        self.sim_settled = bool(msg.settled)
 
     def _on_twist(self, msg: WingTwist) -> None:
         self._stats['twist'].seen()
@@ -456,6 +513,9 @@ class EstimatorNode(Node):
         parts = ['ok']
         if res.shift_estimate is not None and res.shift_estimate.at_bound:
             parts = ['time shift at the search bound (half a period)']
+        if res.excluded_cycles:
+            self.excluded_cycles += res.excluded_cycles
+            parts.append(f'{res.excluded_cycles} cycle(s) touched by a gap excluded')
         parts.append(trim_note)
         self.last_status = '; '.join(parts)
         msg = conv.validation_report_msg(
@@ -500,12 +560,28 @@ class EstimatorNode(Node):
         t, v = self._meas.between(mid - half, mid + half)
         if t.size < 16:
             return
-        series, origin = self._phase_time(t, v, f, mid - half)
+        try:
+            series, origin = self._phase_time(t, v, f, mid - half)
+            step = self._step_data(t, v, f)
+        except (SignalError, ValueError) as err:  # never let one window stop the node
+            with self._trim.lock:
+                self._trim.error = f'window {self.reports}: {err}'
+            return
         with self._trim.lock:
             last, last_f = self._trim.last_good, self._trim.result_frequency
         close = last is not None and abs(f - last_f) <= RESCAN_FREQUENCY_CHANGE * f
         initial = last.forward_speed if close and last else self.model_params.flight.forward_speed
-        self._pending_job = _TrimJob(self.reports, series, f, origin, initial, scan=not close)
+        self._pending_job = _TrimJob(
+            self.reports, series, f, origin, initial, scan=not close, step=step
+        )
+
+    def _step_data(self, t: np.ndarray, v: np.ndarray, f: float) -> StepData | None:
+        """The window's bench samples for the joint identification (pipeline.step_data)."""
+        tp, pv = self._phase.between(t[0] - 1.0 / f, t[-1] + 1.0 / f)
+        if tp.size < 4:
+            return None
+        step = Step(self.reports, float(t[0]), float(t[-1]), f, 0.0)
+        return step_data(step, t, v[:, 0], v[:, 1], tp, np.unwrap(pv[:, 0]), max_gap_periods=4.0)
 
     def _phase_time(
         self, t: np.ndarray, v: np.ndarray, f: float, t0: float
@@ -515,7 +591,8 @@ class EstimatorNode(Node):
         if tp.size >= 4 and tp[0] <= t[0] and tp[-1] >= t[-1]:
             theta = np.interp(t, tp, np.unwrap(pv[:, 0]))
             tau = theta / (TWO_PI * f)
-            keep = np.concatenate([[True], np.diff(tau) > 0.0])
+            # Strictly increasing against the running maximum (a phase glitch can step back).
+            keep = np.concatenate([[True], tau[1:] > np.maximum.accumulate(tau)[:-1]])
             if np.count_nonzero(keep) >= 16:
                 return LoadSeries(tau[keep], v[keep, 0], v[keep, 1]), 0.0
         return LoadSeries(t, v[:, 0], v[:, 1]), t0
@@ -534,6 +611,9 @@ class EstimatorNode(Node):
     def _run_trim(self, job: _TrimJob) -> None:
         """Worker thread: one fit; results go to the shared state (never touches rclpy)."""
         p = self.model_params
+        if job.step is not None:
+            self._run_identification(job, job.step)
+            return
         try:
             res = trim_waveform(
                 job.series,
@@ -567,6 +647,63 @@ class EstimatorNode(Node):
             self._trim.done += 1
             self._trim.running = False
 
+    def _run_identification(self, job: _TrimJob, step: StepData) -> None:
+        """Worker thread: the joint identification (wing U + bench) on one window."""
+        scan = (1.5, 2.5, 4.0, 6.5) if job.scan else (job.initial,)
+        opts = IdentifyOptions(fit_stiffness=False, fit_power=False, scan_speeds=scan)
+        try:
+            ident = identify([step], self.model_params, opts)
+        except (IdentifyError, ValueError) as err:
+            with self._trim.lock:
+                self._trim.error = str(err)
+                self._trim.failed += 1
+                self._trim.last_good = None
+                self._trim.running = False
+            return
+        except Exception as err:  # a worker must never die silently
+            with self._trim.lock:
+                self._trim.error = f'{type(err).__name__}: {err}'
+                self._trim.failed += 1
+                self._trim.last_good = None
+                self._trim.running = False
+            return
+        u = ident.parameters['flight.forward_speed']
+        excluded = (
+            f'; {step.excluded_cycles} cycle(s) excluded (gaps)' if step.excluded_cycles else ''
+        )
+        res = TrimResult(
+            forward_speed=u.value,
+            forward_speed_stderr=u.stderr,
+            torsional_stiffness=self.model_params.vehicle.torsional_stiffness,
+            torsional_stiffness_stderr=math.nan,
+            phase_offset=math.nan,
+            phase_offset_stderr=math.nan,
+            speed_stiffness_correlation=math.nan,
+            fit_stiffness=False,
+            residual_rms=math.sqrt(ident.reduced_chi2),
+            channel_rmse={},
+            dof=0,
+            unsettled=sum(1 for s in ident.steps if not s.settled),
+            evaluations=ident.model_runs,
+            requests=ident.model_runs,
+            nfev=0,
+            success=u.identified,
+            message=(
+                'identified (joint wing + bench)'
+                if u.identified
+                else f'not identified: {u.reason}'
+            )
+            + excluded,
+        )
+        with self._trim.lock:
+            self._trim.result = res
+            self._trim.result_window = job.window
+            self._trim.result_frequency = job.frequency
+            self._trim.last_good = res if res.success else None
+            self._trim.error = '' if res.success else res.message
+            self._trim.done += 1
+            self._trim.running = False
+
     # ------------------------------------------------------------------- push to simulator
     def _collect_pushes(self) -> None:
         if not self._push_futures and self.config.push_trim:
@@ -591,6 +728,22 @@ class EstimatorNode(Node):
             res, win = self._trim.result, self._trim.result_window
             if res is None or not res.success or win == self._trim.pushed_window:
                 return
+        # Never push an estimate the data do not identify (the identification's precision for
+        # U, 5 %, flapwing_sim.core.identify.WING_SPECS), nor before the simulator settled.
+        blocked = ''
+        if not (math.isfinite(res.forward_speed_stderr)
+                and res.forward_speed_stderr <= 0.05 * abs(res.forward_speed)):  # fmt: skip
+            blocked = f'U not identified (stderr {res.forward_speed_stderr:.3g} m/s)'
+        elif res.unsettled:
+            blocked = f'{res.unsettled} model run(s) of the fit did not settle'
+        elif not self.sim_settled:
+            blocked = 'waiting for the simulator to settle (sim/cycle settled flag)'
+        if blocked:
+            if blocked != self.push_blocked:
+                self.get_logger().info(f'push_trim held: {blocked}')
+            self.push_blocked = blocked
+            return
+        self.push_blocked = ''
         if self._push_client is None:
             name = f'{self.config.simulator_node.rstrip("/")}/set_parameters'
             self._push_client = self.create_client(SetParameters, name)
