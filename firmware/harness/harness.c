@@ -1,0 +1,548 @@
+/*
+ * flapwing_simavr: run the rig firmware's ELF on an emulated ATmega2560 (libsimavr), in real time.
+ *
+ *   - UART0 <-> a pseudo-terminal (symlink at --link): a bridge on the simulation thread with
+ *     large ring buffers (simavr's stock uart_pty part drops bytes when its thread is late).
+ *   - Bench physics stays in Python (flapwing_rig.devices.mcu_physics): over the stream socket
+ *     --phys-fd the harness sends, per batch of --batch sample slots, what the firmware drives
+ *     (PWM duty at the timer's compare register, driver enable pin) and receives the sensor
+ *     inputs of a later batch (load ADC counts, flap encoder angle, tachometer count, supply /
+ *     motor voltage, motor current). Inputs run --lead batches ahead, so the Python side has
+ *     that much slack before the harness waits for it.
+ *   - The board around the chip: an ADS131M02 load ADC and an AS5048A flap encoder on SPI
+ *     (data frames only), the analog front end (dividers, current amplifier) on ADC0-2, the
+ *     tachometer's pulses on INT4 (docs/bench-hardware.md; constants match firmware/src/config.h).
+ *   - Pacing: simavr's own sleep is replaced; each batch is held to the wall clock
+ *     (absolute schedule, so a late batch is caught up, never skipped).
+ *   - Events (JSON lines on stdout): ready, motor_on, motor_off (with the time since the last
+ *     host byte), stats (firmware diagnostics read from RAM at --diag-addr), late.
+ *
+ * Message layouts (little-endian, native structs below): Python -> harness: in_msg_t per batch;
+ * harness -> Python: out_msg_t per batch.
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <getopt.h>
+#include <poll.h>
+#include <pty.h>
+#include <signal.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "avr_adc.h"
+#include "avr_ioport.h"
+#include "avr_spi.h"
+#include "avr_uart.h"
+#include "sim_avr.h"
+#include "sim_elf.h"
+
+#define MAX_BATCH 64
+/* ATmega2560 data-space addresses (avr/iomxx0_1.h) */
+#define A_DDRE 0x2D
+#define A_TCCR3A 0x90
+#define A_ICR3L 0x96
+#define A_OCR3AL 0x98
+#define A_PORTH 0x102
+#define COM3A1_BIT 7
+#define PWM_PIN_E 3
+#define EN_PIN_H 4
+/* board front end, as firmware/src/config.h */
+#define VDIV_NUM 57
+#define VDIV_DEN 10
+
+typedef struct {
+    int32_t load_x;     /* ADC counts, channel 0 */
+    int32_t load_z;     /* ADC counts, channel 1 */
+    int32_t flap;       /* encoder counts (signed; sent as a 14-bit angle) */
+    int32_t tach_count; /* cumulative pulses at the end of the slot */
+    int32_t supply_mv;  /* supply voltage [mV] */
+    int32_t motor_mv;   /* motor terminal voltage [mV] */
+    int32_t current_ma; /* motor current [mA] */
+} in_slot_t;
+
+typedef struct {
+    uint32_t batch;
+    uint32_t n;
+    in_slot_t slot[MAX_BATCH];
+} in_msg_t;
+
+typedef struct {
+    int32_t duty_ppm; /* PWM duty x 1e6 (0 when the output or the driver is off) */
+    int32_t enabled;  /* driver enable pin */
+} out_slot_t;
+
+typedef struct {
+    uint32_t batch;
+    uint32_t n;
+    out_slot_t slot[MAX_BATCH];
+} out_msg_t;
+
+/* ------------------------------------------------------------------ byte rings */
+typedef struct {
+    uint8_t *buf;
+    size_t size, head, tail; /* head: write, tail: read */
+    uint64_t dropped;
+} ring_t;
+
+static void ring_init(ring_t *r, size_t size) {
+    r->buf = malloc(size);
+    r->size = size;
+    r->head = r->tail = 0;
+    r->dropped = 0;
+    if (!r->buf) {
+        perror("malloc");
+        exit(1);
+    }
+}
+static size_t ring_used(const ring_t *r) { return (r->head + r->size - r->tail) % r->size; }
+static void ring_put(ring_t *r, uint8_t b) {
+    size_t next = (r->head + 1) % r->size;
+    if (next == r->tail) {
+        r->dropped++;
+        return;
+    }
+    r->buf[r->head] = b;
+    r->head = next;
+}
+
+/* ------------------------------------------------------------------ state */
+static avr_t *avr;
+static ring_t to_host, from_host;
+static int pty_master = -1, pty_slave = -1;
+static char pty_name[256];
+static int xon = 1;
+static avr_irq_t *uart_in;
+static avr_irq_t *spi_in;
+static avr_irq_t *adc_irq[3];
+static avr_irq_t *tach_irq;
+static double last_host_byte_s = -1.0;
+static uint64_t host_bytes, device_bytes;
+static volatile sig_atomic_t stop_requested;
+
+/* SPI slaves */
+static uint8_t spi_frame[12];
+static int spi_len, spi_pos;
+static int cs_adc = 1, cs_enc = 1;
+static int32_t cur_x, cur_z, cur_flap;
+
+static double sim_s(void) { return (double)avr->cycle / (double)avr->frequency; }
+
+static double wall_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)param;
+    ring_put(&to_host, (uint8_t)value);
+    device_bytes++;
+}
+
+static void feed_uart(void) {
+    while (xon && ring_used(&from_host)) {
+        uint8_t b = from_host.buf[from_host.tail];
+        from_host.tail = (from_host.tail + 1) % from_host.size;
+        host_bytes++;
+        last_host_byte_s = sim_s();
+        avr_raise_irq(uart_in, b);
+    }
+}
+
+static void on_xon(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)value;
+    (void)param;
+    xon = 1;
+    feed_uart();
+}
+
+static void on_xoff(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)value;
+    (void)param;
+    xon = 0;
+}
+
+static void put24(uint8_t *p, int32_t v) {
+    uint32_t u = (uint32_t)v & 0xFFFFFFu;
+    p[0] = (uint8_t)(u >> 16);
+    p[1] = (uint8_t)(u >> 8);
+    p[2] = (uint8_t)u;
+}
+
+static int32_t clamp24(int32_t v) {
+    if (v > 8388607) return 8388607;
+    if (v < -8388608) return -8388608;
+    return v;
+}
+
+/* Chip selects: load the selected slave's reply when its CS falls. */
+static void on_cs_adc(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)param;
+    if (cs_adc && !value) {
+        memset(spi_frame, 0, sizeof spi_frame);
+        spi_frame[0] = 0x05; /* STATUS: DRDY0 | DRDY1 set (data words follow) */
+        spi_frame[1] = 0x03;
+        put24(spi_frame + 3, clamp24(cur_x));
+        put24(spi_frame + 6, clamp24(cur_z));
+        spi_len = 12;
+        spi_pos = 0;
+    }
+    cs_adc = (int)value;
+}
+
+static void on_cs_enc(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)param;
+    if (cs_enc && !value) {
+        uint16_t v = (uint16_t)(cur_flap & 0x3FFF);
+        uint16_t parity = 0;
+        for (uint16_t m = v; m; m >>= 1) parity ^= (uint16_t)(m & 1u);
+        v |= (uint16_t)(parity << 15); /* even parity over the 16 bits */
+        spi_frame[0] = (uint8_t)(v >> 8);
+        spi_frame[1] = (uint8_t)v;
+        spi_len = 2;
+        spi_pos = 0;
+    }
+    cs_enc = (int)value;
+}
+
+/* SPI transfer timing. simavr 1.6 completes every SPI byte 100 us after the SPDR write,
+ * whatever the clock (14 bytes per sample would take 1.4 ms of the 0.5 ms tick). The harness
+ * hooks the SPDR write (shared with simavr's handler) and completes the byte after the real
+ * duration instead: 8 bits at f_cpu / 2 = 16 cycles. simavr's late completion that follows the
+ * last byte of a burst only sets SPIF again, which the next SPDR write clears. */
+#define A_SPDR 0x4E
+#define SPI_BYTE_CYCLES 16
+
+static uint8_t spi_reply;
+
+static avr_cycle_count_t spi_done(struct avr_t *a, avr_cycle_count_t when, void *param) {
+    (void)a;
+    (void)when;
+    (void)param;
+    avr_raise_irq(spi_in, spi_reply);
+    return 0;
+}
+
+static void on_spdr_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *param) {
+    (void)addr;
+    (void)v; /* MOSI byte: the emulated slaves only answer data reads */
+    (void)param;
+    spi_reply = 0xFF; /* nobody selected: MISO pulled up */
+    if ((!cs_adc || !cs_enc) && spi_pos < spi_len) spi_reply = spi_frame[spi_pos++];
+    avr_cycle_timer_register(a, SPI_BYTE_CYCLES, spi_done, NULL);
+}
+
+static void no_sleep(avr_t *a, avr_cycle_count_t how_long) {
+    (void)a;
+    (void)how_long; /* pacing is done per batch against the wall clock */
+}
+
+static void on_signal(int sig) {
+    (void)sig;
+    stop_requested = 1;
+}
+
+/* ------------------------------------------------------------------ pty */
+static void open_pty(const char *link) {
+    char *name = pty_name;
+    if (openpty(&pty_master, &pty_slave, name, NULL, NULL) < 0) {
+        perror("openpty");
+        exit(1);
+    }
+    struct termios tio;
+    tcgetattr(pty_slave, &tio);
+    cfmakeraw(&tio);
+    tcsetattr(pty_slave, TCSANOW, &tio);
+    fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
+    if (link && *link) {
+        char tmp[4096];
+        snprintf(tmp, sizeof tmp, "%s.tmp", link);
+        unlink(tmp);
+        if (symlink(name, tmp) < 0 || rename(tmp, link) < 0) {
+            fprintf(stderr, "flapwing_simavr: cannot create the link %s -> %s: %s\n", link, name,
+                    strerror(errno));
+            exit(1);
+        }
+    }
+    printf("{\"event\": \"pty\", \"path\": \"%s\", \"link\": \"%s\"}\n", name, link ? link : "");
+    fflush(stdout);
+}
+
+static void service_pty(void) {
+    uint8_t buf[4096];
+    for (;;) {
+        ssize_t n = read(pty_master, buf, sizeof buf);
+        if (n <= 0) break;
+        for (ssize_t i = 0; i < n; i++) ring_put(&from_host, buf[i]);
+    }
+    feed_uart();
+    while (ring_used(&to_host)) {
+        size_t tail = to_host.tail;
+        size_t chunk = to_host.head >= tail ? to_host.head - tail : to_host.size - tail;
+        ssize_t n = write(pty_master, to_host.buf + tail, chunk);
+        if (n <= 0) break; /* host not reading: keep the bytes in the (large) ring */
+        to_host.tail = (tail + (size_t)n) % to_host.size;
+    }
+}
+
+/* ------------------------------------------------------------------ physics link */
+static int read_full(int fd, void *buf, size_t n) {
+    uint8_t *p = buf;
+    while (n) {
+        ssize_t r = read(fd, p, n);
+        if (r < 0 && errno == EINTR) {
+            if (stop_requested) return -1;
+            continue;
+        }
+        if (r <= 0) return -1;
+        p += r;
+        n -= (size_t)r;
+    }
+    return 0;
+}
+
+static int write_full(int fd, const void *buf, size_t n) {
+    const uint8_t *p = buf;
+    while (n) {
+        ssize_t r = write(fd, p, n);
+        if (r < 0 && errno == EINTR) continue;
+        if (r <= 0) return -1;
+        p += r;
+        n -= (size_t)r;
+    }
+    return 0;
+}
+
+static uint32_t read_u32(uint32_t addr) {
+    uint32_t v = 0;
+    for (int i = 3; i >= 0; i--) v = (v << 8) | avr->data[addr + (uint32_t)i];
+    return v;
+}
+
+static void print_stats(uint32_t diag) {
+    printf("{\"event\": \"stats\", \"t_s\": %.6f, \"host_bytes\": %llu, \"device_bytes\": %llu, "
+           "\"to_host_dropped\": %llu, \"from_host_dropped\": %llu",
+           sim_s(), (unsigned long long)host_bytes, (unsigned long long)device_bytes,
+           (unsigned long long)to_host.dropped, (unsigned long long)from_host.dropped);
+    if (diag) {
+        static const char *names[] = {"bad_version", "bad_length", "bad_crc", "truncated",
+                                      "unknown_type", "bad_payload", "frames", "bytes_in",
+                                      "bytes_accepted", "bytes_skipped", "frames_dropped",
+                                      "encoder_errors", "rx_overflows", "ticks"};
+        printf(", \"firmware\": {");
+        for (unsigned i = 0; i < sizeof names / sizeof names[0]; i++) {
+            printf("%s\"%s\": %lu", i ? ", " : "", names[i],
+                   (unsigned long)read_u32(diag + 4u * i));
+        }
+        printf("}");
+    }
+    printf("}\n");
+    fflush(stdout);
+}
+
+static void usage(void) {
+    fprintf(stderr,
+            "usage: flapwing_simavr --elf FILE --link PATH --phys-fd FD [--batch N] [--lead N]\n"
+            "                       [--sample-rate HZ] [--diag-addr ADDR] [--stats-period-s S]\n"
+            "Runs the firmware ELF on an emulated ATmega2560 at 16 MHz in real time; see the\n"
+            "header of firmware/harness/harness.c and firmware/README.md.\n");
+}
+
+int main(int argc, char **argv) {
+    const char *elf = NULL, *link = NULL;
+    int phys_fd = -1, batch = 8, lead = 3, rate = 2000;
+    uint32_t diag = 0;
+    double stats_period = 1.0;
+    static struct option opts[] = {
+        {"elf", required_argument, 0, 'e'},        {"link", required_argument, 0, 'l'},
+        {"phys-fd", required_argument, 0, 'p'},    {"batch", required_argument, 0, 'b'},
+        {"lead", required_argument, 0, 'L'},       {"sample-rate", required_argument, 0, 'r'},
+        {"diag-addr", required_argument, 0, 'd'},  {"stats-period-s", required_argument, 0, 's'},
+        {"help", no_argument, 0, 'h'},             {0, 0, 0, 0}};
+    int c;
+    while ((c = getopt_long(argc, argv, "", opts, NULL)) != -1) {
+        switch (c) {
+        case 'e': elf = optarg; break;
+        case 'l': link = optarg; break;
+        case 'p': phys_fd = atoi(optarg); break;
+        case 'b': batch = atoi(optarg); break;
+        case 'L': lead = atoi(optarg); break;
+        case 'r': rate = atoi(optarg); break;
+        case 'd': diag = (uint32_t)strtoul(optarg, NULL, 0); break;
+        case 's': stats_period = atof(optarg); break;
+        case 'h': usage(); return 0;
+        default: usage(); return 2;
+        }
+    }
+    if (!elf || phys_fd < 0 || batch < 1 || batch > MAX_BATCH || lead < 1 || rate < 1 ||
+        rate > 10000) {
+        fprintf(stderr, "flapwing_simavr: --elf and --phys-fd are required; --batch in [1, %d], "
+                        "--lead >= 1, --sample-rate in [1, 10000]\n", MAX_BATCH);
+        usage();
+        return 2;
+    }
+    if (diag >= 0x800000u) diag -= 0x800000u; /* avr-nm prints SRAM symbols at 0x800000 + addr */
+    signal(SIGINT, on_signal);
+    signal(SIGTERM, on_signal);
+    signal(SIGPIPE, SIG_IGN);
+
+    elf_firmware_t fw;
+    memset(&fw, 0, sizeof fw);
+    if (elf_read_firmware(elf, &fw) != 0) {
+        fprintf(stderr, "flapwing_simavr: cannot read the firmware ELF %s\n", elf);
+        return 1;
+    }
+    avr = avr_make_mcu_by_name("atmega2560");
+    if (!avr) {
+        fprintf(stderr, "flapwing_simavr: simavr has no atmega2560 core\n");
+        return 1;
+    }
+    avr_init(avr);
+    avr->frequency = 16000000;
+    avr_load_firmware(avr, &fw);
+    avr->frequency = 16000000;
+    avr->sleep = no_sleep;
+    avr->log = 1;
+
+    ring_init(&to_host, 4u << 20);
+    ring_init(&from_host, 1u << 16);
+
+    uint32_t flags = 0;
+    avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
+    flags &= ~(uint32_t)AVR_UART_FLAG_STDIO;
+    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+    uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
+                            on_uart_out, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),
+                            on_xon, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
+                            on_xoff, NULL);
+    spi_in = avr_io_getirq(avr, AVR_IOCTL_SPI_GETIRQ(0), SPI_IRQ_INPUT);
+    avr_register_io_write(avr, A_SPDR, on_spdr_write, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 0), on_cs_adc, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 4), on_cs_enc, NULL);
+    for (int i = 0; i < 3; i++) adc_irq[i] = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + i);
+    tach_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('E'), 4);
+
+    open_pty(link);
+
+    const double slot_s = 1.0 / rate;
+    const avr_cycle_count_t slot_cycles = (avr_cycle_count_t)(avr->frequency / (uint32_t)rate);
+    in_msg_t *inputs = calloc((size_t)lead + 1, sizeof(in_msg_t));
+    out_msg_t out;
+    int32_t last_tach = 0;
+    int motor_on = 0;
+    double t0 = wall_s();
+    double next_stats = stats_period;
+    uint64_t late_batches = 0;
+    double max_late = 0.0;
+    printf("{\"event\": \"ready\", \"sample_rate_hz\": %d, \"batch\": %d, \"lead\": %d}\n", rate,
+           batch, lead);
+    fflush(stdout);
+    for (uint32_t k = 0; !stop_requested; k++) {
+        in_msg_t *in = &inputs[k % (uint32_t)(lead + 1)];
+        if (read_full(phys_fd, in, sizeof *in) < 0) break; /* physics side closed: done */
+        if (in->batch != k || in->n != (uint32_t)batch) {
+            fprintf(stderr, "flapwing_simavr: physics batch %u (n %u), expected %u (n %d)\n",
+                    in->batch, in->n, k, batch);
+            return 1;
+        }
+        out.batch = k;
+        out.n = (uint32_t)batch;
+        for (int j = 0; j < batch; j++) {
+            const in_slot_t *s = &in->slot[j];
+            cur_x = s->load_x;
+            cur_z = s->load_z;
+            cur_flap = s->flap;
+            int32_t mv[3] = {s->supply_mv * VDIV_DEN / VDIV_NUM, s->motor_mv * VDIV_DEN / VDIV_NUM,
+                             s->current_ma};
+            for (int i = 0; i < 3; i++) {
+                int32_t v = mv[i] < 0 ? 0 : (mv[i] > 5000 ? 5000 : mv[i]);
+                avr_raise_irq(adc_irq[i], (uint32_t)v);
+            }
+            int pulses = (int)((uint32_t)(s->tach_count - last_tach) & 0xFFFFu);
+            last_tach = s->tach_count;
+            avr_cycle_count_t end = avr->cycle + slot_cycles;
+            for (int p = 0; p < pulses && p < 4; p++) {
+                avr_raise_irq(tach_irq, 1);
+                avr_cycle_count_t hi = avr->cycle + 160; /* 10 us pulse */
+                while (avr->cycle < hi) avr_run(avr);
+                avr_raise_irq(tach_irq, 0);
+            }
+            while (avr->cycle < end) {
+                int st = avr_run(avr);
+                if (st == cpu_Done || st == cpu_Crashed) {
+                    fprintf(stderr, "flapwing_simavr: the firmware stopped (state %d) at %.6f s\n",
+                            st, sim_s());
+                    return 1;
+                }
+            }
+            service_pty();
+            /* What the firmware drives: OC3A duty (if the output is on) and the enable pin. */
+            int en = (avr->data[A_PORTH] >> EN_PIN_H) & 1;
+            int pwm_on = ((avr->data[A_TCCR3A] >> COM3A1_BIT) & 1) &&
+                         ((avr->data[A_DDRE] >> PWM_PIN_E) & 1);
+            uint32_t ocr = avr->data[A_OCR3AL] | ((uint32_t)avr->data[A_OCR3AL + 1] << 8);
+            uint32_t top = avr->data[A_ICR3L] | ((uint32_t)avr->data[A_ICR3L + 1] << 8);
+            int32_t duty = (en && pwm_on && top) ? (int32_t)((uint64_t)ocr * 1000000u / top) : 0;
+            if (duty > 1000000) duty = 1000000;
+            out.slot[j].duty_ppm = duty;
+            out.slot[j].enabled = en;
+            int on = duty > 0;
+            if (on != motor_on) {
+                motor_on = on;
+                double t = sim_s();
+                printf("{\"event\": \"%s\", \"t_s\": %.6f, \"duty\": %.6f, \"enabled\": %d, "
+                       "\"last_host_byte_s\": %.6f, \"since_host_ms\": %.3f}\n",
+                       on ? "motor_on" : "motor_off", t, duty * 1e-6, en, last_host_byte_s,
+                       last_host_byte_s >= 0 ? (t - last_host_byte_s) * 1e3 : -1.0);
+                fflush(stdout);
+            }
+            (void)slot_s;
+        }
+        if (write_full(phys_fd, &out, sizeof out) < 0) break;
+        if (sim_s() >= next_stats) {
+            next_stats += stats_period;
+            print_stats(diag);
+        }
+        /* Real time: hold batch k's end to the wall clock (absolute schedule). */
+        double due = t0 + (double)(k + 1) * batch * slot_s;
+        double now = wall_s();
+        if (now < due) {
+            struct timespec ts = {(time_t)(due - now), (long)((due - now - (double)(time_t)(due - now)) * 1e9)};
+            nanosleep(&ts, NULL);
+        } else if (now - due > 0.004) {
+            late_batches++;
+            if (now - due > max_late) max_late = now - due;
+            if (now - due > 1.0) { /* far behind (suspended?): re-anchor, say so */
+                printf("{\"event\": \"late\", \"t_s\": %.6f, \"late_s\": %.3f}\n", sim_s(), now - due);
+                fflush(stdout);
+                t0 += now - due;
+            }
+        }
+    }
+    print_stats(diag);
+    printf("{\"event\": \"exit\", \"t_s\": %.6f, \"late_batches\": %llu, \"max_late_s\": %.4f}\n",
+           sim_s(), (unsigned long long)late_batches, max_late);
+    fflush(stdout);
+    if (link && *link) { /* remove the link only if it is still ours */
+        char target[256];
+        ssize_t n = readlink(link, target, sizeof target - 1);
+        if (n > 0) {
+            target[n] = 0;
+            if (strcmp(target, pty_name) == 0) unlink(link);
+        }
+    }
+    return 0;
+}

@@ -1,0 +1,569 @@
+/*
+ * flapwing rig firmware: protocol v1 device side (docs/rig-protocol.md) for the ATmega2560.
+ *
+ * Structure: interrupt handlers only move bytes and time stamps (UART RX/TX rings, Timer1
+ * sample tick, tachometer edge, ADC channel chain); everything else runs once per sample tick
+ * in the main loop, which sleeps (idle mode) between ticks. Ticks are counted, never lost: a
+ * late main loop processes every pending tick.
+ *
+ * Per tick: read the load ADC (ADS131M02 frame over SPI) and the flap encoder (AS5048A), take
+ * the latest supply/motor-voltage/current conversions, execute host commands, run the device
+ * watchdog, ramps, the motor control (VOLTAGE open loop against the measured supply, FREQUENCY
+ * PI on the tachometer), stall/over-force trips and tare, then queue one SAMPLE frame.
+ */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/sleep.h>
+#include <avr/wdt.h>
+#include <string.h>
+
+#include "board.h"
+#include "config.h"
+#include "proto.h"
+
+/* ------------------------------------------------------------------ UART rings */
+static volatile uint8_t rx_ring[RX_RING_SIZE];
+static volatile uint8_t rx_head, rx_tail;
+static volatile uint8_t rx_overflow; /* bytes lost because the main loop fell behind */
+static volatile uint8_t uart_break;
+static volatile uint8_t tx_ring[TX_RING_SIZE];
+static volatile uint16_t tx_head, tx_tail;
+
+ISR(UART_RX_VECT) {
+    uint8_t status = UCSR0A;
+    uint8_t byte = UDR0;
+    if ((status & _BV(FE0)) && byte == 0) { /* UART break: the host link dropped */
+        uart_break = 1;
+        return;
+    }
+    uint8_t next = (uint8_t)((rx_head + 1) % RX_RING_SIZE);
+    if (next == rx_tail) {
+        rx_overflow = 1;
+        return;
+    }
+    rx_ring[rx_head] = byte;
+    rx_head = next;
+}
+
+ISR(UART_UDRE_VECT) {
+    if (tx_tail == tx_head) {
+        UCSR0B &= (uint8_t)~_BV(UDRIE0);
+        return;
+    }
+    UDR0 = tx_ring[tx_tail];
+    tx_tail = (uint16_t)((tx_tail + 1) % TX_RING_SIZE);
+}
+
+static uint16_t tx_free(void) {
+    uint16_t head, tail;
+    uint8_t sreg = SREG;
+    cli();
+    head = tx_head;
+    tail = tx_tail;
+    SREG = sreg;
+    return (uint16_t)((tail + TX_RING_SIZE - head - 1) % TX_RING_SIZE);
+}
+
+/* ------------------------------------------------------------------ device state */
+/* Diagnostics in RAM at a symbol (fw_diag) a debugger or the simavr harness can read. */
+typedef struct {
+    proto_rx_stats_t rx;     /* host-frame decoder counters */
+    uint32_t frames_dropped; /* device frames dropped on a full transmit ring */
+    uint32_t encoder_errors; /* flap encoder replies with bad parity or the error flag */
+    uint32_t rx_overflows;   /* host bytes lost on a full receive ring */
+    uint32_t ticks;          /* sample ticks processed */
+} fw_diag_t;
+volatile fw_diag_t fw_diag;
+
+static uint16_t tx_seq;
+static uint8_t tx_overrun;     /* a frame was dropped since the last SAMPLE sent */
+static uint32_t frames_dropped;
+static uint8_t streaming;      /* SAMPLE frames flow after the first valid host frame */
+static proto_decoder_t decoder;
+
+/* Queue a whole frame or drop it whole (protocol 5.7); the sequence number is used either way. */
+static void send_frame(const uint8_t *frame, uint8_t n) {
+    tx_seq++;
+    if (tx_free() < n) {
+        tx_overrun = 1;
+        frames_dropped++;
+        return;
+    }
+    uint16_t head = tx_head;
+    for (uint8_t i = 0; i < n; i++) {
+        tx_ring[head] = frame[i];
+        head = (uint16_t)((head + 1) % TX_RING_SIZE);
+    }
+    uint8_t sreg = SREG;
+    cli();
+    tx_head = head;
+    UCSR0B |= _BV(UDRIE0);
+    SREG = sreg;
+}
+
+static uint8_t frame_buf[PROTO_MAX_FRAME];
+
+static void send_hello(void) {
+    proto_hello_t h;
+    memset(&h, 0, sizeof h);
+    h.firmware[0] = FW_VERSION_MAJOR;
+    h.firmware[1] = FW_VERSION_MINOR;
+    h.firmware[2] = FW_VERSION_PATCH;
+    h.device_id = FW_DEVICE_ID;
+    h.sample_rate_hz = SAMPLE_RATE_HZ;
+    h.watchdog_ms = WATCHDOG_MS;
+    h.load_full_scale_counts = LOAD_FULL_SCALE_COUNTS;
+    h.tach_pulses_per_rev = TACH_PULSES_PER_REV;
+    h.capabilities = CAP_DEVICE_TARE | CAP_FREQUENCY_MODE | CAP_WATCHDOG | CAP_CURRENT_SENSE;
+    memcpy(h.model, FW_MODEL, sizeof FW_MODEL - 1);
+    send_frame(frame_buf, proto_encode_hello(frame_buf, tx_seq, &h));
+}
+
+static void send_ack(const proto_command_t *c) {
+    send_frame(frame_buf, proto_encode_ack(frame_buf, tx_seq, c->type, c->seq));
+}
+
+static void send_nack(const proto_command_t *c, uint8_t reason) {
+    send_frame(frame_buf, proto_encode_nack(frame_buf, tx_seq, c->type, c->seq, reason));
+}
+
+/* ------------------------------------------------------------------ time base (Timer1) */
+static volatile uint32_t tick_count;   /* sample ticks since start (ISR) */
+static uint32_t ticks_done;            /* ticks processed by the main loop */
+
+ISR(TIMER1_COMPA_vect) { tick_count++; }
+
+/* Device time [us] from the tick counter and Timer1; call with interrupts disabled. */
+static uint32_t now_us_locked(void) {
+    uint16_t tcnt = TCNT1;
+    uint32_t ticks = tick_count;
+    if ((TIFR1 & _BV(OCF1A)) && tcnt < (TIMER1_TOP / 2)) ticks++; /* compare match pending */
+    return ticks * TICK_US + tcnt / TIMER1_TICKS_PER_US;
+}
+
+/* ------------------------------------------------------------------ tachometer (INT) */
+static volatile uint16_t tach_count;
+static volatile uint32_t tach_last_us, tach_prev_us;
+static volatile uint8_t tach_pulses; /* saturates at 2: a period needs two pulses */
+
+ISR(TACH_VECT) {
+    uint32_t t = now_us_locked();
+    tach_prev_us = tach_last_us;
+    tach_last_us = t;
+    tach_count++;
+    if (tach_pulses < 2) tach_pulses++;
+}
+
+/* ------------------------------------------------------------------ analog (AVR ADC chain) */
+static const uint8_t adc_channels[3] = {ADC_CH_SUPPLY, ADC_CH_MOTOR_V, ADC_CH_CURRENT};
+static volatile uint16_t adc_value[3];
+static volatile uint8_t adc_index;
+
+static void adc_start(uint8_t i) {
+    ADMUX = (uint8_t)(_BV(REFS0) | (adc_channels[i] & 0x07)); /* AVcc reference */
+    ADCSRA |= _BV(ADSC);
+}
+
+ISR(ADC_vect) {
+    adc_value[adc_index] = ADC;
+    if (++adc_index < 3) adc_start(adc_index);
+}
+
+static int32_t adc_mv(uint8_t i) {
+    uint16_t raw;
+    uint8_t sreg = SREG;
+    cli();
+    raw = adc_value[i];
+    SREG = sreg;
+    return ((int32_t)raw * ADC_VREF_MV + 512) / 1024;
+}
+
+/* ------------------------------------------------------------------ SPI sensors */
+static uint8_t spi_xfer(uint8_t out) {
+    SPDR = out;
+    while (!(SPSR & _BV(SPIF))) {
+    }
+    return SPDR;
+}
+
+/* ADS131M02 data frame (24-bit words): STATUS, CH0, CH1, CRC; the host word is NULL (0). */
+static void read_load_adc(int32_t *x, int32_t *z) {
+    uint8_t w[12];
+    SPI_PORT &= (uint8_t)~_BV(CS_ADC_BIT);
+    for (uint8_t i = 0; i < 12; i++) w[i] = spi_xfer(0);
+    SPI_PORT |= _BV(CS_ADC_BIT);
+    int32_t a = ((int32_t)w[3] << 16) | ((int32_t)w[4] << 8) | w[5];
+    int32_t b = ((int32_t)w[6] << 16) | ((int32_t)w[7] << 8) | w[8];
+    if (a & 0x800000L) a -= 0x1000000L; /* sign-extend 24 -> 32 bits */
+    if (b & 0x800000L) b -= 0x1000000L;
+    *x = a;
+    *z = b;
+}
+
+static uint32_t encoder_errors;
+
+/* AS5048A: command 0xFFFF (read angle); 16-bit reply: even parity (bit 15), error flag (bit 14),
+ * 14-bit angle. A reply with bad parity or the error flag keeps the previous angle. */
+static int16_t read_flap(void) {
+    static int16_t last;
+    SPI_PORT &= (uint8_t)~_BV(CS_ENC_BIT);
+    uint16_t v = (uint16_t)((uint16_t)spi_xfer(0xFF) << 8);
+    v |= spi_xfer(0xFF);
+    SPI_PORT |= _BV(CS_ENC_BIT);
+    uint8_t parity = 0;
+    for (uint16_t m = v; m; m >>= 1) parity ^= (uint8_t)(m & 1u);
+    if (parity || (v & 0x4000u)) {
+        encoder_errors++;
+        return last;
+    }
+    int16_t angle = (int16_t)(v & 0x3FFFu);
+    if (angle >= 8192) angle = (int16_t)(angle - 16384); /* signed around the zero position */
+    last = angle;
+    return angle;
+}
+
+/* ------------------------------------------------------------------ motor */
+static uint8_t mode = MODE_STOP;
+static uint8_t enabled;
+static float target;        /* commanded value [V or Hz] */
+static float setpoint;      /* ramped set-point [V or Hz] */
+static float ramp_per_tick; /* [V or Hz per tick] */
+static float integral_v;    /* frequency loop integrator [V] */
+static float applied_v;     /* voltage the driver is asked to apply [V] */
+static uint16_t latched;    /* latched status bits */
+static uint32_t last_alive_tick;
+static uint32_t expect_since_tick;
+
+static void pwm_init(void) {
+#if defined(__AVR_ATmega2560__)
+    TCCR3A = _BV(COM3A1) | _BV(WGM31); /* fast PWM, TOP = ICR3, non-inverting OC3A */
+    TCCR3B = _BV(WGM33) | _BV(WGM32) | _BV(CS30);
+    ICR3 = PWM_TOP;
+    OCR3A = 0;
+#else
+    TCCR2A = _BV(COM2B1) | _BV(WGM21) | _BV(WGM20); /* fast PWM, TOP = OCR2A, OC2B */
+    TCCR2B = _BV(WGM22) | _BV(CS21);                /* /8: 2 MHz, TOP 99 -> 20 kHz */
+    OCR2A = (uint8_t)(F_CPU / 8UL / PWM_HZ - 1UL);
+    OCR2B = 0;
+#endif
+    PWM_DDR |= _BV(PWM_BIT);
+}
+
+static void pwm_set(float duty) {
+    if (duty < 0.0f) duty = 0.0f;
+    if (duty > 1.0f) duty = 1.0f;
+#if defined(__AVR_ATmega2560__)
+    OCR3A = (uint16_t)(duty * (float)PWM_TOP + 0.5f);
+#else
+    OCR2B = (uint8_t)(duty * (float)(F_CPU / 8UL / PWM_HZ - 1UL) + 0.5f);
+#endif
+}
+
+static void driver_enable(uint8_t on) {
+    if (on) {
+        DRV_EN_PORT |= _BV(DRV_EN_BIT);
+    } else {
+        DRV_EN_PORT &= (uint8_t)~_BV(DRV_EN_BIT);
+    }
+}
+
+/* Stop the motor at once: driver disabled, PWM 0, set-points zeroed; latch the reason. */
+static void motor_stop(uint16_t latch) {
+    pwm_set(0.0f);
+    driver_enable(0);
+    enabled = 0;
+    mode = MODE_STOP;
+    target = setpoint = integral_v = applied_v = 0.0f;
+    latched |= latch;
+}
+
+static float measured_frequency_hz(uint32_t period_us) {
+    if (period_us == 0) return 0.0f;
+    return 1.0e6f / ((float)period_us * (float)TACH_PULSES_PER_REV);
+}
+
+/* ------------------------------------------------------------------ tare */
+static uint16_t tare_left, tare_n;
+static int64_t tare_sum[2];
+static int32_t tare_offset[2];
+static uint8_t tared;
+
+/* ------------------------------------------------------------------ commands */
+static void execute(const proto_command_t *c, void *ctx) {
+    (void)ctx;
+    uint32_t now = ticks_done;
+    streaming = 1;
+    switch (c->type) {
+    case FT_GET_VERSION:
+        send_hello();
+        break;
+    case FT_HEARTBEAT:
+        last_alive_tick = now;
+        break;
+    case FT_TARE:
+        if (tare_left) {
+            send_nack(c, NACK_BUSY);
+        } else {
+            tare_left = tare_n = c->samples;
+            tare_sum[0] = tare_sum[1] = 0;
+            send_ack(c);
+        }
+        break;
+    case FT_MOTOR: {
+        last_alive_tick = now;
+        if (c->mode == MODE_STOP) {
+            motor_stop(0);
+            send_ack(c);
+            break;
+        }
+        float vmax = c->mode == MODE_VOLTAGE ? LIMIT_VOLTAGE_V : LIMIT_FREQUENCY_HZ;
+        float rmax = c->mode == MODE_VOLTAGE ? LIMIT_RAMP_V_PER_S : LIMIT_RAMP_HZ_PER_S;
+        if (!(c->value >= 0.0f && c->value <= vmax && c->ramp_rate > 0.0f && c->ramp_rate <= rmax)) {
+            send_nack(c, NACK_OUT_OF_RANGE);
+            break;
+        }
+        if (!enabled) {
+            expect_since_tick = now;
+            setpoint = 0.0f;
+            integral_v = 0.0f;
+        } else if (mode != c->mode) {
+            /* switch modes bumplessly: continue from the present operating point */
+            if (c->mode == MODE_FREQUENCY) {
+                float f = MOTOR_HZ_PER_V * (applied_v - MOTOR_DEADBAND_V);
+                setpoint = f > 0.0f ? f : 0.0f;
+                integral_v = 0.0f;
+            } else {
+                setpoint = applied_v;
+            }
+        }
+        latched = 0; /* latches clear on a new MOTOR command other than STOP */
+        mode = c->mode;
+        target = c->value;
+        ramp_per_tick = c->ramp_rate / (float)SAMPLE_RATE_HZ;
+        enabled = 1;
+        driver_enable(1);
+        send_ack(c);
+        break;
+    }
+    default:
+        break;
+    }
+}
+
+/* ------------------------------------------------------------------ one sample tick */
+static void tick(void) {
+    uint32_t now_tick = ticks_done;
+    /* Sampling instant and sensors first, so their timing does not depend on the commands. */
+    uint32_t t_us, last_us, prev_us;
+    uint16_t tcount;
+    uint8_t pulses;
+    cli();
+    t_us = now_us_locked();
+    last_us = tach_last_us;
+    prev_us = tach_prev_us;
+    tcount = tach_count;
+    pulses = tach_pulses;
+    sei();
+    int32_t raw[2];
+    read_load_adc(&raw[0], &raw[1]);
+    int16_t flap = read_flap();
+    int32_t supply_mv = adc_mv(0) * VDIV_NUM / VDIV_DEN;
+    int32_t motor_mv = adc_mv(1) * VDIV_NUM / VDIV_DEN;
+    int32_t current_ma = adc_mv(2) * CURRENT_MA_PER_MV;
+    adc_index = 0;
+    adc_start(0); /* conversions for the next tick */
+
+    /* Host bytes: at most what arrived; the decoder never blocks. */
+    while (rx_tail != rx_head) {
+        uint8_t b = rx_ring[rx_tail];
+        rx_tail = (uint8_t)((rx_tail + 1) % RX_RING_SIZE);
+        proto_decoder_feed(&decoder, b, execute, 0);
+    }
+    if (uart_break) { /* link loss (protocol 5.2): stop at once, HELLO when it comes back */
+        uart_break = 0;
+        if (enabled) motor_stop(ST_WATCHDOG_TRIPPED);
+        streaming = 0;
+        send_hello();
+    }
+
+    /* Tachometer period: at least the time since the last pulse; 0 after the timeout. */
+    uint32_t since = t_us - last_us;
+    uint32_t period = 0;
+    if (pulses >= 2 && since < TACH_TIMEOUT_US) {
+        period = last_us - prev_us;
+        if (since > period) period = since;
+    }
+
+    /* Device watchdog (protocol 5.1). */
+    if (enabled && (now_tick - last_alive_tick) > (uint32_t)WATCHDOG_MS * SAMPLE_RATE_HZ / 1000u) {
+        motor_stop(ST_WATCHDOG_TRIPPED);
+    }
+
+    uint8_t ramping = 0;
+    if (enabled) {
+        if (setpoint < target) {
+            setpoint += ramp_per_tick;
+            if (setpoint > target) setpoint = target;
+        } else if (setpoint > target) {
+            setpoint -= ramp_per_tick;
+            if (setpoint < target) setpoint = target;
+        }
+        ramping = setpoint != target;
+        float v;
+        if (mode == MODE_VOLTAGE) {
+            v = setpoint;
+        } else { /* FREQUENCY: feed-forward from the nominal motor map + PI on the tachometer */
+            float ff = setpoint > 0.0f ? MOTOR_DEADBAND_V + setpoint / MOTOR_HZ_PER_V : 0.0f;
+            float err = setpoint - measured_frequency_hz(period);
+            if (setpoint > 0.0f) {
+                integral_v += FREQ_KI_V_PER_HZ_S * err / (float)SAMPLE_RATE_HZ;
+                if (integral_v > FREQ_I_LIMIT_V) integral_v = FREQ_I_LIMIT_V;
+                if (integral_v < -FREQ_I_LIMIT_V) integral_v = -FREQ_I_LIMIT_V;
+            } else {
+                integral_v = 0.0f;
+            }
+            v = setpoint > 0.0f ? ff + FREQ_KP_V_PER_HZ * err + integral_v : 0.0f;
+            if (v < 0.0f) v = 0.0f;
+            if (v > LIMIT_VOLTAGE_V) v = LIMIT_VOLTAGE_V;
+        }
+        applied_v = v;
+        /* Open loop against the measured supply: duty = V / V_supply. */
+        float vs = (float)supply_mv * 1.0e-3f;
+        pwm_set(vs > 1.0f ? v / vs : 0.0f);
+
+        /* Stall (protocol 5.5): pulses expected at this voltage but none for too long. */
+        float f_exp = MOTOR_HZ_PER_V * (v - MOTOR_DEADBAND_V) * (float)TACH_PULSES_PER_REV;
+        if (f_exp < 0.3f) {
+            expect_since_tick = now_tick;
+        } else {
+            uint32_t ref_us = expect_since_tick * TICK_US;
+            if (pulses && (last_us - ref_us) < 0x80000000UL) ref_us = last_us; /* later of both */
+            float limit_s = STALL_DETECT_S + 2.0f * MOTOR_TAU_S + 2.0f / f_exp;
+            if ((float)(t_us - ref_us) * 1.0e-6f > limit_s) motor_stop(ST_STALL);
+        }
+    }
+
+    /* Load channels: saturation, tare, over-force. */
+    uint16_t status = latched;
+    if (raw[0] >= (int32_t)LOAD_FULL_SCALE_COUNTS || raw[0] <= -(int32_t)LOAD_FULL_SCALE_COUNTS)
+        status |= ST_SATURATION_X;
+    if (raw[1] >= (int32_t)LOAD_FULL_SCALE_COUNTS || raw[1] <= -(int32_t)LOAD_FULL_SCALE_COUNTS)
+        status |= ST_SATURATION_Z;
+    if (tare_left) {
+        tare_sum[0] += raw[0];
+        tare_sum[1] += raw[1];
+        if (--tare_left == 0) {
+            for (uint8_t i = 0; i < 2; i++) {
+                int64_t s = tare_sum[i];
+                int64_t half = (int64_t)(tare_n / 2);
+                tare_offset[i] = (int32_t)((s >= 0 ? s + half : s - half) / (int64_t)tare_n);
+            }
+            tared = 1;
+        }
+    }
+    int32_t rep[2] = {raw[0] - tare_offset[0], raw[1] - tare_offset[1]};
+    if (enabled && (rep[0] > OVER_FORCE_COUNTS || rep[0] < -OVER_FORCE_COUNTS ||
+                    rep[1] > OVER_FORCE_COUNTS || rep[1] < -OVER_FORCE_COUNTS)) {
+        motor_stop(ST_OVER_FORCE);
+    }
+    status |= latched;
+    if (enabled) status |= ST_MOTOR_ENABLED;
+    if (ramping && enabled) status |= ST_RAMPING;
+    if (tare_left) status |= ST_TARE_ACTIVE;
+    if (tared) status |= ST_TARED;
+    if (tx_overrun) status |= ST_TX_OVERRUN;
+
+    if (streaming) {
+        proto_sample_t s;
+        s.device_time_us = now_tick * TICK_US; /* the sampling instant of this tick */
+        s.load_x_counts = rep[0];
+        s.load_z_counts = rep[1];
+        s.flap_counts = flap;
+        s.tach_count = tcount;
+        s.tach_period_us = period;
+        s.motor_voltage_mv = (int16_t)(motor_mv > 32767 ? 32767 : motor_mv);
+        s.motor_current_ma = (int16_t)(current_ma > 32767 ? 32767 : current_ma);
+        s.status = status;
+        if (status & ST_TX_OVERRUN) tx_overrun = 0; /* reported now; set again if this drops */
+        send_frame(frame_buf, proto_encode_sample(frame_buf, tx_seq, &s));
+    }
+    if (rx_overflow) {
+        rx_overflow = 0;
+        fw_diag.rx_overflows++;
+    }
+    memcpy((void *)&fw_diag.rx, &decoder.stats, sizeof decoder.stats);
+    fw_diag.frames_dropped = frames_dropped;
+    fw_diag.encoder_errors = encoder_errors;
+    fw_diag.ticks = now_tick;
+}
+
+/* ------------------------------------------------------------------ start-up */
+static void hw_init(void) {
+    /* Driver off before anything else (never resume on reboot, protocol 5.3). */
+    DRV_EN_DDR |= _BV(DRV_EN_BIT);
+    driver_enable(0);
+    DRV_DIR_DDR |= _BV(DRV_DIR_BIT);
+    DRV_DIR_PORT &= (uint8_t)~_BV(DRV_DIR_BIT);
+    pwm_init();
+
+    /* UART: set U2X before UBRR (baud computed from both). */
+    UCSR0A = _BV(U2X0);
+    UBRR0H = (uint8_t)(UART_UBRR >> 8);
+    UBRR0L = (uint8_t)UART_UBRR;
+    UCSR0C = _BV(UCSZ01) | _BV(UCSZ00); /* 8N1 */
+    UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+
+    /* SPI master, mode 1 (ADS131M02 and AS5048A), f_cpu / 2 = 8 MHz. */
+    SPI_PORT |= _BV(CS_ADC_BIT) | _BV(CS_ENC_BIT);
+    SPI_DDR |= _BV(SPI_SCK) | _BV(SPI_MOSI) | _BV(CS_ADC_BIT) | _BV(CS_ENC_BIT);
+    SPCR = _BV(SPE) | _BV(MSTR) | _BV(CPHA);
+    SPSR = _BV(SPI2X);
+
+    /* ADC: AVcc reference, /64 = 250 kHz, interrupt per conversion (3 channels per tick). */
+    ADCSRA = _BV(ADEN) | _BV(ADIE) | _BV(ADPS2) | _BV(ADPS1);
+
+    /* Tachometer: rising edge interrupt, pull-up for an open-collector Hall sensor. */
+    TACH_PORT |= _BV(TACH_BIT);
+#if defined(__AVR_ATmega2560__)
+    EICRB = _BV(ISC41) | _BV(ISC40);
+    EIMSK = _BV(INT4);
+#else
+    EICRA = _BV(ISC01) | _BV(ISC00);
+    EIMSK = _BV(INT0);
+#endif
+
+    /* Timer1: CTC at the sample rate, 0.5 us resolution. */
+    TCCR1A = 0;
+    TCCR1B = _BV(WGM12) | _BV(CS11);
+    OCR1A = TIMER1_TOP;
+    TIMSK1 = _BV(OCIE1A);
+}
+
+int main(void) {
+    MCUSR = 0;
+    wdt_disable();
+    hw_init();
+    proto_decoder_init(&decoder);
+    sei();
+    send_hello(); /* link-up announcement; streaming waits for the first host frame */
+    wdt_enable(WDTO_60MS); /* a hung main loop resets the chip, which leaves the driver off */
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    for (;;) {
+        wdt_reset();
+        cli();
+        uint32_t due = tick_count;
+        if (due == ticks_done) { /* nothing pending: sleep until the next interrupt */
+            sleep_enable();
+            sei();
+            sleep_cpu();
+            sleep_disable();
+            continue;
+        }
+        sei();
+        while (ticks_done != due) {
+            ticks_done++;
+            tick();
+            wdt_reset();
+        }
+    }
+}
