@@ -19,6 +19,8 @@ HOST_CFLAGS := -std=c11 -O2 -Wall -Wextra -Werror
 
 .PHONY: all firmware flash harness codec-host clean
 all: firmware harness codec-host
+
+.DEFAULT_GOAL := all
 firmware: $(BUILD)/mega2560/flapwing.hex $(BUILD)/uno/flapwing.hex
 	@for b in mega2560 uno; do bash tools/size_report.sh $(SIZE) $(BUILD)/$$b/flapwing.elf $$b; done
 
@@ -33,6 +35,7 @@ $(BUILD)/uno/flapwing.elf: $(SRC) $(HDR)
 
 # Flashing a real board over its bootloader (cannot run without hardware).
 flash: $(BUILD)/$(BOARD)/flapwing.hex
+	@command -v $(AVRDUDE) >/dev/null || { echo "avrdude not found: sudo apt-get install avrdude" >&2; exit 1; }
 	@if [ "$(BOARD)" = uno ]; then \
 	  $(AVRDUDE) -p atmega328p -c arduino -P $(PORT) -b 115200 -D -U flash:w:$<:i; \
 	else \

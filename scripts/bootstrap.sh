@@ -3,7 +3,8 @@
 #   0. the Debian packages of scripts/apt-packages.txt (AVR toolchain, simavr, chromium);
 #   1. a venv in .venv with the pinned ROS 2 Jazzy wheels and tools (requirements/jazzy.txt);
 #   2. the one CMake-export patch the interface wheels need (docs: ../shared/docs/environment.md);
-#   3. colcon build --symlink-install of src/ into install/.
+#   3. colcon build --symlink-install of src/ into install/;
+#   4. the firmware ELF/HEX and its simavr harness (make -C firmware; incremental).
 # Each step is skipped when its inputs have not changed, so a second run on an up-to-date tree
 # takes about a second. On a bench PC with ROS 2 from apt, do not use this script: see README.
 set -euo pipefail
@@ -76,5 +77,14 @@ if [[ ! -f "$stamps/build" || ! -d install ]] || [[ -n "$(find src \( -name __py
   touch "$stamps/build"
 else
   log "workspace build up to date"
+fi
+
+# 4. firmware/ (make is incremental: a no-op when nothing changed).
+if make -s -C firmware all >"$stamps/firmware.log" 2>&1; then
+  log "firmware built: $(grep -m1 '^mega2560' "$stamps/firmware.log" || echo 'up to date')"
+else
+  cat "$stamps/firmware.log" >&2
+  log "firmware build failed (the AVR toolchain and simavr come from scripts/apt-packages.txt)"
+  exit 1
 fi
 log "ready: source scripts/env.sh"

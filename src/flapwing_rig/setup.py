@@ -32,6 +32,7 @@ setup(
             f'recover = {PACKAGE}.tools.recover:main',
             f'bench = {PACKAGE}.tools.bench:main',
             f'echo = {PACKAGE}.tools.echo:main',
+            f'emulated_mcu = {PACKAGE}.tools.emulated_mcu:main',
         ],
     },
 )

@@ -56,12 +56,12 @@ class McuBenchConfig:
             plant (its firmware limits and protections are overridden: the AVR does those).
         supply_v: Motor supply voltage at the driver [V] (a 15 V bench supply; it must exceed
             the firmware's 12 V limit so that every set-point is reachable).
-        batch: Sample slots per exchange with the harness (8 at 2 kHz = 4 ms).
+        batch: Sample slots per exchange with the harness (20 at 2 kHz = 10 ms).
     """
 
     rig: VirtualRigConfig = dataclasses.field(default_factory=VirtualRigConfig)
     supply_v: float = 15.0
-    batch: int = 8
+    batch: int = 20
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.supply_v <= 32.0:
@@ -127,6 +127,7 @@ class McuBench:
         self._seq = 0
         self._voltage = -1.0
         self.batches = 0
+        self._saturated = False
         self.rig.link_up()
         self._send(GetVersion())  # the plant streams from now on (its HELLO is discarded)
 
@@ -134,6 +135,12 @@ class McuBench:
     def sample_rate_hz(self) -> int:
         """Sample slots per second [Hz]."""
         return self.rig.sample_rate_hz
+
+    def toggle_saturation(self, axis: str = 'x') -> bool:
+        """Pin a load channel at the ADC rail, or release it; returns True if now pinned."""
+        self._saturated = not self._saturated
+        self.rig.set_saturation(axis if self._saturated else None)
+        return self._saturated
 
     def _send(self, frame: GetVersion | MotorCommand) -> None:
         self.rig.receive(encode(frame, seq=self._seq))

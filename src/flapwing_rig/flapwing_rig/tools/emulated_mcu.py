@@ -11,7 +11,9 @@ Both binaries are built by ``make firmware`` (and by the set-up); they are looke
 ``--firmware-dir``, then ``$FLAPWING_FIRMWARE_DIR``, then ``firmware/`` of the source tree.
 The harness's events (JSON lines: pty, ready, motor_on/motor_off with the time since the last
 host byte, stats with the firmware's decoder counters read from RAM, exit) are logged to stderr
-and, with ``--events FILE``, written to FILE.
+and, with ``--events FILE``, written to FILE. The first line on stdout is the port path.
+SIGUSR1 pins load channel x at the ADC rail (again: releases it), e.g. to see the firmware's
+over-force trip and saturation bits.
 
 Examples::
 
@@ -49,7 +51,7 @@ __all__ = ['FirmwarePaths', 'build_parser', 'find_firmware', 'main']
 _ENV_DIR = 'FLAPWING_FIRMWARE_DIR'
 _ELF = Path('build/mega2560/flapwing.elf')
 _HARNESS = Path('build/flapwing_simavr')
-_LEAD_BATCHES = 5  # inputs run 5 batches (20 ms at 2 kHz) ahead of the chip
+_LEAD_BATCHES = 4  # inputs run 4 batches (40 ms at 2 kHz) ahead of the chip
 
 
 class FirmwarePaths:
@@ -195,6 +197,7 @@ class _EventPump(threading.Thread):
             if kind == 'pty':
                 print(f'emulated_mcu: chip UART at {event["link"]} -> {event["path"]}',
                       file=sys.stderr, flush=True)  # fmt: skip
+                print(event['link'] or event['path'], flush=True)  # first stdout line: the port
             elif kind in ('motor_on', 'motor_off', 'late', 'exit'):
                 print(f'emulated_mcu: {text}', file=sys.stderr, flush=True)
             if kind == 'ready':
@@ -208,8 +211,13 @@ def _serve(args: argparse.Namespace, paths: FirmwarePaths, bench: McuBench) -> i
         del signum, frame
         stop.set()
 
+    def _on_usr1(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        bench.toggle_saturation()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
+    signal.signal(signal.SIGUSR1, _on_usr1)
     ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
     cmd = [
         str(paths.harness),
