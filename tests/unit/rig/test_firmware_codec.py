@@ -112,7 +112,7 @@ def _random_device_frames(rng: np.random.Generator, n: int) -> list[tuple[Frame,
             fw = tuple(int(v) for v in rng.integers(0, 256, 3))
             model = ''.join(chr(c) for c in rng.integers(33, 127, int(rng.integers(1, 17))))
             ints = [int(rng.integers(0, hi)) for hi in (2**32, 2**16, 2**16, 2**32, 256, 16)]
-            h = Hello(1, fw, ints[0], ints[1] + 0, ints[2], ints[3], ints[4], Capability(ints[5]),
+            h = Hello(1, fw, ints[0], ints[1], ints[2], ints[3], ints[4], Capability(ints[5]),
                       model)  # fmt: skip
             line = (f'hello {seq} {fw[0]} {fw[1]} {fw[2]} {h.device_id} {h.sample_rate_hz} '
                     f'{h.watchdog_ms} {h.load_full_scale_counts} {h.tach_pulses_per_rev} '
