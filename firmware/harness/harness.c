@@ -123,6 +123,7 @@ static avr_irq_t *tach_irq;
 static double last_host_byte_s = -1.0;
 static uint64_t host_bytes, device_bytes;
 static volatile sig_atomic_t stop_requested;
+static double physics_wait_s; /* wall time spent waiting for the physics side */
 
 /* SPI slaves */
 static uint8_t spi_frame[12];
@@ -331,9 +332,9 @@ static uint32_t read_u32(uint32_t addr) {
 
 static void print_stats(uint32_t diag) {
     printf("{\"event\": \"stats\", \"t_s\": %.6f, \"host_bytes\": %llu, \"device_bytes\": %llu, "
-           "\"to_host_dropped\": %llu, \"from_host_dropped\": %llu",
+           "\"to_host_dropped\": %llu, \"from_host_dropped\": %llu, \"physics_wait_s\": %.3f",
            sim_s(), (unsigned long long)host_bytes, (unsigned long long)device_bytes,
-           (unsigned long long)to_host.dropped, (unsigned long long)from_host.dropped);
+           (unsigned long long)to_host.dropped, (unsigned long long)from_host.dropped, physics_wait_s);
     if (diag) {
         static const char *names[] = {"bad_version", "bad_length", "bad_crc", "truncated",
                                       "unknown_type", "bad_payload", "frames", "bytes_in",
@@ -354,6 +355,7 @@ static void usage(void) {
     fprintf(stderr,
             "usage: flapwing_simavr --elf FILE --link PATH --phys-fd FD [--batch N] [--lead N]\n"
             "                       [--sample-rate HZ] [--diag-addr ADDR] [--stats-period-s S]\n"
+            "                       [--free-run]   (no real-time pacing: for benchmarks)\n"
             "Runs the firmware ELF on an emulated ATmega2560 at 16 MHz in real time; see the\n"
             "header of firmware/harness/harness.c and firmware/README.md.\n");
 }
@@ -363,12 +365,14 @@ int main(int argc, char **argv) {
     int phys_fd = -1, batch = 8, lead = 3, rate = 2000;
     uint32_t diag = 0;
     double stats_period = 1.0;
+    int realtime = 1;
     static struct option opts[] = {
         {"elf", required_argument, 0, 'e'},        {"link", required_argument, 0, 'l'},
         {"phys-fd", required_argument, 0, 'p'},    {"batch", required_argument, 0, 'b'},
         {"lead", required_argument, 0, 'L'},       {"sample-rate", required_argument, 0, 'r'},
         {"diag-addr", required_argument, 0, 'd'},  {"stats-period-s", required_argument, 0, 's'},
-        {"help", no_argument, 0, 'h'},             {0, 0, 0, 0}};
+        {"free-run", no_argument, 0, 'f'},         {"help", no_argument, 0, 'h'},
+        {0, 0, 0, 0}};
     int c;
     while ((c = getopt_long(argc, argv, "", opts, NULL)) != -1) {
         switch (c) {
@@ -380,6 +384,7 @@ int main(int argc, char **argv) {
         case 'r': rate = atoi(optarg); break;
         case 'd': diag = (uint32_t)strtoul(optarg, NULL, 0); break;
         case 's': stats_period = atof(optarg); break;
+        case 'f': realtime = 0; break;
         case 'h': usage(); return 0;
         default: usage(); return 2;
         }
@@ -409,10 +414,11 @@ int main(int argc, char **argv) {
     }
     avr_init(avr);
     avr->frequency = 16000000;
+    avr->log = LOG_ERROR; /* simavr's own messages to stdout would mix with the events */
     avr_load_firmware(avr, &fw);
     avr->frequency = 16000000;
     avr->sleep = no_sleep;
-    avr->log = 1;
+    avr->log = LOG_ERROR;
 
     ring_init(&to_host, 4u << 20);
     ring_init(&from_host, 1u << 16);
@@ -444,6 +450,7 @@ int main(int argc, char **argv) {
     int32_t last_tach = 0;
     int motor_on = 0;
     double t0 = wall_s();
+    const double t_start = t0;
     double next_stats = stats_period;
     uint64_t late_batches = 0;
     double max_late = 0.0;
@@ -452,7 +459,9 @@ int main(int argc, char **argv) {
     fflush(stdout);
     for (uint32_t k = 0; !stop_requested; k++) {
         in_msg_t *in = &inputs[k % (uint32_t)(lead + 1)];
+        double w0 = wall_s();
         if (read_full(phys_fd, in, sizeof *in) < 0) break; /* physics side closed: done */
+        physics_wait_s += wall_s() - w0;
         if (in->batch != k || in->n != (uint32_t)batch) {
             fprintf(stderr, "flapwing_simavr: physics batch %u (n %u), expected %u (n %d)\n",
                     in->batch, in->n, k, batch);
@@ -519,7 +528,9 @@ int main(int argc, char **argv) {
         /* Real time: hold batch k's end to the wall clock (absolute schedule). */
         double due = t0 + (double)(k + 1) * batch * slot_s;
         double now = wall_s();
-        if (now < due) {
+        if (!realtime) {
+            /* --free-run (benchmarks): as fast as the host allows */
+        } else if (now < due) {
             struct timespec ts = {(time_t)(due - now), (long)((due - now - (double)(time_t)(due - now)) * 1e9)};
             nanosleep(&ts, NULL);
         } else if (now - due > 0.004) {
@@ -533,8 +544,9 @@ int main(int argc, char **argv) {
         }
     }
     print_stats(diag);
-    printf("{\"event\": \"exit\", \"t_s\": %.6f, \"late_batches\": %llu, \"max_late_s\": %.4f}\n",
-           sim_s(), (unsigned long long)late_batches, max_late);
+    printf("{\"event\": \"exit\", \"t_s\": %.6f, \"wall_s\": %.6f, \"late_batches\": %llu, "
+           "\"max_late_s\": %.4f}\n",
+           sim_s(), wall_s() - t_start, (unsigned long long)late_batches, max_late);
     fflush(stdout);
     if (link && *link) { /* remove the link only if it is still ours */
         char target[256];

@@ -169,13 +169,14 @@ ISR(ADC_vect) {
     if (++adc_index < 3) adc_start(adc_index);
 }
 
-static int32_t adc_mv(uint8_t i) {
+/* Pin voltage [mV] x scale, in fixed point: (raw * VREF * scale) >> 10 (no division). */
+static int32_t adc_scaled(uint8_t i, int32_t vref_times_scale) {
     uint16_t raw;
     uint8_t sreg = SREG;
     cli();
     raw = adc_value[i];
     SREG = sreg;
-    return ((int32_t)raw * ADC_VREF_MV + 512) / 1024;
+    return ((int32_t)raw * vref_times_scale + 512) >> 10;
 }
 
 /* ------------------------------------------------------------------ SPI sensors */
@@ -233,6 +234,7 @@ static float applied_v;     /* voltage the driver is asked to apply [V] */
 static uint16_t latched;    /* latched status bits */
 static uint32_t last_alive_tick;
 static uint32_t expect_since_tick;
+static float expected_hz; /* speed the nominal motor would have reached (first-order lag) */
 
 static void pwm_init(void) {
 #if defined(__AVR_ATmega2560__)
@@ -273,7 +275,7 @@ static void motor_stop(uint16_t latch) {
     driver_enable(0);
     enabled = 0;
     mode = MODE_STOP;
-    target = setpoint = integral_v = applied_v = 0.0f;
+    target = setpoint = integral_v = applied_v = expected_hz = 0.0f;
     latched |= latch;
 }
 
@@ -367,9 +369,9 @@ static void tick(void) {
     int32_t raw[2];
     read_load_adc(&raw[0], &raw[1]);
     int16_t flap = read_flap();
-    int32_t supply_mv = adc_mv(0) * VDIV_NUM / VDIV_DEN;
-    int32_t motor_mv = adc_mv(1) * VDIV_NUM / VDIV_DEN;
-    int32_t current_ma = adc_mv(2) * CURRENT_MA_PER_MV;
+    int32_t supply_mv = adc_scaled(0, ADC_VREF_MV * VDIV_NUM / VDIV_DEN);
+    int32_t motor_mv = adc_scaled(1, ADC_VREF_MV * VDIV_NUM / VDIV_DEN);
+    int32_t current_ma = adc_scaled(2, ADC_VREF_MV * CURRENT_MA_PER_MV);
     adc_index = 0;
     adc_start(0); /* conversions for the next tick */
 
@@ -431,8 +433,13 @@ static void tick(void) {
         float vs = (float)supply_mv * 1.0e-3f;
         pwm_set(vs > 1.0f ? v / vs : 0.0f);
 
-        /* Stall (protocol 5.5): pulses expected at this voltage but none for too long. */
-        float f_exp = MOTOR_HZ_PER_V * (v - MOTOR_DEADBAND_V) * (float)TACH_PULSES_PER_REV;
+        /* Stall (protocol 5.5): pulses expected at the speed the nominal motor would have
+         * reached by now (its steady speed at this voltage through the first-order lag), but
+         * none for stall_detect_s + 2 tau + 2 expected pulse periods. */
+        float f_ss = MOTOR_HZ_PER_V * (v - MOTOR_DEADBAND_V);
+        expected_hz += ((f_ss > 0.0f ? f_ss : 0.0f) - expected_hz) /
+                       (MOTOR_TAU_S * (float)SAMPLE_RATE_HZ);
+        float f_exp = expected_hz * (float)TACH_PULSES_PER_REV;
         if (f_exp < 0.3f) {
             expect_since_tick = now_tick;
         } else {

@@ -28,10 +28,10 @@ from flapwing_rig.devices.load_model import LoadModel
 from flapwing_rig.devices.virtual_rig import VirtualRig, VirtualRigConfig
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.protocol import (
+    FrameType,
     GetVersion,
     MotorCommand,
     MotorMode,
-    Sample,
     StreamDecoder,
     encode,
 )
@@ -45,6 +45,13 @@ IN_MSG: Final = struct.Struct('<II' + 'iiiiiii' * MAX_BATCH)
 #: Harness -> Python: batch index, slots, then MAX_BATCH x (duty_ppm, enabled), int32.
 OUT_MSG: Final = struct.Struct('<II' + 'ii' * MAX_BATCH)
 _PLANT_RAMP_V_PER_S: Final = 1.0e4  # the plant follows the applied voltage within one sample
+#: A SAMPLE frame as bytes (docs/rig-protocol.md sections 2 and 4), for vectorised reading.
+_SAMPLE_DTYPE: Final = np.dtype(
+    [('sync', '<u2'), ('version', 'u1'), ('type', 'u1'), ('seq', '<u2'), ('length', '<u2'),
+     ('time_us', '<u4'), ('load_x', '<i4'), ('load_z', '<i4'), ('flap', '<i2'),
+     ('tach_count', '<u2'), ('period_us', '<u4'), ('motor_mv', '<i2'), ('current_ma', '<i2'),
+     ('status', '<u2'), ('crc', '<u2')]
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -56,12 +63,12 @@ class McuBenchConfig:
             plant (its firmware limits and protections are overridden: the AVR does those).
         supply_v: Motor supply voltage at the driver [V] (a 15 V bench supply; it must exceed
             the firmware's 12 V limit so that every set-point is reachable).
-        batch: Sample slots per exchange with the harness (20 at 2 kHz = 10 ms).
+        batch: Sample slots per exchange with the harness (40 at 2 kHz = 20 ms).
     """
 
     rig: VirtualRigConfig = dataclasses.field(default_factory=VirtualRigConfig)
     supply_v: float = 15.0
-    batch: int = 20
+    batch: int = 40
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.supply_v <= 32.0:
@@ -168,23 +175,27 @@ class McuBench:
                 self._send(MotorCommand(MotorMode.VOLTAGE, v, ramp_rate=_PLANT_RAMP_V_PER_S))
             self._voltage = v
         n = self.config.batch
-        samples = [f for f in self._decoder.feed(self.rig.advance(n)) if isinstance(f, Sample)]
-        if len(samples) != n:
-            msg = f'plant produced {len(samples)} samples for a batch of {n}'
+        data = self.rig.advance(n)
+        # The plant's output is exactly its replies plus n SAMPLE frames (no byte faults): the
+        # replies go through the decoder, the samples are read in one vectorised step.
+        head = len(data) - n * _SAMPLE_DTYPE.itemsize
+        if head < 0:
+            msg = f'plant produced {len(data)} bytes for a batch of {n} samples'
             raise RuntimeError(msg)
-        supply_mv = round(self.config.supply_v * 1000.0)
-        flat: list[int] = []
-        for s in samples:
-            flat += [
-                s.load_x_counts,
-                s.load_z_counts,
-                s.flap_counts,
-                s.tach_count,
-                supply_mv,
-                s.motor_voltage_mv,
-                s.motor_current_ma,
-            ]
-        flat += [0] * (7 * (MAX_BATCH - n))
-        msg = IN_MSG.pack(self.batches, n, *flat)
+        if head:
+            self._decoder.feed(data[:head])
+        rec = np.frombuffer(data, dtype=_SAMPLE_DTYPE, offset=head)
+        if not (np.all(rec['sync'] == 0x5AA5) and np.all(rec['type'] == FrameType.SAMPLE)):
+            msg = 'plant output is not a run of SAMPLE frames'
+            raise RuntimeError(msg)
+        slots = np.zeros((MAX_BATCH, 7), dtype='<i4')
+        slots[:n, 0] = rec['load_x']
+        slots[:n, 1] = rec['load_z']
+        slots[:n, 2] = rec['flap']
+        slots[:n, 3] = rec['tach_count']
+        slots[:n, 4] = round(self.config.supply_v * 1000.0)
+        slots[:n, 5] = rec['motor_mv']
+        slots[:n, 6] = rec['current_ma']
+        msg = struct.pack('<II', self.batches, n) + slots.tobytes()
         self.batches += 1
         return msg

@@ -51,7 +51,7 @@ __all__ = ['FirmwarePaths', 'build_parser', 'find_firmware', 'main']
 _ENV_DIR = 'FLAPWING_FIRMWARE_DIR'
 _ELF = Path('build/mega2560/flapwing.elf')
 _HARNESS = Path('build/flapwing_simavr')
-_LEAD_BATCHES = 4  # inputs run 4 batches (40 ms at 2 kHz) ahead of the chip
+_LEAD_BATCHES = 4  # inputs run 4 batches (80 ms at 2 kHz) ahead of the chip
 
 
 class FirmwarePaths:
