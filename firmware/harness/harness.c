@@ -11,7 +11,7 @@
  *     that much slack before the harness waits for it.
  *   - The board around the chip: an ADS131M02 load ADC and an AS5048A flap encoder on SPI
  *     (data frames only), the analog front end (dividers, current amplifier) on ADC0-2, the
- *     tachometer's pulses on INT4 (docs/bench-hardware.md; constants match firmware/src/config.h).
+ *     tachometer's pulses on INT0 (PD0) (docs/bench-hardware.md; constants match firmware/src/config.h).
  *   - Pacing: simavr's own sleep is replaced; each batch is held to the wall clock
  *     (absolute schedule, so a late batch is caught up, never skipped).
  *   - Events (JSON lines on stdout): ready, motor_on, motor_off (with the time since the last
@@ -439,7 +439,8 @@ int main(int argc, char **argv) {
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 0), on_cs_adc, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 4), on_cs_enc, NULL);
     for (int i = 0; i < 3; i++) adc_irq[i] = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + i);
-    tach_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('E'), 4);
+    /* INT0 = PD0 (simavr 1.6's ATmega2560 core emulates INT0-INT3 only) */
+    tach_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 0);
 
     open_pty(link);
 

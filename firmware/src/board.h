@@ -7,7 +7,7 @@
  *   motor PWM         OC3A  PE3 (D5)        OC2B PD3 (D3)  (8-bit Timer2, 20 kHz, 100 steps)
  *   driver enable     PH4 (D7, SLP)         PD7 (D7)
  *   driver direction  PH5 (D8, DIR)         PB0 (D8)
- *   tachometer        INT4  PE4 (D2)        INT0 PD2 (D2)
+ *   tachometer        INT0  PD0 (D21)       INT0 PD2 (D2)
  *   SPI SCK/MOSI/MISO PB1/PB2/PB3 (D52/51/50) PB5/PB3/PB4 (D13/11/12)
  *   load ADC CS       PB0 (D53)             PB2 (D10)
  *   flap encoder CS   PB4 (D10)             PB1 (D9)
@@ -35,9 +35,9 @@
 #define SPI_MISO PB3
 #define CS_ADC_BIT PB0
 #define CS_ENC_BIT PB4
-#define TACH_PORT PORTE
-#define TACH_BIT PE4
-#define TACH_VECT INT4_vect
+#define TACH_PORT PORTD
+#define TACH_BIT PD0 /* INT0; D21 has the board's 10k pull-up (I2C), fine for an open collector */
+#define TACH_VECT INT0_vect
 #define UART_RX_VECT USART0_RX_vect
 #define UART_UDRE_VECT USART0_UDRE_vect
 #elif defined(__AVR_ATmega328P__)

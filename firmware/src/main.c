@@ -531,13 +531,8 @@ static void hw_init(void) {
 
     /* Tachometer: rising edge interrupt, pull-up for an open-collector Hall sensor. */
     TACH_PORT |= _BV(TACH_BIT);
-#if defined(__AVR_ATmega2560__)
-    EICRB = _BV(ISC41) | _BV(ISC40);
-    EIMSK = _BV(INT4);
-#else
-    EICRA = _BV(ISC01) | _BV(ISC00);
+    EICRA = _BV(ISC01) | _BV(ISC00); /* INT0 on both boards */
     EIMSK = _BV(INT0);
-#endif
 
     /* Timer1: CTC at the sample rate, 0.5 us resolution. */
     TCCR1A = 0;
