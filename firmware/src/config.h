@@ -56,7 +56,10 @@
 #define FREQ_I_LIMIT_V 4.0f
 
 /* ---- protections */
-#define STALL_DETECT_S 0.3f            /* extra time without pulses before STALL (protocol 5.5) */
+/* Extra time without pulses before STALL (protocol 5.5). 1 s, not the virtual rig's 0.3 s:
+ * from rest under a ramp the first pulse comes only after a whole revolution, later still on
+ * a motor slower than the nominal map. */
+#define STALL_DETECT_S 1.0f
 #define OVER_FORCE_COUNTS 7000000L     /* |tared load counts| above this: OVER_FORCE trip */
 #define LOAD_FULL_SCALE_COUNTS 8388607UL /* 24-bit ADC rail (ADS131M02: 2^23 - 1) */
 

@@ -416,7 +416,9 @@ static void tick(void) {
             v = setpoint;
         } else { /* FREQUENCY: feed-forward from the nominal motor map + PI on the tachometer */
             float ff = setpoint > 0.0f ? MOTOR_DEADBAND_V + setpoint / MOTOR_HZ_PER_V : 0.0f;
-            float err = setpoint - measured_frequency_hz(period);
+            /* Feedback only once the tachometer measures a period (two pulses): before that
+             * the error is meaningless and integrating it would wind the voltage up. */
+            float err = period ? setpoint - measured_frequency_hz(period) : 0.0f;
             if (setpoint > 0.0f) {
                 integral_v += FREQ_KI_V_PER_HZ_S * err / (float)SAMPLE_RATE_HZ;
                 if (integral_v > FREQ_I_LIMIT_V) integral_v = FREQ_I_LIMIT_V;
