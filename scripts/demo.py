@@ -59,6 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
         '--compress', action='store_true', help='zstd-compress the bag chunks (reference bags)'
     )
     p.add_argument('--verbose', action='store_true', help='echo every node log line')
+    p.add_argument(
+        '--mcu',
+        action='store_true',
+        help='the rig firmware on an emulated ATmega2560 (emulated_mcu) instead of virtual_rig',
+    )
     return p
 
 
@@ -74,7 +79,7 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
     tty = out / 'rig.tty'
     bench = bench_vehicle()
     load_model = args.rig_load_model or f'core:{bench}'
-    return [
+    specs = [
         ProcessSpec(
             name='virtual_rig',
             package='flapwing_rig',
@@ -156,6 +161,16 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             ends_graph=True,
         ),
     ]
+    if args.mcu:  # the firmware's real ELF in simavr, with the same bench physics around it
+        specs[0] = ProcessSpec(
+            name='emulated_mcu',
+            package='flapwing_rig',
+            executable='emulated_mcu',
+            args=('--link', str(tty), '--load-model', load_model, '--seed', '7'),
+            ready=re.escape(str(tty)),
+            is_node=False,
+        )
+    return specs
 
 
 class Progress:

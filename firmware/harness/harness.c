@@ -418,6 +418,9 @@ int main(int argc, char **argv) {
     avr_load_firmware(avr, &fw);
     avr->frequency = 16000000;
     avr->sleep = no_sleep;
+    /* The board runs at 5 V and the firmware's ADC reference is AVcc (simavr's default
+     * supplies are not 5 V): without this every analog reading is off by their ratio. */
+    avr->vcc = avr->avcc = avr->aref = 5000;
     avr->log = LOG_ERROR;
 
     ring_init(&to_host, 4u << 20);

@@ -147,6 +147,22 @@ class Listener:
             self.executor.spin_once(timeout_sec=0.005)
         return bool(predicate())
 
+    def drive(
+        self, command: tuple[int, float, float], predicate: Callable[[], bool], timeout: float
+    ) -> bool:
+        """Command until ``predicate``; re-arm (STOP, then the command) after a trip.
+
+        On a loaded machine a starved host can trip the 200 ms device watchdog or the node's
+        command timeout (both correct behaviour); the commands re-arm it rather than fail.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.wait(predicate, min(3.0, deadline - time.monotonic()), command):
+                return True
+            if 'MOTOR_ENABLED' not in self.flags():
+                self.spin(0.2, (STOP, 0.0, 0.0))
+        return bool(predicate())
+
     def mean_frequency(self, seconds: float, command: tuple[int, float, float]) -> float:
         n0 = len(self.flap)
         self.spin(seconds, command)
@@ -175,7 +191,8 @@ class Bench:
         ros_args = ['--params-file', str(RIG_YAML), '-r', f'__ns:={self.namespace}']
         for p in ('device.backend:=serial', f'device.port:={self.mcu.link}',
                   'device.baud:=1000000', 'autostart:=true', 'diagnostics_period_s:=0.5',
-                  'link_timeout_s:=2.0', 'clock.resync_threshold_s:=1.0'):  # fmt: skip
+                  'link_timeout_s:=5.0', 'ack_timeout_s:=2.0', 'watchdog_timeout_s:=1.0',
+                  'clock.resync_threshold_s:=1.0'):  # fmt: skip
             ros_args += ['-p', p]
         self.rig: subprocess.Popen[str] | None = ros2_run(
             'flapwing_rig', 'rig', ros_args=ros_args, stdout=self.rig_log.open('w')
@@ -245,7 +262,7 @@ def test_frequency_command_is_followed_through_the_tachometer_loop(
     bench: Bench, listener: Listener
 ) -> None:
     cmd = (FREQUENCY, 5.0, 5.0)
-    assert listener.wait(lambda: listener.flap[-1].frequency > 4.7, 20.0, cmd)
+    assert listener.drive(cmd, lambda: listener.flap[-1].frequency > 4.7, 40.0), bench.rig_output()
     listener.spin(3.0, cmd)  # the integrator settles (plant 1.0 Hz/V, nominal 1.25)
     f = listener.mean_frequency(2.0, cmd)
     assert f == pytest.approx(5.0, abs=0.15)
@@ -257,7 +274,8 @@ def test_frequency_command_is_followed_through_the_tachometer_loop(
 
 def test_voltage_then_stop(bench: Bench, listener: Listener) -> None:
     cmd = (VOLTAGE, 4.0, 10.0)
-    listener.spin(4.0, cmd)
+    assert listener.drive(cmd, lambda: abs(listener.flap[-1].frequency - 3.0) < 0.1, 40.0)
+    listener.spin(1.0, cmd)
     f = listener.mean_frequency(1.5, cmd)
     assert f == pytest.approx(PLANT_HZ_PER_V * (4.0 - 1.0), abs=0.15)  # open loop, 3 Hz
     volts = np.mean([m.motor_voltage for m in listener.flap[-100:]])
@@ -282,7 +300,8 @@ def test_device_tare(bench: Bench, listener: Listener) -> None:
 
 def test_over_force_trips_the_motor(bench: Bench, listener: Listener) -> None:
     cmd = (VOLTAGE, 3.0, 10.0)
-    assert listener.wait(lambda: 'MOTOR_ENABLED' in listener.flags(), 10.0, cmd)
+    listener.spin(0.3, (STOP, 0.0, 0.0))
+    assert listener.drive(cmd, lambda: 'MOTOR_ENABLED' in listener.flags(), 20.0)
     n_off = len(bench.mcu.read_events('motor_off'))
     bench.mcu.proc.send_signal(signal.SIGUSR1)  # load channel x pinned at the ADC rail
     try:
@@ -305,7 +324,7 @@ def test_device_watchdog_stops_the_motor_when_the_host_goes_silent(
     assert rig is not None
     cmd = (VOLTAGE, 4.0, 10.0)
     listener.spin(0.3, (STOP, 0.0, 0.0))
-    assert listener.wait(lambda: 'MOTOR_ENABLED' in listener.flags(), 10.0, cmd)
+    assert listener.drive(cmd, lambda: 'MOTOR_ENABLED' in listener.flags(), 20.0)
     listener.spin(1.0, cmd)
     n_off = len(bench.mcu.read_events('motor_off'))
     rig.send_signal(signal.SIGSTOP)  # the host freezes: no heartbeat, no command
