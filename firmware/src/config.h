@@ -75,9 +75,10 @@
 /* ---- buffers [bytes]; RAM of the ATmega2560 is 8 KiB, of the ATmega328P 2 KiB */
 #if defined(__AVR_ATmega328P__)
 #define TX_RING_SIZE 512u
+#define RX_RING_SIZE 128u
 #else
 #define TX_RING_SIZE 2048u
+#define RX_RING_SIZE 256u /* uint8_t indices: at most 256 */
 #endif
-#define RX_RING_SIZE 128u
 
 #endif

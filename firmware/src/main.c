@@ -36,7 +36,7 @@ ISR(UART_RX_VECT) {
         uart_break = 1;
         return;
     }
-    uint8_t next = (uint8_t)((rx_head + 1) % RX_RING_SIZE);
+    uint8_t next = (uint8_t)((rx_head + 1u) % RX_RING_SIZE);
     if (next == rx_tail) {
         rx_overflow = 1;
         return;

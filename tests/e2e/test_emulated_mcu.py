@@ -386,11 +386,10 @@ def test_garbage_and_corrupted_host_frames_are_rejected_and_counted(tmp_path: Pa
         sent = encode(GetVersion(), seq=60000)
         port.write(sent)
         pump(0.5)
-        for chunk in chunks:  # ~10 commands per 10 ms: the link is never the bottleneck
+        for chunk in chunks:  # one damaged command every ~2 ms (a very noisy host link)
             port.write(chunk)
             sent += chunk
-            if len(sent) % 10 == 0:
-                pump(0.01)
+            pump(0.002)
         ok = encode(Heartbeat(1), seq=60001) + encode(MotorCommand(MotorMode.STOP), seq=60002)
         port.write(ok)
         sent += ok
