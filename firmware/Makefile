@@ -43,10 +43,10 @@ flash: $(BUILD)/$(BOARD)/flapwing.hex
 	fi
 
 harness: $(BUILD)/flapwing_simavr
-$(BUILD)/flapwing_simavr: harness/harness.c
+$(BUILD)/flapwing_simavr: harness/harness.c src/proto.c src/proto.h src/crc_table.inc
 	@mkdir -p $(BUILD)
-	$(CC_HOST) $(HOST_CFLAGS) -D_GNU_SOURCE -I/usr/include/simavr -o $@ $< \
-		-lsimavrparts -lsimavr -lelf -lpthread -lutil
+	$(CC_HOST) $(HOST_CFLAGS) -D_GNU_SOURCE -I/usr/include/simavr -Isrc -o $@ harness/harness.c \
+		src/proto.c -lsimavrparts -lsimavr -lelf -lpthread -lutil
 
 codec-host: $(BUILD)/codec_host
 $(BUILD)/codec_host: host/codec_host.c src/proto.c src/proto.h src/crc_table.inc

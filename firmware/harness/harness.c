@@ -41,6 +41,8 @@
 #include "sim_avr.h"
 #include "sim_elf.h"
 
+#include "proto.h" /* the firmware's own decoder, to time the last valid host frame */
+
 #define MAX_BATCH 64
 /* ATmega2560 data-space addresses (avr/iomxx0_1.h) */
 #define A_DDRE 0x2D
@@ -121,6 +123,15 @@ static avr_irq_t *spi_in;
 static avr_irq_t *adc_irq[3];
 static avr_irq_t *tach_irq;
 static double last_host_byte_s = -1.0;
+static double last_host_frame_s = -1.0; /* last valid MOTOR or HEARTBEAT (feeds the watchdog) */
+static proto_decoder_t host_decoder;
+
+static double sim_s(void);
+
+static void on_host_command(const proto_command_t *c, void *ctx) {
+    (void)ctx;
+    if (c->type == FT_MOTOR || c->type == FT_HEARTBEAT) last_host_frame_s = sim_s();
+}
 static uint64_t host_bytes, device_bytes;
 static volatile sig_atomic_t stop_requested;
 static double physics_wait_s; /* wall time spent waiting for the physics side */
@@ -152,6 +163,7 @@ static void feed_uart(void) {
         from_host.tail = (from_host.tail + 1) % from_host.size;
         host_bytes++;
         last_host_byte_s = sim_s();
+        proto_decoder_feed(&host_decoder, b, on_host_command, NULL);
         avr_raise_irq(uart_in, b);
     }
 }
@@ -445,6 +457,7 @@ int main(int argc, char **argv) {
     /* INT0 = PD0 (simavr 1.6's ATmega2560 core emulates INT0-INT3 only) */
     tach_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 0);
 
+    proto_decoder_init(&host_decoder);
     open_pty(link);
 
     const double slot_s = 1.0 / rate;
@@ -517,9 +530,12 @@ int main(int argc, char **argv) {
                 motor_on = on;
                 double t = sim_s();
                 printf("{\"event\": \"%s\", \"t_s\": %.6f, \"duty\": %.6f, \"enabled\": %d, "
-                       "\"last_host_byte_s\": %.6f, \"since_host_ms\": %.3f}\n",
+                       "\"last_host_byte_s\": %.6f, \"since_host_ms\": %.3f, "
+                       "\"last_host_frame_s\": %.6f, \"since_host_frame_ms\": %.3f}\n",
                        on ? "motor_on" : "motor_off", t, duty * 1e-6, en, last_host_byte_s,
-                       last_host_byte_s >= 0 ? (t - last_host_byte_s) * 1e3 : -1.0);
+                       last_host_byte_s >= 0 ? (t - last_host_byte_s) * 1e3 : -1.0,
+                       last_host_frame_s,
+                       last_host_frame_s >= 0 ? (t - last_host_frame_s) * 1e3 : -1.0);
                 fflush(stdout);
             }
             (void)slot_s;

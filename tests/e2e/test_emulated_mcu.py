@@ -83,6 +83,10 @@ class Mcu:
                 out.append(ev)
         return out
 
+    def device_time_s(self) -> float:
+        stats = self.read_events('stats')
+        return float(stats[-1]['t_s']) if stats else 0.0
+
     def close(self) -> None:
         stop(self.proc, timeout=10.0)
 
@@ -147,26 +151,26 @@ class Listener:
             self.executor.spin_once(timeout_sec=0.005)
         return bool(predicate())
 
-    def drive(
-        self, command: tuple[int, float, float], predicate: Callable[[], bool], timeout: float
-    ) -> bool:
-        """Command until ``predicate``; re-arm (STOP, then the command) after a trip.
+    def steady(
+        self, mcu: Mcu, command: tuple[int, float, float], settle_s: float, window_s: float
+    ) -> tuple[float, float]:
+        """Mean frequency and motor voltage over a window in which the motor never stopped.
 
-        On a loaded machine a starved host can trip the 200 ms device watchdog or the node's
-        command timeout (both correct behaviour); the commands re-arm it rather than fail.
+        Each attempt re-arms (STOP, then the command). An attempt in which the harness saw the
+        PWM go to 0 (a starved host tripping the 200 ms device watchdog or the node's command
+        timeout, which a loaded 2-core CI machine can do) is discarded, at most 4 times.
         """
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.wait(predicate, min(3.0, deadline - time.monotonic()), command):
-                return True
-            if 'MOTOR_ENABLED' not in self.flags():
-                self.spin(0.2, (STOP, 0.0, 0.0))
-        return bool(predicate())
-
-    def mean_frequency(self, seconds: float, command: tuple[int, float, float]) -> float:
-        n0 = len(self.flap)
-        self.spin(seconds, command)
-        return float(np.mean([m.frequency for m in self.flap[n0:]]))
+        for _ in range(4):
+            self.spin(0.3, (STOP, 0.0, 0.0))
+            n_off = len(mcu.read_events('motor_off'))
+            self.spin(settle_s, command)
+            n0 = len(self.flap)
+            self.spin(window_s, command)
+            window = self.flap[n0:]
+            if len(mcu.read_events('motor_off')) == n_off and window:
+                return (float(np.mean([m.frequency for m in window])),
+                        float(np.mean([m.motor_voltage for m in window])))  # fmt: skip
+        pytest.fail('the motor stopped in every measurement window')
 
     def call_tare(self, timeout: float = 15.0) -> Any:
         assert self.tare.wait_for_service(timeout_sec=10.0)
@@ -191,7 +195,7 @@ class Bench:
         ros_args = ['--params-file', str(RIG_YAML), '-r', f'__ns:={self.namespace}']
         for p in ('device.backend:=serial', f'device.port:={self.mcu.link}',
                   'device.baud:=1000000', 'autostart:=true', 'diagnostics_period_s:=0.5',
-                  'link_timeout_s:=5.0', 'ack_timeout_s:=2.0', 'watchdog_timeout_s:=1.0',
+                  'link_timeout_s:=5.0', 'ack_timeout_s:=2.0', 'watchdog_timeout_s:=2.0',
                   'clock.resync_threshold_s:=1.0'):  # fmt: skip
             ros_args += ['-p', p]
         self.rig: subprocess.Popen[str] | None = ros2_run(
@@ -262,35 +266,28 @@ def test_frequency_command_is_followed_through_the_tachometer_loop(
     bench: Bench, listener: Listener
 ) -> None:
     cmd = (FREQUENCY, 5.0, 5.0)
-    assert listener.drive(cmd, lambda: listener.flap[-1].frequency > 4.7, 40.0), bench.rig_output()
-    listener.spin(3.0, cmd)  # the integrator settles (plant 1.0 Hz/V, nominal 1.25)
-    f = listener.mean_frequency(2.0, cmd)
+    f, volts = listener.steady(bench.mcu, cmd, settle_s=5.0, window_s=2.0)
     assert f == pytest.approx(5.0, abs=0.15)
-    volts = np.mean([m.motor_voltage for m in listener.flap[-200:]])
     # Feed-forward alone gives 1 + 5 / 1.25 = 5 V (4 Hz on this plant); the loop adds ~1 V.
     assert volts == pytest.approx(1.0 + 5.0 / PLANT_HZ_PER_V, abs=0.3)
-    assert 'MOTOR_ENABLED' in listener.flags()
 
 
 def test_voltage_then_stop(bench: Bench, listener: Listener) -> None:
     cmd = (VOLTAGE, 4.0, 10.0)
-    assert listener.drive(cmd, lambda: abs(listener.flap[-1].frequency - 3.0) < 0.1, 40.0)
-    listener.spin(1.0, cmd)
-    f = listener.mean_frequency(1.5, cmd)
+    f, volts = listener.steady(bench.mcu, cmd, settle_s=2.5, window_s=1.5)
     assert f == pytest.approx(PLANT_HZ_PER_V * (4.0 - 1.0), abs=0.15)  # open loop, 3 Hz
-    volts = np.mean([m.motor_voltage for m in listener.flap[-100:]])
     assert volts == pytest.approx(4.0, abs=0.2)
     n_off = len(bench.mcu.read_events('motor_off'))
     listener.spin(0.5, (STOP, 0.0, 0.0))
-    assert listener.wait(lambda: 'MOTOR_ENABLED' not in listener.flags(), 5.0)
+    assert listener.wait(lambda: len(bench.mcu.read_events('motor_off')) > n_off, 10.0)
     offs = bench.mcu.read_events('motor_off')
     assert len(offs) == n_off + 1  # the harness saw the PWM go to 0
-    assert offs[-1]['since_host_ms'] < 50.0  # at the STOP frame, not by the watchdog
+    assert offs[-1]['since_host_frame_ms'] < 5.0  # at the STOP frame, not by the watchdog
     assert listener.wait(lambda: listener.flap[-1].frequency < 0.5, 10.0)
-    assert 'WATCHDOG_TRIPPED' not in listener.flags()
 
 
 def test_device_tare(bench: Bench, listener: Listener) -> None:
+    listener.spin(0.5, (STOP, 0.0, 0.0))
     result = listener.call_tare()
     assert result.success, result.message
     assert 'device tare' in result.message
@@ -301,7 +298,8 @@ def test_device_tare(bench: Bench, listener: Listener) -> None:
 def test_over_force_trips_the_motor(bench: Bench, listener: Listener) -> None:
     cmd = (VOLTAGE, 3.0, 10.0)
     listener.spin(0.3, (STOP, 0.0, 0.0))
-    assert listener.drive(cmd, lambda: 'MOTOR_ENABLED' in listener.flags(), 20.0)
+    n_on = len(bench.mcu.read_events('motor_on'))
+    assert listener.wait(lambda: len(bench.mcu.read_events('motor_on')) > n_on, 20.0, cmd)
     n_off = len(bench.mcu.read_events('motor_off'))
     bench.mcu.proc.send_signal(signal.SIGUSR1)  # load channel x pinned at the ADC rail
     try:
@@ -323,20 +321,31 @@ def test_device_watchdog_stops_the_motor_when_the_host_goes_silent(
     rig = bench.rig
     assert rig is not None
     cmd = (VOLTAGE, 4.0, 10.0)
-    listener.spin(0.3, (STOP, 0.0, 0.0))
-    assert listener.drive(cmd, lambda: 'MOTOR_ENABLED' in listener.flags(), 20.0)
-    listener.spin(1.0, cmd)
+    for _ in range(4):  # the motor running, and not stopped by a starved host meanwhile
+        listener.spin(0.3, (STOP, 0.0, 0.0))
+        n_on, n_off = (
+            len(bench.mcu.read_events('motor_on')),
+            len(bench.mcu.read_events('motor_off')),
+        )
+        listener.spin(1.0, cmd)
+        if len(bench.mcu.read_events('motor_on')) > n_on and (
+            len(bench.mcu.read_events('motor_off')) == n_off
+        ):
+            break
     n_off = len(bench.mcu.read_events('motor_off'))
+    t_stop = bench.mcu.device_time_s()
     rig.send_signal(signal.SIGSTOP)  # the host freezes: no heartbeat, no command
-    try:
-        time.sleep(1.5)
+    try:  # 1 s of device time (the emulator itself may be slowed down by the machine's load)
+        deadline = time.monotonic() + 30.0
+        while bench.mcu.device_time_s() < t_stop + 1.2 and time.monotonic() < deadline:
+            time.sleep(0.1)
     finally:
         rig.send_signal(signal.SIGCONT)
     offs = bench.mcu.read_events('motor_off')[n_off:]
     assert len(offs) == 1, offs
-    # PWM 0 at the driver within watchdog_ms + 10 ms of the last host byte (issue target),
-    # and not before the watchdog period (it was the watchdog, nothing else).
-    assert 200.0 <= offs[0]['since_host_ms'] <= 210.0, offs
+    # PWM 0 at the driver within watchdog_ms + 10 ms of the last host frame that feeds the
+    # watchdog (issue target), and not before the watchdog period (it was the watchdog).
+    assert 200.0 <= offs[0]['since_host_frame_ms'] <= 210.0, offs
     assert listener.wait(lambda: 'WATCHDOG_TRIPPED' in listener.flags(), 10.0)
     bench.rig = None
     stop(rig, timeout=10.0)
