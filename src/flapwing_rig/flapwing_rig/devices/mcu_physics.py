@@ -196,6 +196,6 @@ class McuBench:
         slots[:n, 4] = round(self.config.supply_v * 1000.0)
         slots[:n, 5] = rec['motor_mv']
         slots[:n, 6] = rec['current_ma']
-        msg = struct.pack('<II', self.batches, n) + slots.tobytes()
+        out = struct.pack('<II', self.batches, n) + slots.tobytes()
         self.batches += 1
-        return msg
+        return out
