@@ -91,6 +91,10 @@ class Mcu:
         stop(self.proc, timeout=10.0)
 
 
+def _stamp(msg: Any) -> int:
+    return int(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+
 class Listener:
     """In-process subscriber to the rig node's topics and /diagnostics, publisher of commands."""
 
@@ -151,22 +155,32 @@ class Listener:
             self.executor.spin_once(timeout_sec=0.005)
         return bool(predicate())
 
+    def newest_stamp(self) -> int:
+        """Device time of the newest rig/flap_state message, mapped to the ROS clock [ns]."""
+        return _stamp(self.flap[-1])
+
+    def run_for(self, command: tuple[int, float, float], device_s: float) -> bool:
+        """Command for ``device_s`` of *device* time (the emulator may lag the wall clock)."""
+        t0 = self.newest_stamp()
+        return self.wait(lambda: self.newest_stamp() - t0 >= device_s * 1e9, 60.0, command)
+
     def steady(
         self, mcu: Mcu, command: tuple[int, float, float], settle_s: float, window_s: float
     ) -> tuple[float, float]:
         """Mean frequency and motor voltage over a window in which the motor never stopped.
 
-        Each attempt re-arms (STOP, then the command). An attempt in which the harness saw the
-        PWM go to 0 (a starved host tripping the 200 ms device watchdog or the node's command
-        timeout, which a loaded 2-core CI machine can do) is discarded, at most 4 times.
+        Times are device time. Each attempt re-arms (STOP, then the command). An attempt in
+        which the harness saw the PWM go to 0 (a starved host tripping the 200 ms device
+        watchdog or the node's command timeout, which a loaded 2-core CI machine can do) is
+        discarded, at most 4 times.
         """
         for _ in range(4):
-            self.spin(0.3, (STOP, 0.0, 0.0))
+            assert self.run_for((STOP, 0.0, 0.0), 0.3)
             n_off = len(mcu.read_events('motor_off'))
-            self.spin(settle_s, command)
-            n0 = len(self.flap)
-            self.spin(window_s, command)
-            window = self.flap[n0:]
+            assert self.run_for(command, settle_s + window_s)
+            end = self.newest_stamp()
+            start = end - window_s * 1e9
+            window = [m for m in self.flap if _stamp(m) >= start]
             if len(mcu.read_events('motor_off')) == n_off and window:
                 return (float(np.mean([m.frequency for m in window])),
                         float(np.mean([m.motor_voltage for m in window])))  # fmt: skip
@@ -321,16 +335,11 @@ def test_device_watchdog_stops_the_motor_when_the_host_goes_silent(
     rig = bench.rig
     assert rig is not None
     cmd = (VOLTAGE, 4.0, 10.0)
-    for _ in range(4):  # the motor running, and not stopped by a starved host meanwhile
-        listener.spin(0.3, (STOP, 0.0, 0.0))
-        n_on, n_off = (
-            len(bench.mcu.read_events('motor_on')),
-            len(bench.mcu.read_events('motor_off')),
-        )
-        listener.spin(1.0, cmd)
-        if len(bench.mcu.read_events('motor_on')) > n_on and (
-            len(bench.mcu.read_events('motor_off')) == n_off
-        ):
+    for _ in range(4):  # running steadily (pulses), and not stopped by a starved host meanwhile
+        assert listener.run_for((STOP, 0.0, 0.0), 0.3)
+        n_off = len(bench.mcu.read_events('motor_off'))
+        assert listener.run_for(cmd, 2.5)
+        if len(bench.mcu.read_events('motor_off')) == n_off and listener.flap[-1].frequency > 2:
             break
     n_off = len(bench.mcu.read_events('motor_off'))
     t_stop = bench.mcu.device_time_s()
