@@ -309,26 +309,6 @@ def test_device_tare(bench: Bench, listener: Listener) -> None:
     assert 'TARE_ACTIVE' not in listener.flags()
 
 
-def test_over_force_trips_the_motor(bench: Bench, listener: Listener) -> None:
-    cmd = (VOLTAGE, 3.0, 10.0)
-    listener.spin(0.3, (STOP, 0.0, 0.0))
-    n_on = len(bench.mcu.read_events('motor_on'))
-    assert listener.wait(lambda: len(bench.mcu.read_events('motor_on')) > n_on, 20.0, cmd)
-    n_off = len(bench.mcu.read_events('motor_off'))
-    bench.mcu.proc.send_signal(signal.SIGUSR1)  # load channel x pinned at the ADC rail
-    try:
-        assert listener.wait(lambda: 'OVER_FORCE' in listener.flags(), 10.0, cmd), listener.status
-        flags = listener.flags()
-        assert 'SATURATION_X' in flags
-        assert 'MOTOR_ENABLED' not in flags
-        assert len(bench.mcu.read_events('motor_off')) > n_off
-    finally:
-        bench.mcu.proc.send_signal(signal.SIGUSR1)
-    listener.spin(0.5, (STOP, 0.0, 0.0))
-    assert listener.wait(lambda: 'SATURATION_X' not in listener.flags(), 5.0)
-    assert 'OVER_FORCE' in listener.flags()  # latched until a new MOTOR command
-
-
 def test_device_watchdog_stops_the_motor_when_the_host_goes_silent(
     bench: Bench, listener: Listener
 ) -> None:
@@ -356,8 +336,27 @@ def test_device_watchdog_stops_the_motor_when_the_host_goes_silent(
     # watchdog (issue target), and not before the watchdog period (it was the watchdog).
     assert 200.0 <= offs[0]['since_host_frame_ms'] <= 210.0, offs
     assert listener.wait(lambda: 'WATCHDOG_TRIPPED' in listener.flags(), 10.0)
-    bench.rig = None
-    stop(rig, timeout=10.0)
+    listener.spin(0.5, (STOP, 0.0, 0.0))  # the node runs on: STOP re-arms it
+
+
+def test_over_force_trips_the_motor(bench: Bench, listener: Listener) -> None:
+    cmd = (VOLTAGE, 3.0, 10.0)
+    listener.spin(0.3, (STOP, 0.0, 0.0))
+    n_on = len(bench.mcu.read_events('motor_on'))
+    assert listener.wait(lambda: len(bench.mcu.read_events('motor_on')) > n_on, 20.0, cmd)
+    n_off = len(bench.mcu.read_events('motor_off'))
+    bench.mcu.proc.send_signal(signal.SIGUSR1)  # load channel x pinned at the ADC rail
+    try:
+        assert listener.wait(lambda: 'OVER_FORCE' in listener.flags(), 10.0, cmd), listener.status
+        flags = listener.flags()
+        assert 'SATURATION_X' in flags
+        assert 'MOTOR_ENABLED' not in flags
+        assert len(bench.mcu.read_events('motor_off')) > n_off
+    finally:
+        bench.mcu.proc.send_signal(signal.SIGUSR1)
+    listener.spin(0.5, (STOP, 0.0, 0.0))
+    assert listener.wait(lambda: 'SATURATION_X' not in listener.flags(), 5.0)
+    assert 'OVER_FORCE' in listener.flags()  # latched until a new MOTOR command
 
 
 # ------------------------------------------------------------------ garbage from the host
