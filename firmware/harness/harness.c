@@ -135,6 +135,7 @@ static void on_host_command(const proto_command_t *c, void *ctx) {
 static uint64_t host_bytes, device_bytes;
 static volatile sig_atomic_t stop_requested;
 static double physics_wait_s; /* wall time spent waiting for the physics side */
+static avr_cycle_count_t sleep_cycles; /* AVR cycles spent asleep (idle between ticks) */
 
 /* SPI slaves */
 static uint8_t spi_frame[12];
@@ -344,9 +345,11 @@ static uint32_t read_u32(uint32_t addr) {
 
 static void print_stats(uint32_t diag) {
     printf("{\"event\": \"stats\", \"t_s\": %.6f, \"host_bytes\": %llu, \"device_bytes\": %llu, "
-           "\"to_host_dropped\": %llu, \"from_host_dropped\": %llu, \"physics_wait_s\": %.3f",
+           "\"to_host_dropped\": %llu, \"from_host_dropped\": %llu, \"physics_wait_s\": %.3f, "
+           "\"cpu_busy\": %.4f",
            sim_s(), (unsigned long long)host_bytes, (unsigned long long)device_bytes,
-           (unsigned long long)to_host.dropped, (unsigned long long)from_host.dropped, physics_wait_s);
+           (unsigned long long)to_host.dropped, (unsigned long long)from_host.dropped, physics_wait_s,
+           avr->cycle ? 1.0 - (double)sleep_cycles / (double)avr->cycle : 0.0);
     if (diag) {
         static const char *names[] = {"bad_version", "bad_length", "bad_crc", "truncated",
                                       "unknown_type", "bad_payload", "frames", "bytes_in",
@@ -507,7 +510,10 @@ int main(int argc, char **argv) {
                 avr_raise_irq(tach_irq, 0);
             }
             while (avr->cycle < end) {
+                int was_sleeping = avr->state == cpu_Sleeping;
+                avr_cycle_count_t c0 = avr->cycle;
                 int st = avr_run(avr);
+                if (was_sleeping) sleep_cycles += avr->cycle - c0;
                 if (st == cpu_Done || st == cpu_Crashed) {
                     fprintf(stderr, "flapwing_simavr: the firmware stopped (state %d) at %.6f s\n",
                             st, sim_s());

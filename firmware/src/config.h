@@ -28,6 +28,10 @@
 /* ---- timing */
 #define SAMPLE_RATE_HZ 2000u /* SAMPLE frames per second, from Timer1 in CTC mode */
 #define TICK_US (1000000UL / SAMPLE_RATE_HZ)
+/* Motor control (ramps, frequency loop, stall check) runs every CONTROL_DIV ticks (500 Hz):
+ * its soft-float arithmetic at 2 kHz would not fit the 8000-cycle tick next to the stream. */
+#define CONTROL_DIV 4u
+#define CONTROL_HZ (SAMPLE_RATE_HZ / CONTROL_DIV)
 #define TIMER1_PRESCALE 8u /* 2 MHz timer clock: 0.5 us resolution of device_time_us */
 #define TIMER1_TOP ((F_CPU / TIMER1_PRESCALE / SAMPLE_RATE_HZ) - 1UL)
 #define TIMER1_TICKS_PER_US (F_CPU / TIMER1_PRESCALE / 1000000UL)

@@ -228,7 +228,7 @@ static uint8_t mode = MODE_STOP;
 static uint8_t enabled;
 static float target;        /* commanded value [V or Hz] */
 static float setpoint;      /* ramped set-point [V or Hz] */
-static float ramp_per_tick; /* [V or Hz per tick] */
+static float ramp_per_step; /* [V or Hz per control step] */
 static float integral_v;    /* frequency loop integrator [V] */
 static float applied_v;     /* voltage the driver is asked to apply [V] */
 static uint16_t latched;    /* latched status bits */
@@ -341,7 +341,7 @@ static void execute(const proto_command_t *c, void *ctx) {
         latched = 0; /* latches clear on a new MOTOR command other than STOP */
         mode = c->mode;
         target = c->value;
-        ramp_per_tick = c->ramp_rate / (float)SAMPLE_RATE_HZ;
+        ramp_per_step = c->ramp_rate * (1.0f / (float)CONTROL_HZ);
         enabled = 1;
         driver_enable(1);
         send_ack(c);
@@ -401,13 +401,14 @@ static void tick(void) {
         motor_stop(ST_WATCHDOG_TRIPPED);
     }
 
-    uint8_t ramping = 0;
-    if (enabled) {
+    static uint8_t ramping;
+    if (!enabled) ramping = 0;
+    if (enabled && (now_tick % CONTROL_DIV) == 0) {
         if (setpoint < target) {
-            setpoint += ramp_per_tick;
+            setpoint += ramp_per_step;
             if (setpoint > target) setpoint = target;
         } else if (setpoint > target) {
-            setpoint -= ramp_per_tick;
+            setpoint -= ramp_per_step;
             if (setpoint < target) setpoint = target;
         }
         ramping = setpoint != target;
@@ -420,7 +421,7 @@ static void tick(void) {
              * the error is meaningless and integrating it would wind the voltage up. */
             float err = period ? setpoint - measured_frequency_hz(period) : 0.0f;
             if (setpoint > 0.0f) {
-                integral_v += FREQ_KI_V_PER_HZ_S * err / (float)SAMPLE_RATE_HZ;
+                integral_v += FREQ_KI_V_PER_HZ_S * (1.0f / (float)CONTROL_HZ) * err;
                 if (integral_v > FREQ_I_LIMIT_V) integral_v = FREQ_I_LIMIT_V;
                 if (integral_v < -FREQ_I_LIMIT_V) integral_v = -FREQ_I_LIMIT_V;
             } else {
@@ -439,16 +440,17 @@ static void tick(void) {
          * reached by now (its steady speed at this voltage through the first-order lag), but
          * none for stall_detect_s + 2 tau + 2 expected pulse periods. */
         float f_ss = MOTOR_HZ_PER_V * (v - MOTOR_DEADBAND_V);
-        expected_hz += ((f_ss > 0.0f ? f_ss : 0.0f) - expected_hz) /
-                       (MOTOR_TAU_S * (float)SAMPLE_RATE_HZ);
+        expected_hz += ((f_ss > 0.0f ? f_ss : 0.0f) - expected_hz) *
+                       (1.0f / (MOTOR_TAU_S * (float)CONTROL_HZ));
         float f_exp = expected_hz * (float)TACH_PULSES_PER_REV;
         if (f_exp < 0.3f) {
             expect_since_tick = now_tick;
         } else {
             uint32_t ref_us = expect_since_tick * TICK_US;
             if (pulses && (last_us - ref_us) < 0x80000000UL) ref_us = last_us; /* later of both */
-            float limit_s = STALL_DETECT_S + 2.0f * MOTOR_TAU_S + 2.0f / f_exp;
-            if ((float)(t_us - ref_us) * 1.0e-6f > limit_s) motor_stop(ST_STALL);
+            /* (t - ref) > STALL_DETECT_S + 2 tau + 2 / f_exp, without a division */
+            float waited_s = (float)(t_us - ref_us) * 1.0e-6f;
+            if ((waited_s - STALL_DETECT_S - 2.0f * MOTOR_TAU_S) * f_exp > 2.0f) motor_stop(ST_STALL);
         }
     }
 
