@@ -48,10 +48,12 @@ def run(stream: bool) -> tuple[float, int]:
     def reader() -> None:
         nonlocal received
         fd = os.open(link, os.O_RDWR | os.O_NOCTTY)
-        if stream:
-            os.write(fd, GET_VERSION)
         os.set_blocking(fd, False)
+        next_hello = 0.0
         while not stop.is_set():
+            if stream and received < 1000 and time.monotonic() > next_hello:
+                os.write(fd, GET_VERSION)  # until the stream has started
+                next_hello = time.monotonic() + 0.05
             try:
                 received += len(os.read(fd, 65536))
             except BlockingIOError:
@@ -84,6 +86,9 @@ def main() -> int:
         return 2
     idle, _ = run(stream=False)
     busy, got = run(stream=True)
+    if got < 0.9 * 72_000 * DEVICE_S * 0.8:
+        print(f'the stream did not run ({got} bytes received): no result', file=sys.stderr)
+        return 1
     print(f'idle firmware:      {idle:6.2f} device s per wall s')
     print(f'streaming 2 kHz:    {busy:6.2f} device s per wall s ({got / DEVICE_S / 1e3:.1f} kB/s)')
     print(f'streaming / idle:   {busy / idle:6.3f}   (real time needs streaming >= 1.0)')
