@@ -25,8 +25,8 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import contextlib
+import dataclasses
 import json
 import math
 import os
