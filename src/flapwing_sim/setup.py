@@ -28,6 +28,9 @@ setup(
             f'estimator = {PACKAGE}.nodes.estimator:main',
             f'validate = {PACKAGE}.tools.validate:main',
             f'sweep = {PACKAGE}.tools.sweep:main',
+            f'schedule = {PACKAGE}.tools.schedule:main',
+            f'schedule_eval = {PACKAGE}.tools.schedule_eval:main',
+            f'morphing = {PACKAGE}.nodes.morphing:main',
         ],
     },
 )
