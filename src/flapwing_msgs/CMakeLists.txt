@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CycleMetrics.msg"
   "msg/MotorCommand.msg"
   "msg/ValidationReport.msg"
+  "msg/StiffnessSetpoint.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 
