@@ -246,7 +246,9 @@ class MorphingNode(Node):
         if not fresh or not self.frequency >= self.config.min_frequency:
             return  # not flapping, or no recent measurement: hold
         target = float(self.schedule.lookup(self.frequency))
-        value = rate_limited_step(self.commanded, target, self.config.max_rate, now - self._ack_time)
+        value = rate_limited_step(
+            self.commanded, target, self.config.max_rate, now - self._ack_time
+        )
         limited = abs(value - target) > self.config.deadband
         self._publish(target, limited)
         if abs(value - self.commanded) <= self.config.deadband or not (
