@@ -1,4 +1,4 @@
-"""The morphing node in-process with the simulator: schedule following, rate limit, no flap jump."""
+"""The morphing node in-process with the simulator: following, rate limit, no flap jump."""
 
 from __future__ import annotations
 
@@ -50,9 +50,10 @@ def test_morphing_follows_a_frequency_change_within_the_rate_limit(
     def on_event(msg: ParameterEvent) -> None:
         if msg.node != f'{ns}/simulator':
             return
-        for p in msg.changed_parameters:
-            if p.name == KEY:
-                events.append((conv.time_to_ns(msg.stamp), p.value.double_value))
+        stamp = conv.time_to_ns(msg.stamp)
+        events.extend(
+            (stamp, p.value.double_value) for p in msg.changed_parameters if p.name == KEY
+        )
 
     probe.create_subscription(ParameterEvent, '/parameter_events', on_event, 1000)
     probe.create_subscription(WingTwist, f'{ns}/sim/twist', twist.append, sample_qos(1000))
@@ -119,7 +120,8 @@ def test_morphing_follows_a_frequency_change_within_the_rate_limit(
     assert last.frequency == pytest.approx(6.0, abs=0.05)
     assert last.scheduled_stiffness == pytest.approx(float(schedule.lookup(last.frequency)))
     assert last.commanded_stiffness == pytest.approx(target6, rel=1e-6)
-    assert any(s.rate_limited for s in setpoints) and not last.rate_limited
+    assert any(s.rate_limited for s in setpoints)
+    assert not last.rate_limited
     assert morph.rejected == 0
 
 

@@ -1,10 +1,10 @@
-"""``morphing``: a variable-stiffness wing following its schedule GJ*(f), live (off unless started).
+r"""``morphing``: a variable-stiffness wing following its schedule GJ*(f) live (off unless run).
 
 Run::
 
     ros2 run flapwing_sim schedule --out out/sched
-    ros2 run flapwing_sim morphing --ros-args -r __ns:=/flapwing \\
-        -p schedule_file:=out/sched/schedule.yaml -p max_rate:=0.02
+    ros2 run flapwing_sim morphing --ros-args -r __ns:=/flapwing -p max_rate:=0.02 \
+        -p schedule_file:=out/sched/schedule.yaml
 
 The node follows the flapping frequency -- ``rig/flap_state`` (flapwing_msgs/FlapState,
 ``frequency``) or ``sim/cycle`` (flapwing_msgs/CycleMetrics, ``frequency``), chosen by
@@ -164,9 +164,10 @@ class MorphingNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         s = self.schedule
+        source = 'rig/flap_state' if self.config.frequency_source == 'rig' else 'sim/cycle'
         self.get_logger().info(
-            f'following {"rig/flap_state" if self.config.frequency_source == "rig" else "sim/cycle"}'
-            f' with schedule {self.config.schedule_file} ({s.objective}, {s.frequency.size} '
+            f'following {source} with schedule {self.config.schedule_file} ({s.objective}, '
+            f'{s.frequency.size} '
             f'frequencies {s.frequency[0]:g}-{s.frequency[-1]:g} Hz, GJ '
             f'{s.torsional_stiffness.min():.4g}-{s.torsional_stiffness.max():.4g} N m^2); '
             f'max rate {self.config.max_rate:g} N m^2/s; setting {sim}.{STIFFNESS_KEY}'
