@@ -73,6 +73,7 @@ __all__ = [
     'gj_from_kw',
     'parse_frequencies',
     'programme_means',
+    'rate_limited_step',
 ]
 
 FloatArray = NDArray[np.float64]
@@ -194,6 +195,22 @@ def gj_from_kw(params: ModelParams, frequency: float, kw: float) -> float:
     """
     p = params.with_values({'kinematics.frequency': frequency, 'vehicle.torsional_stiffness': 1.0})
     return kw / stiffness_parameter(p)
+
+
+def rate_limited_step(current: float, target: float, max_rate: float, elapsed: float) -> float:
+    """Move ``current`` toward ``target`` by at most ``max_rate * elapsed``.
+
+    Args:
+        current: Present value [N m^2].
+        target: Wanted value [N m^2].
+        max_rate: Largest rate [N m^2/s], > 0.
+        elapsed: Time available [s], >= 0.
+
+    Returns:
+        The new value [N m^2].
+    """
+    step = max_rate * max(0.0, elapsed)
+    return min(max(target, current - step), current + step)
 
 
 # ------------------------------------------------------------------------------ model runs

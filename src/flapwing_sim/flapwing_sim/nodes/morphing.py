@@ -54,12 +54,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from flapwing_sim.core.schedule import Schedule
+from flapwing_sim.core.schedule import Schedule, rate_limited_step
 from flapwing_sim.errors import ParameterError
 from flapwing_sim.nodes.estimator import NodeParam
 from flapwing_sim.ros_common import cycle_qos, declare_typed, spin_node
 
-__all__ = ['NODE_PARAMS', 'MorphingConfig', 'MorphingNode', 'main', 'rate_limited_step']
+__all__ = ['NODE_PARAMS', 'MorphingConfig', 'MorphingNode', 'main']
 
 NODE_NAME = 'morphing'
 STIFFNESS_KEY = 'vehicle.torsional_stiffness'
@@ -107,22 +107,6 @@ class MorphingConfig:
         """A copy with validated ``values`` (ParameterError on an invalid one)."""
         checked = {k: PARAMS_BY_NAME[k].check(v) for k, v in values.items()}
         return replace(self, **checked)
-
-
-def rate_limited_step(current: float, target: float, max_rate: float, elapsed: float) -> float:
-    """Move ``current`` toward ``target`` by at most ``max_rate * elapsed``.
-
-    Args:
-        current: Present value [N m^2].
-        target: Wanted value [N m^2].
-        max_rate: Largest rate [N m^2/s], > 0.
-        elapsed: Time available [s], >= 0.
-
-    Returns:
-        The new value [N m^2].
-    """
-    step = max_rate * max(0.0, elapsed)
-    return min(max(target, current - step), current + step)
 
 
 class MorphingNode(Node):
