@@ -44,7 +44,7 @@ from __future__ import annotations
 import concurrent.futures
 import csv
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -132,11 +132,11 @@ def parse_frequencies(text: str) -> FloatArray:
     except ValueError:
         msg = f'frequencies {text!r} are invalid: expected start:stop:step or f1,f2,... [Hz]'
         raise ParameterError(msg) from None
-    values = np.unique(np.round(values, 12))
+    values = np.unique(np.round(values, 12)).astype(np.float64)
     if values.size == 0 or not np.all(np.isfinite(values)) or np.any(values <= 0.0):
         msg = f'frequencies {text!r} are invalid: expected at least one frequency > 0 Hz'
         raise ParameterError(msg)
-    return values
+    return np.asarray(values, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -972,7 +972,7 @@ def evaluate_programme(
     )
 
 
-def default_fixed_grid(base: ModelParams, frequencies: Sequence[float], n: int = 41,
+def default_fixed_grid(base: ModelParams, frequencies: ArrayLike, n: int = 41,
                        limits: DeviceLimits | None = None) -> FloatArray:  # fmt: skip
     """Log-spaced fixed GJ grid [N m^2] covering the schedule's search range over the programme.
 
