@@ -8,7 +8,10 @@
 3. Stops the graph (the rig, which owns the motor, first), runs the offline ``validate`` tool on
    the fresh bag, and prints a summary table with the paths of the report, figures and bag.
 
-``--short`` runs a two-step programme (for the e2e test). Exit status 0 only if every stage
+``--short`` runs a two-step programme (for the e2e test). ``--morphing`` first computes the bench
+set's efficiency-optimal stiffness schedule (``schedule --evaluate``, into ``out/schedule``) and
+adds the ``morphing`` node, which sets the simulator's stiffness from it as the frequency steps;
+the summary then shows the scheduled and the reached GJ per step. Exit status 0 only if every stage
 succeeded and the report was written.
 """
 
@@ -35,6 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 # offline fit's starting guess. The virtual rig's "true" bench runs at bench_vehicle.yaml's speed.
 PRIOR_FORWARD_SPEED = 4.0
 STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
+REACHED_LINE = re.compile(r'stiffness reached: GJ = ([\d.eE+-]+) N m\^2 at f = ([\d.]+) Hz')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,6 +63,18 @@ def build_parser() -> argparse.ArgumentParser:
         '--compress', action='store_true', help='zstd-compress the bag chunks (reference bags)'
     )
     p.add_argument('--verbose', action='store_true', help='echo every node log line')
+    p.add_argument(
+        '--morphing',
+        action='store_true',
+        help="morphing wing: compute the bench set's efficiency-optimal stiffness schedule "
+        "(`schedule`), and run the morphing node, which sets the simulator's stiffness from it",
+    )
+    p.add_argument(
+        '--morphing-rate',
+        type=float,
+        default=0.02,
+        help='morphing actuator rate limit [N m^2/s] (default %(default)s)',
+    )
     return p
 
 
@@ -141,6 +157,23 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             },
             ready='recording|Recording',
         ),
+        *(
+            [
+                ProcessSpec(
+                    name='morphing',
+                    package='flapwing_sim',
+                    executable='morphing',
+                    parameters={
+                        'schedule_file': str(out / 'schedule' / 'schedule.yaml'),
+                        'frequency_source': 'rig',
+                        'max_rate': args.morphing_rate,
+                    },
+                    ready='following',
+                )
+            ]
+            if args.morphing
+            else []
+        ),
         ProcessSpec(
             name='programme',
             package='flapwing_rig',
@@ -167,9 +200,15 @@ class Progress:
         self.text = 'starting the graph'
         self.start = time.monotonic()
         self.stream = stream
+        self.reached: list[tuple[float, float]] = []  # morphing: (f [Hz], GJ [N m^2]) reached
 
     def on_line(self, name: str, line: str) -> None:
         """Update from one log line of the graph."""
+        if name == 'morphing':
+            hit = REACHED_LINE.search(line)
+            if hit:
+                self.reached.append((float(hit[2]), float(hit[1])))
+            return
         if name != 'programme':
             return
         m = STEP_LINE.search(line)
@@ -226,6 +265,36 @@ def run_validate(bag: Path, out: Path) -> dict[str, Any]:
     return dict(json.loads((report_dir / 'report.json').read_text()))
 
 
+def make_schedule(out: Path) -> Any:
+    """Run the installed ``schedule`` tool for the bench set (2-8 Hz) and load the result."""
+    from flapwing_sim.core.schedule import Schedule
+
+    exe = resolve_executable('flapwing_sim', 'schedule')
+    print('computing the stiffness schedule of the bench set (schedule --evaluate) ...')
+    proc = subprocess.run(
+        [
+            str(exe),
+            '--params',
+            str(bench_vehicle()),
+            '--out',
+            str(out),
+            '--evaluate',
+            '--no-progress',
+        ],
+        text=True,
+        capture_output=True,
+        check=False,
+        timeout=600,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'schedule.log').write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        msg = f'schedule failed with status {proc.returncode}:\n{proc.stderr[-2000:]}'
+        raise RuntimeError(msg)
+    print(proc.stdout.strip())
+    return Schedule.load(out / 'schedule.yaml')
+
+
 def _fmt(x: Any, spec: str) -> str:
     try:
         v = float(x)
@@ -234,12 +303,18 @@ def _fmt(x: Any, spec: str) -> str:
     return '-' if math.isnan(v) else format(v, spec)
 
 
-def summary_table(report: dict[str, Any]) -> str:
-    """Per-frequency table: measured vs simulated mean thrust, errors, trimmed speed."""
+def summary_table(report: dict[str, Any], morphing: Any = None) -> str:
+    """Per-frequency table: measured vs simulated mean thrust, errors, trimmed speed.
+
+    With ``morphing`` ``(schedule, reached)`` two columns more: the scheduled GJ at the step's
+    frequency and the GJ the morphing node reached there (last one within 0.25 Hz).
+    """
     header = (
         f'{"f [Hz]":>7} {"thrust meas [N]":>15} {"thrust sim [N]":>14} {"rmse [N]":>9} '
         f'{"nrmse":>6} {"corr":>6} {"shift [ms]":>10} {"U trim [m/s]":>12}'
     )
+    if morphing is not None:
+        header += f' {"GJ sched [N m^2]":>16} {"GJ reached":>10}'
     rows = [header]
     for s in report.get('steps', []):
         shift = s.get('time_shift')
@@ -253,6 +328,12 @@ def summary_table(report: dict[str, Any]) -> str:
             f'{_fmt(None if shift is None else 1e3 * float(shift), ".2f"):>10} '
             f'{_fmt(s.get("trimmed_forward_speed"), ".2f"):>12}'
         )
+        if morphing is not None:
+            schedule, reached = morphing
+            f = float(s.get('frequency') or math.nan)
+            near = [g for fr, g in reached if abs(fr - f) < 0.25]
+            sched = float(schedule.lookup(f)) if math.isfinite(f) else math.nan
+            rows[-1] += f' {_fmt(sched, ".5f"):>16} {_fmt(near[-1] if near else None, ".5f"):>10}'
     return '\n'.join(rows)
 
 
@@ -271,6 +352,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.monotonic()
     print(f'flapwing demo: output in {out}')
     steps = len(args.frequencies.split(','))
+    schedule = None
+    if args.morphing:
+        try:
+            schedule = make_schedule(out / 'schedule')
+        except (RuntimeError, OSError, subprocess.TimeoutExpired) as err:
+            print(f'demo: {err}', file=sys.stderr)
+            return 1
     progress = Progress(steps)
     with log_path.open('w') as log:
         runner = GraphRunner(
@@ -306,7 +394,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'demo: {err}', file=sys.stderr)
         return 1
     print()
-    print(summary_table(report))
+    print(summary_table(report, None if schedule is None else (schedule, progress.reached)))
     overall = report.get('trim', {}) or {}
     if overall:
         print(
@@ -318,7 +406,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f'\nbag:     {bag}\nreport:  {out / "report" / "report.md"}\n'
         f'figures: {out / "report"}\nlog:     {log_path}\n'
-        f'total time {time.monotonic() - t0:.0f} s'
+        + (f'schedule: {out / "schedule"} (schedule.yaml, report.md)\n' if schedule else '')
+        + f'total time {time.monotonic() - t0:.0f} s'
     )
     return 0
 

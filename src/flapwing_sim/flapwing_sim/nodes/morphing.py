@@ -134,6 +134,7 @@ class MorphingNode(Node):
         self._pending_value = math.nan
         self.sent = 0
         self.rejected = 0
+        self._was_limited = False
         sim = self.config.simulator_node.rstrip('/')
         self._set_client = self.create_client(SetParameters, f'{sim}/set_parameters')
         self._get_client = self.create_client(GetParameters, f'{sim}/get_parameters')
@@ -236,6 +237,13 @@ class MorphingNode(Node):
         )
         limited = abs(value - target) > self.config.deadband
         self._publish(target, limited)
+        if self._was_limited and not limited:
+            # One line per reached set-point (the demo's summary reads these).
+            self.get_logger().info(
+                f'stiffness reached: GJ = {value:.5g} N m^2 at f = {self.frequency:.3f} Hz '
+                f'(schedule {target:.5g} N m^2)'
+            )
+        self._was_limited = limited
         if abs(value - self.commanded) <= self.config.deadband or not (
             self._set_client.service_is_ready()
         ):
