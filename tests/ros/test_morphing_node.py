@@ -103,8 +103,8 @@ def test_morphing_follows_a_frequency_change_within_the_rate_limit(
     assert rates.max() <= MAX_RATE * (1.0 + 1e-6), rates.max()
     # The 3 -> 6 Hz move therefore took at least (change / rate); it happened within the
     # 20 s timeout above (the upper end depends on the machine's load, so it is not asserted).
-    up = np.flatnonzero(g > target3 + 1e-9)
-    rise = t[up[-1]] - t[up[0] - 1]
+    low = int(np.flatnonzero(g <= target3 + 1e-9)[-1])  # last event of the move down
+    rise = t[-1] - t[low]
     assert rise >= (target6 - target3) / MAX_RATE * (1.0 - 1e-6)
 
     # No jump in the flap angle across the stiffness and frequency changes: consecutive samples

@@ -17,10 +17,11 @@ not jump (simulator docstring, live-changeable parameters).
 
 Rate limit, exactly: one request is outstanding at a time; a new value differs from the last
 accepted one by at most ``max_rate * (t_send - t_ack)``, where ``t_ack`` is when the previous
-request's acceptance arrived (for the first one, when the simulator's current value was read
-through ``get_parameters``). The simulator applies a value between sending and acceptance, so
-two consecutive values take effect at least ``(t_send - t_ack)`` apart: the stiffness the
-simulator sees changes at most at ``max_rate``, whatever the service latency.
+request's response arrived (a done callback notes the time; for the first one, when the
+simulator's current value was read through ``get_parameters``). The simulator applies a value
+between sending and acceptance, so two consecutive values take effect at least
+``(t_send - t_ack)`` apart: the stiffness the simulator sees changes at most at ``max_rate``,
+whatever the service latency.
 
 Topics: ``morphing/stiffness`` (flapwing_msgs/StiffnessSetpoint: frequency, scheduled GJ,
 commanded (accepted) GJ, the rate limit and whether it is limiting), once per update while a
@@ -131,6 +132,7 @@ class MorphingNode(Node):
         self.commanded = math.nan  # last value accepted by the simulator [N m^2]
         self._ack_time = math.nan  # monotonic time that value was confirmed [s]
         self._pending: Any = None
+        self._response_time = math.nan  # monotonic time the pending request's response arrived
         self._pending_value = math.nan
         self.sent = 0
         self.rejected = 0
@@ -222,9 +224,9 @@ class MorphingNode(Node):
     def _update(self) -> None:
         now = time.monotonic()
         if self._pending is not None:
-            if not self._pending.done():
+            if not self._pending.done() or math.isnan(self._response_time):
                 return  # one request at a time (see the rate-limit note in the docstring)
-            self._finish_pending(now)
+            self._finish_pending(self._response_time)
         if not math.isfinite(self.commanded):
             self._read_current()
             return
@@ -256,11 +258,14 @@ class MorphingNode(Node):
                 )
             ]
         )
+        self._response_time = math.nan
         self._pending = self._set_client.call_async(request)
+        self._pending.add_done_callback(self._on_response)
         self._pending_value = value
         self.sent += 1
 
     def _finish_pending(self, now: float) -> None:
+        """Take the finished request's result; ``now``: when its response arrived [s]."""
         future, self._pending = self._pending, None
         if future is None:
             return
@@ -290,7 +295,14 @@ class MorphingNode(Node):
     def _read_current(self) -> None:
         if not self._get_client.service_is_ready():
             return
+        self._response_time = math.nan
         self._pending = self._get_client.call_async(GetParameters.Request(names=[STIFFNESS_KEY]))
+        self._pending.add_done_callback(self._on_response)
+
+    def _on_response(self, _future: Any) -> None:
+        # The response is in: the simulator applied the value before sending it, so from here
+        # on a new value may differ by max_rate * elapsed (module docstring).
+        self._response_time = time.monotonic()
 
     def _publish(self, target: float, limited: bool) -> None:
         msg = StiffnessSetpoint()
