@@ -75,7 +75,7 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
     NodeParam('max_rate', 0.01,
               'Largest rate of change of the commanded stiffness GJ (the actuator limit)',
               'N m^2/s', 1e-9, 1e6),
-    NodeParam('update_period', 0.05, 'Period of the set-point update', 's', 0.005, 10.0),
+    NodeParam('update_period', 0.1, 'Period of the set-point update', 's', 0.005, 10.0),
     NodeParam('min_frequency', 0.5,
               'Below this frequency the wing is not flapping: the stiffness is held', 'Hz',
               0.0, 100.0),
@@ -98,7 +98,7 @@ class MorphingConfig:
     schedule_file: str = ''
     frequency_source: str = 'rig'
     max_rate: float = 0.01
-    update_period: float = 0.05
+    update_period: float = 0.1
     min_frequency: float = 0.5
     frequency_timeout: float = 1.0
     deadband: float = 1e-6
