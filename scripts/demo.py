@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 # offline fit's starting guess. The virtual rig's "true" bench runs at bench_vehicle.yaml's speed.
 PRIOR_FORWARD_SPEED = 4.0
 STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
-REACHED_LINE = re.compile(r'stiffness reached: GJ = ([\d.eE+-]+) N m\^2 at f = ([\d.]+) Hz')
+REACHED_LINE = re.compile(r'stiffness steady: GJ = ([\d.eE+-]+) N m\^2 at f = ([\d.]+) Hz')
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -101,6 +101,11 @@ def test_morphing_follows_a_frequency_change_within_the_rate_limit(
     assert g[-1] == pytest.approx(target6, rel=1e-6)
     rates = np.abs(np.diff(g)) / np.maximum(np.diff(t), 1e-12)
     assert rates.max() <= MAX_RATE * (1.0 + 1e-6), rates.max()
+    # ... in small steps (a ramp, not a jump): at most max_rate x 2 update periods each,
+    # counting the first step from the initial 0.05 N m^2.
+    steps = np.abs(np.diff(np.concatenate([[0.05], g])))
+    period = float(morph.get_parameter('update_period').value)
+    assert steps.max() <= MAX_RATE * 2.0 * period * (1.0 + 1e-9), steps.max()
     # The 3 -> 6 Hz move therefore took at least (change / rate); it happened within the
     # 20 s timeout above (the upper end depends on the machine's load, so it is not asserted).
     low = int(np.flatnonzero(g <= target3 + 1e-9)[-1])  # last event of the move down

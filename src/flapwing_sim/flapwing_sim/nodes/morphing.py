@@ -21,7 +21,8 @@ request's response arrived (a done callback notes the time; for the first one, w
 simulator's current value was read through ``get_parameters``). The simulator applies a value
 between sending and acceptance, so two consecutive values take effect at least
 ``(t_send - t_ack)`` apart: the stiffness the simulator sees changes at most at ``max_rate``,
-whatever the service latency.
+whatever the service latency. The elapsed time a step may use is capped at two update periods,
+so after a hold (no flapping, or no fresh frequency) the stiffness ramps instead of jumping.
 
 Topics: ``morphing/stiffness`` (flapwing_msgs/StiffnessSetpoint: frequency, scheduled GJ,
 commanded (accepted) GJ, the rate limit and whether it is limiting), once per update while a
@@ -31,7 +32,8 @@ Parameters (``ros2 param describe`` shows units and ranges; :data:`NODE_PARAMS`)
 ``schedule_file`` (required, read at start), ``frequency_source`` (rig|sim), ``max_rate``
 [N m^2/s], ``update_period`` [s], ``min_frequency`` [Hz] (below it the wing is taken as not
 flapping and the stiffness is held), ``frequency_timeout`` [s] (older measurements are ignored:
-hold), ``deadband`` [N m^2] (smaller changes are not sent), ``simulator_node``. All but
+hold), ``deadband`` [N m^2] (nothing is sent while the simulator's GJ is this close to the
+schedule's), ``simulator_node``. All but
 ``schedule_file`` and ``simulator_node`` are live-changeable. Invalid values: the node refuses to
 start (exit 2, message naming the parameter and range), or a live change is rejected.
 """
@@ -63,6 +65,13 @@ from flapwing_sim.ros_common import cycle_qos, declare_typed, spin_node
 __all__ = ['NODE_PARAMS', 'MorphingConfig', 'MorphingNode', 'main']
 
 NODE_NAME = 'morphing'
+# A step of the commanded GJ uses at most this many update periods of elapsed time (no jump
+# after a hold: the stiffness then ramps at max_rate).
+MAX_STEP_PERIODS = 2.0
+# A "stiffness steady" log line when GJ stayed within the deadband of the schedule this long [s]
+# and moved by more than this fraction since the last such line (the demo's summary reads it).
+STEADY_TIME = 1.0
+STEADY_CHANGE = 0.01
 STIFFNESS_KEY = 'vehicle.torsional_stiffness'
 
 NODE_PARAMS: tuple[NodeParam, ...] = (
@@ -82,8 +91,9 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
     NodeParam('frequency_timeout', 1.0,
               'A frequency measurement older than this is ignored (the stiffness is held)', 's',
               0.01, 3600.0),
-    NodeParam('deadband', 1e-6, 'Changes of GJ smaller than this are not sent', 'N m^2',
-              0.0, 1.0),
+    NodeParam('deadband', 1e-4,
+              'Nothing is sent while the simulator GJ is this close to the scheduled one (keeps '
+              'tachometer noise from reconfiguring the simulator)', 'N m^2', 0.0, 1.0),
     NodeParam('simulator_node', 'simulator',
               "Simulator whose vehicle.torsional_stiffness is set (relative names resolve in "
               "this node's namespace)", read_only=True),
@@ -101,7 +111,7 @@ class MorphingConfig:
     update_period: float = 0.1
     min_frequency: float = 0.5
     frequency_timeout: float = 1.0
-    deadband: float = 1e-6
+    deadband: float = 1e-4
     simulator_node: str = 'simulator'
 
     def with_values(self, values: dict[str, Any]) -> MorphingConfig:
@@ -136,7 +146,8 @@ class MorphingNode(Node):
         self._pending_value = math.nan
         self.sent = 0
         self.rejected = 0
-        self._was_limited = False
+        self._close_since = math.nan  # monotonic time the GJ came within the deadband [s]
+        self._logged = math.nan  # last steady GJ logged [N m^2]
         sim = self.config.simulator_node.rstrip('/')
         self._set_client = self.create_client(SetParameters, f'{sim}/set_parameters')
         self._get_client = self.create_client(GetParameters, f'{sim}/get_parameters')
@@ -234,21 +245,14 @@ class MorphingNode(Node):
         if not fresh or not self.frequency >= self.config.min_frequency:
             return  # not flapping, or no recent measurement: hold
         target = float(self.schedule.lookup(self.frequency))
-        value = rate_limited_step(
-            self.commanded, target, self.config.max_rate, now - self._ack_time
-        )
-        limited = abs(value - target) > self.config.deadband
-        self._publish(target, limited)
-        if self._was_limited and not limited:
-            # One line per reached set-point (the demo's summary reads these).
-            self.get_logger().info(
-                f'stiffness reached: GJ = {value:.5g} N m^2 at f = {self.frequency:.3f} Hz '
-                f'(schedule {target:.5g} N m^2)'
-            )
-        self._was_limited = limited
-        if abs(value - self.commanded) <= self.config.deadband or not (
-            self._set_client.service_is_ready()
-        ):
+        # The elapsed time is capped at MAX_STEP_PERIODS update periods, so that after a hold
+        # the stiffness ramps at max_rate instead of jumping to the new target.
+        elapsed = min(now - self._ack_time, MAX_STEP_PERIODS * self.config.update_period)
+        value = rate_limited_step(self.commanded, target, self.config.max_rate, elapsed)
+        close = abs(target - self.commanded) <= self.config.deadband
+        self._publish(target, not close and value != target)
+        self._log_steady(now, target, close)
+        if close or not self._set_client.service_is_ready():
             return
         request = SetParameters.Request(
             parameters=[
@@ -263,6 +267,21 @@ class MorphingNode(Node):
         self._pending.add_done_callback(self._on_response)
         self._pending_value = value
         self.sent += 1
+
+    def _log_steady(self, now: float, target: float, close: bool) -> None:
+        """One info line per new steady stiffness (held within the deadband for 1 s)."""
+        if not close:
+            self._close_since = math.nan
+            return
+        if math.isnan(self._close_since):
+            self._close_since = now
+        moved = abs(self.commanded - self._logged) > STEADY_CHANGE * self._logged
+        if (math.isnan(self._logged) or moved) and now - self._close_since >= STEADY_TIME:
+            self._logged = self.commanded
+            self.get_logger().info(
+                f'stiffness steady: GJ = {self.commanded:.5g} N m^2 at f = {self.frequency:.3f} '
+                f'Hz (schedule {target:.5g} N m^2)'
+            )
 
     def _finish_pending(self, now: float) -> None:
         """Take the finished request's result; ``now``: when its response arrived [s]."""
