@@ -6,9 +6,10 @@ that into numbers for one vehicle and forward speed:
 
 * :func:`compute_schedule` -- for each frequency f of a programme, the stiffness GJ*(f) that
   maximises an objective (``propulsive_efficiency`` or ``thrust_coefficient``) among *settled*
-  model cases. A coarse batch over a log-spaced GJ range per frequency (by default the
-  k_W range 0.01..100 of the ``sweep`` design space, mapped with the case's f; or the device
-  range ``gj_min..gj_max``) brackets the maximum; refinement rounds of batched model runs
+  model cases. A design space -- every programme frequency x one log-spaced fixed-GJ grid
+  (:func:`default_fixed_grid`: the ``sweep`` design space's k_W range 0.01..100, mapped at the
+  lowest and the highest frequency so it covers that range at every f; or the device range
+  ``gj_min..gj_max``) -- brackets the maximum; refinement rounds of batched model runs
   (4 log-spaced points inside the bracket, the bracket shrinking to the neighbours of the best
   point) narrow it to ``refine_tolerance`` in GJ, and a parabola in log GJ through the best
   point and its neighbours gives GJ*. The result is then clipped to the device: its range
@@ -338,7 +339,7 @@ class Schedule:
         reduced_frequency: f_R = f b Gamma / U [-], (n,).
         objective_value: Objective of the model run at GJ* (NaN if it did not settle), (n,).
         note: Per-frequency notes (module docstring), (n,).
-        optimum: Refined unconstrained-by-rate optimum GJ [N m^2] before the rate limit, (n,).
+        optimum: Refined optimum GJ [N m^2] before the device limits are applied, (n,).
         limits: The device limits applied.
         forward_speed: U [m/s] the schedule is for.
         refine_tolerance: Relative bracket half-width in GJ at which refinement stopped [-].
