@@ -112,13 +112,24 @@ def test_morphing_follows_a_frequency_change_within_the_rate_limit(
     rise = t[-1] - t[low]
     assert rise >= (target6 - target3) / MAX_RATE * (1.0 - 1e-6)
 
-    # No jump in the flap angle across the stiffness and frequency changes: consecutive samples
-    # differ by at most the harmonic stroke's largest step (A * 2 pi / samples_per_cycle).
-    gamma = np.asarray([m.flap_angle for m in twist])
+    # No jump in the flap angle across the stiffness and frequency changes. On a loaded machine
+    # the probe may miss samples, so only pairs of consecutive samples (stamps one sample period
+    # apart) are compared: their phase advances by exactly 2 pi / samples_per_cycle and their
+    # flap angle by at most the harmonic stroke's largest step (A * 2 pi / samples_per_cycle).
     assert len(twist) > n_before + 100
-    amplitude = 0.5 * math.radians(60.0)
     spc = int(sim.get_parameter('samples_per_cycle').value)
-    assert np.abs(np.diff(gamma)).max() <= 1.05 * amplitude * 2.0 * math.pi / spc
+    stamp = np.asarray([conv.time_to_ns(m.header.stamp) for m in twist], dtype=float) * 1e-9
+    freq = np.asarray([m.flap_frequency for m in twist])
+    gamma = np.asarray([m.flap_angle for m in twist])
+    phase = np.asarray([m.flap_phase for m in twist])
+    period = 1.0 / (spc * np.minimum(freq[1:], freq[:-1]))
+    pair = np.diff(stamp) <= 1.5 * period
+    assert pair.mean() > 0.5, pair.mean()
+    assert np.any(pair[n_before:])  # pairs after the frequency change are compared too
+    step = np.mod(np.diff(phase), 2.0 * math.pi)[pair]
+    np.testing.assert_allclose(step, 2.0 * math.pi / spc, atol=1e-6)
+    amplitude = 0.5 * math.radians(60.0)
+    assert np.abs(np.diff(gamma)[pair]).max() <= 1.05 * amplitude * 2.0 * math.pi / spc
 
     # The set-points carry the followed frequency and the schedule's value.
     last = setpoints[-1]
