@@ -68,10 +68,13 @@ NODE_NAME = 'morphing'
 # A step of the commanded GJ uses at most this many update periods of elapsed time (no jump
 # after a hold: the stiffness then ramps at max_rate).
 MAX_STEP_PERIODS = 2.0
-# A "stiffness steady" log line when GJ stayed within the deadband of the schedule this long [s]
+# A "stiffness steady" log line when GJ stayed near the schedule's value this long [s]
 # and moved by more than this fraction since the last such line (the demo's summary reads it).
 STEADY_TIME = 1.0
 STEADY_CHANGE = 0.01
+# ... "within" meaning within the deadband or this fraction of the scheduled GJ, whichever is
+# larger (the rig's frequency jitters by ~0.01 Hz, i.e. ~0.3 % of GJ, at 5-8 Hz).
+STEADY_NEAR = 0.005
 STIFFNESS_KEY = 'vehicle.torsional_stiffness'
 
 NODE_PARAMS: tuple[NodeParam, ...] = (
@@ -251,7 +254,8 @@ class MorphingNode(Node):
         value = rate_limited_step(self.commanded, target, self.config.max_rate, elapsed)
         close = abs(target - self.commanded) <= self.config.deadband
         self._publish(target, not close and value != target)
-        self._log_steady(now, target, close)
+        near = abs(target - self.commanded) <= max(self.config.deadband, STEADY_NEAR * target)
+        self._log_steady(now, target, near)
         if close or not self._set_client.service_is_ready():
             return
         request = SetParameters.Request(
@@ -268,9 +272,9 @@ class MorphingNode(Node):
         self._pending_value = value
         self.sent += 1
 
-    def _log_steady(self, now: float, target: float, close: bool) -> None:
-        """One info line per new steady stiffness (held within the deadband for 1 s)."""
-        if not close:
+    def _log_steady(self, now: float, target: float, near: bool) -> None:
+        """One info line per new steady stiffness (held near the schedule for 1 s)."""
+        if not near:
             self._close_since = math.nan
             return
         if math.isnan(self._close_since):
