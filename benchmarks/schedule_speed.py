@@ -29,9 +29,9 @@ from flapwing_sim.core.schedule import (
     compute_schedule,
     default_fixed_grid,
     design_space,
-    evaluate_programme,
     parse_frequencies,
 )
+from flapwing_sim.core.schedule_eval import evaluate_programme
 
 TARGET_WALL_S = 30.0
 TARGET_ERROR = 0.10

@@ -17,11 +17,11 @@ from flapwing_sim.core.schedule import (
     Schedule,
     compute_schedule,
     design_space,
-    evaluate_programme,
     gj_from_kw,
     parse_frequencies,
     rate_limited_step,
 )
+from flapwing_sim.core.schedule_eval import evaluate_programme
 from flapwing_sim.core.sweep import stiffness_parameter
 from flapwing_sim.errors import ParameterError
 

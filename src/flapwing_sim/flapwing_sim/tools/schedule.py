@@ -33,9 +33,9 @@ from flapwing_sim.core.schedule import (
     compute_schedule,
     default_fixed_grid,
     design_space,
-    evaluate_programme,
     parse_frequencies,
 )
+from flapwing_sim.core.schedule_eval import evaluate_programme
 from flapwing_sim.errors import ParameterError
 from flapwing_sim.tools.schedule_report import (
     Bars,

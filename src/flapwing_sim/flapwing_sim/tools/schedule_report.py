@@ -20,7 +20,8 @@ import numpy as np
 
 from flapwing_sim.core.groups import GROUP_DEFINITIONS
 from flapwing_sim.core.params import ModelParams, find_config, load_params, parse_override
-from flapwing_sim.core.schedule import DeviceLimits, ProgrammeEvaluation
+from flapwing_sim.core.schedule import DeviceLimits
+from flapwing_sim.core.schedule_eval import ProgrammeEvaluation
 from flapwing_sim.errors import ParameterError
 
 # Cap on cycles per case in these tools (numerics.max_cycles of the parameter file otherwise).
