@@ -29,6 +29,8 @@ from rcl_interfaces.msg import (
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from flapwing_sim.errors import ParameterError
+
 # Depth of the sample-stream queues, in samples. 4 cycles at 64 samples/cycle: enough for a
 # subscriber to ride out a scheduling hiccup of several hundred milliseconds at 10 Hz flapping.
 SAMPLE_QUEUE_DEPTH = 256
@@ -104,6 +106,53 @@ def declare_typed(
     elif isinstance(default, list):
         desc.type = ParameterType.PARAMETER_STRING_ARRAY
     return node.declare_parameter(name, default, desc).value
+
+
+@dataclass(frozen=True)
+class NodeParam:
+    """One node parameter: name, default, description, unit and range (for the descriptor)."""
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ''
+    min_value: float | None = None
+    max_value: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` if valid, else raise ParameterError naming the parameter and range."""
+        kind = type(self.default)
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if type(value) is not kind:
+            msg = (
+                f'parameter {self.name} = {value!r} is invalid: expected a '
+                f'{kind.__name__}{self._range()}'
+            )
+            raise ParameterError(msg)
+        bad = False
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            bad = not math.isfinite(float(value))
+            bad = bad or (self.min_value is not None and value < self.min_value)
+            bad = bad or (self.max_value is not None and value > self.max_value)
+        if self.choices and value not in self.choices:
+            bad = True
+        if bad:
+            msg = f'parameter {self.name} = {value!r} is invalid: expected{self._range()}'
+            raise ParameterError(msg)
+        return value
+
+    def _range(self) -> str:
+        if self.choices:
+            return f' one of {", ".join(self.choices)}'
+        if self.min_value is None and self.max_value is None:
+            return ''
+        lo = '-inf' if self.min_value is None else f'{self.min_value:g}'
+        hi = 'inf' if self.max_value is None else f'{self.max_value:g}'
+        unit = f' {self.unit}' if self.unit else ''
+        return f' in [{lo}, {hi}]{unit}'
 
 
 OK = DiagnosticStatus.OK

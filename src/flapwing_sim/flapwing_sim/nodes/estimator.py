@@ -91,6 +91,7 @@ from flapwing_sim.ros_common import (
     OK,
     WARN,
     DiagnosticsPublisher,
+    NodeParam,
     StatusReport,
     cycle_qos,
     declare_typed,
@@ -110,53 +111,6 @@ RESCAN_FREQUENCY_CHANGE = 0.05
 RIG_FRESH = 1.0
 #: Depth of the sample-stream subscriptions [samples]: 1 s at the rig's 2 kHz.
 STREAM_QUEUE_DEPTH = 2048
-
-
-@dataclass(frozen=True)
-class NodeParam:
-    """One node parameter: name, default, description, unit and range (for the descriptor)."""
-
-    name: str
-    default: Any
-    description: str
-    unit: str = ''
-    min_value: float | None = None
-    max_value: float | None = None
-    choices: tuple[str, ...] = ()
-    read_only: bool = False
-
-    def check(self, value: Any) -> Any:
-        """Return ``value`` if valid, else raise ParameterError naming the parameter and range."""
-        kind = type(self.default)
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if type(value) is not kind:
-            msg = (
-                f'parameter {self.name} = {value!r} is invalid: expected a '
-                f'{kind.__name__}{self._range()}'
-            )
-            raise ParameterError(msg)
-        bad = False
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            bad = not math.isfinite(float(value))
-            bad = bad or (self.min_value is not None and value < self.min_value)
-            bad = bad or (self.max_value is not None and value > self.max_value)
-        if self.choices and value not in self.choices:
-            bad = True
-        if bad:
-            msg = f'parameter {self.name} = {value!r} is invalid: expected{self._range()}'
-            raise ParameterError(msg)
-        return value
-
-    def _range(self) -> str:
-        if self.choices:
-            return f' one of {", ".join(self.choices)}'
-        if self.min_value is None and self.max_value is None:
-            return ''
-        lo = '-inf' if self.min_value is None else f'{self.min_value:g}'
-        hi = 'inf' if self.max_value is None else f'{self.max_value:g}'
-        unit = f' {self.unit}' if self.unit else ''
-        return f' in [{lo}, {hi}]{unit}'
 
 
 NODE_PARAMS: tuple[NodeParam, ...] = (

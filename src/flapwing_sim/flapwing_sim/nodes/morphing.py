@@ -59,8 +59,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from flapwing_sim.core.schedule import Schedule, rate_limited_step
 from flapwing_sim.errors import ParameterError
-from flapwing_sim.nodes.estimator import NodeParam
-from flapwing_sim.ros_common import cycle_qos, declare_typed, spin_node
+from flapwing_sim.ros_common import NodeParam, cycle_qos, declare_typed, spin_node
 
 __all__ = ['NODE_PARAMS', 'MorphingConfig', 'MorphingNode', 'main']
 
