@@ -350,7 +350,10 @@ def test_a_node_restarted_after_sigkill_never_moves_the_motor_until_armed(
         assert len(stamps) > 2000  # (this Python listener may lag far behind on a loaded machine)
         steps = np.diff(stamps)
         assert np.all(steps > 0)
-        assert np.count_nonzero(steps != 500_000) <= resyncs, np.unique(steps)
+        # A sample this listener itself lost (a full queue while it lagged) shows as a step of
+        # an exact multiple of the period: the stamps are still on the device's grid.
+        off_grid = steps % 500_000 != 0
+        assert np.count_nonzero(off_grid) <= resyncs, np.unique(steps)
         # Stamps are not stale: the first one maps to within 50 ms of its arrival here.
         first_rx_ns = (rx[0] - time.monotonic()) * 1e9 + time.time_ns()
         assert stamps[0] - first_rx_ns < 50e6  # (arrival here may lag on a loaded machine)
