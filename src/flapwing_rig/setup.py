@@ -13,6 +13,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/live', glob('share/live/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -32,6 +33,7 @@ setup(
             f'recover = {PACKAGE}.tools.recover:main',
             f'bench = {PACKAGE}.tools.bench:main',
             f'echo = {PACKAGE}.tools.echo:main',
+            f'live = {PACKAGE}.nodes.live:main',
         ],
     },
 )

@@ -1,0 +1,30 @@
+# Defaults of the flapwing `live` node (Foxglove WebSocket server + bench page).
+#
+#   ros2 run flapwing_rig live --ros-args -r __ns:=/flapwing \
+#       --params-file $(ros2 pkg prefix flapwing_rig)/share/flapwing_rig/config/live.yaml
+#
+# Both servers listen on this machine only unless `address` says otherwise (then the node warns:
+# the STOP/TARE services become reachable from the network). STOP is not an emergency stop.
+/**:
+  ros__parameters:
+    address: 127.0.0.1            # IP both servers bind to (0.0.0.0: every interface, warns)
+    port: 8765                    # Foxglove WebSocket (ws://address:port), 0: any free port
+    http_port: 8766               # bench page (http://address:http_port/), 0: any free port
+    page_rate_hz: 25.0            # page batches per second [Hz] (the page redraws on each)
+    page_sample_rate_hz: 400.0    # samples per second and topic kept for the page [Hz]
+    message_backlog: 16384        # per-client outgoing queue [messages]; 1024 drops at 2 kHz
+    queue_depth: 1000             # KEEP_LAST depth of the relay's ROS subscriptions [messages]
+    discovery_period_s: 1.0       # ROS graph polling for new topics [s]
+    topic_regex: '.*'             # relay only topics matching this (Python re.search)
+    rig_node: rig                 # rig node name: lifecycle state, rig/stop, rig/tare
+    service_timeout_s: 2.0        # a STOP/TARE call through the server fails after this [s]
+    page_topics:                  # what the bench page shows (relative to the namespace)
+      - sim/wrench
+      - rig/wrench
+      - rig/flap_state
+      - rig/power
+      - sim/power
+      - sim/cycle
+      - rig/cycle
+      - estimator/report
+      - /diagnostics
