@@ -183,6 +183,8 @@ def _scalars(msg: Any) -> dict[str, Any]:
     """The scalar (number, bool, string) fields of a decoded message, plus its stamp [s]."""
     out: dict[str, Any] = {}
     for name in getattr(msg, '__dataclass_fields__', {}):
+        if name.startswith('_'):
+            continue
         value = getattr(msg, name)
         if isinstance(value, bool | int | str):
             out[name] = value

@@ -17,6 +17,7 @@ const fw = {
   latest: {},
   connected: false,
   lastStop: null,
+  stopSentAt: null,
 };
 window.flapwing = fw;
 
@@ -145,6 +146,7 @@ function callStop() {
   new Uint8Array(buf, 13, enc.length).set(enc);
   new Uint8Array(buf, 13 + enc.length).set(payload);
   const t0 = performance.now();
+  fw.stopSentAt = Date.now() / 1000;   // epoch [s], for tests and the log
   pendingCalls.set(callId, (ok, text) => showStop(ok, text, performance.now() - t0));
   ws.send(buf);
 }
@@ -211,27 +213,30 @@ function plot(id, lines, xr, xlabel) {
   return n;
 }
 
-// Phase reference: the latest measured cycle end (rig/cycle stamp) and frequency; the simulator
-// follows the rig, and both are drawn against the same stamps, so the overlay is phase-aligned.
-function phaseRef() {
-  for (const rel of ['rig/cycle', 'sim/cycle']) {
-    const c = fw.latest[topicName(rel)];
+// Phase reference of one source ('rig' or 'sim'): its latest cycle end (the cycle topic's stamp)
+// and frequency. Each source is drawn against its own cycle boundaries (the rig's from its
+// tachometer), so with the simulator following the rig (make demo) the two overlay in phase.
+function phaseRef(which) {
+  const other = which === 'rig' ? 'sim' : 'rig';
+  for (const src of [which, other]) {
+    const c = fw.latest[topicName(src + '/cycle')];
     if (c && c.frequency > 0) return { t0: c.stamp, f: c.frequency };
   }
-  const fs = series[topicName('rig/flap_state')];
-  const f = fs && fs.frequency && fs.frequency.length ? fs.frequency[fs.frequency.length - 1] : 0;
-  const w = series[topicName('rig/wrench')] || series[topicName('sim/wrench')];
-  const t0 = w && w.t.length ? w.t[w.t.length - 1] : 0;
-  return { t0, f: f > 0.2 ? f : 1.0 };
+  const w = series[topicName(which + '/wrench')];
+  return { t0: w && w.t.length ? w.t[w.t.length - 1] : 0, f: 1.0 };
 }
 
 function cycleLines(field) {
-  const ref = phaseRef();
+  // The reference cycle end is moved on by whole cycles to the series' latest sample, so a
+  // reference a few cycles old still aligns the phase and the last cycles are shown.
   const out = [];
-  for (const [rel, color] of [['rig/wrench', '#c62828'], ['sim/wrench', '#1565c0']]) {
-    const s = series[topicName(rel)];
+  for (const [which, color] of [['rig', '#c62828'], ['sim', '#1565c0']]) {
+    const s = series[topicName(which + '/wrench')];
     if (!s || !s.t.length) continue;
-    out.push({ x: s.t.map((t) => (t - ref.t0) * ref.f), y: s[field], color });
+    const ref = phaseRef(which);
+    const k = Math.floor((s.t[s.t.length - 1] - ref.t0) * ref.f);
+    const t0 = ref.t0 + k / ref.f;
+    out.push({ x: s.t.map((t) => (t - t0) * ref.f), y: s[field], color });
   }
   return out;
 }
@@ -252,14 +257,15 @@ function stripLines(specs) {
 }
 
 function cycleBars() {
+  // x: cycles ago (0 = the latest cycle of that source).
   const lines = [];
   for (const [which, color] of [['rig', '#c62828'], ['sim', '#1565c0']]) {
     const keys = [...cycles[which].keys()];
-    lines.push({ x: keys, y: keys.map((k) => cycles[which].get(k)), color });
+    if (!keys.length) continue;
+    const last = Math.max(...keys);
+    lines.push({ x: keys.map((k) => k - last), y: keys.map((k) => cycles[which].get(k)), color });
   }
-  const all = lines.flatMap((l) => l.x);
-  const hi = all.length ? Math.max(...all) : 1;
-  return { lines, xr: [hi - MAX_CYCLES, hi + 1] };
+  return { lines, xr: [-MAX_CYCLES, 0] };
 }
 
 function table(id, rows) {
@@ -284,7 +290,7 @@ function redraw() {
     fw.plots.power = plot('power', stripLines([['rig/power', 'current', '#ef6c00'],
       ['rig/power', 'electrical', '#5d4037']]), [-WINDOW_S, 0], 'time [s]');
     const cb = cycleBars();
-    fw.plots.cycles = plot('cycles', cb.lines, cb.xr, 'cycle index');
+    fw.plots.cycles = plot('cycles', cb.lines, cb.xr, 'cycles ago');
     const d = (fw.state.diagnostics || {});
     const dev = (d.device || {}).values || {}, mot = (d.motor || {}).values || {};
     const rc = fw.latest[topicName('rig/cycle')] || {}, sc = fw.latest[topicName('sim/cycle')] || {};
