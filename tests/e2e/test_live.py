@@ -31,7 +31,9 @@ RIG_YAML = REPO / 'src' / 'flapwing_rig' / 'config' / 'rig.yaml'
 SIM_YAML = REPO / 'src' / 'flapwing_sim' / 'config' / 'simulator.yaml'
 LIVE_YAML = REPO / 'src' / 'flapwing_rig' / 'config' / 'live.yaml'
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
-READY = re.compile(r'Foxglove WebSocket ws://127\.0\.0\.1:(\d+) bench page http://127\.0\.0\.1:(\d+)/')
+READY = re.compile(
+    r'Foxglove WebSocket ws://127\.0\.0\.1:(\d+) bench page http://127\.0\.0\.1:(\d+)/'
+)
 # The rig's node-side watchdog is long here so that only STOP can stop the motor within the
 # test's windows; the device-side one is 1 s (not 0.2 s) so that a loaded machine (chromium
 # starting) does not trip it between two heartbeats.
@@ -60,26 +62,59 @@ class Graph:
         common = ['-r', f'__ns:={self.ns}']
         self.procs = [
             ros2_run(
-                'flapwing_rig', 'rig',
-                ros_args=[*common, '--params-file', str(RIG_YAML), '-p', 'autostart:=true',
-                          '-p', 'device.backend:=virtual', '-p', f'watchdog_timeout_s:={WATCHDOG_S}',
-                          '-p', 'diagnostics_period_s:=0.5', '-p', 'clock.resync_threshold_s:=1.0',
-                          '-p', 'device.virtual.firmware.watchdog_s:=1.0',
-                          '-p', 'state_decimation:=20'],
+                'flapwing_rig',
+                'rig',
+                ros_args=[
+                    *common,
+                    '--params-file',
+                    str(RIG_YAML),
+                    '-p',
+                    'autostart:=true',
+                    '-p',
+                    'device.backend:=virtual',
+                    '-p',
+                    f'watchdog_timeout_s:={WATCHDOG_S}',
+                    '-p',
+                    'diagnostics_period_s:=0.5',
+                    '-p',
+                    'clock.resync_threshold_s:=1.0',
+                    '-p',
+                    'device.virtual.firmware.watchdog_s:=1.0',
+                    '-p',
+                    'state_decimation:=20',
+                ],
                 stdout=self.logs['rig'].open('w'),
-            ),  # fmt: skip
+            ),
             ros2_run(
-                'flapwing_sim', 'simulator',
-                ros_args=[*common, '--params-file', str(SIM_YAML),
-                          '-p', 'kinematics.frequency:=10.0', '-p', 'samples_per_cycle:=64'],
+                'flapwing_sim',
+                'simulator',
+                ros_args=[
+                    *common,
+                    '--params-file',
+                    str(SIM_YAML),
+                    '-p',
+                    'kinematics.frequency:=10.0',
+                    '-p',
+                    'samples_per_cycle:=64',
+                ],
                 stdout=self.logs['simulator'].open('w'),
-            ),  # fmt: skip
+            ),
             ros2_run(
-                'flapwing_rig', 'live',
-                ros_args=[*common, '--params-file', str(LIVE_YAML), '-p', 'port:=0',
-                          '-p', 'http_port:=0', '-p', 'discovery_period_s:=0.5'],
+                'flapwing_rig',
+                'live',
+                ros_args=[
+                    *common,
+                    '--params-file',
+                    str(LIVE_YAML),
+                    '-p',
+                    'port:=0',
+                    '-p',
+                    'http_port:=0',
+                    '-p',
+                    'discovery_period_s:=0.5',
+                ],
                 stdout=self.logs['live'].open('w'),
-            ),  # fmt: skip
+            ),
         ]
         self.live = self.procs[2]
         m = _wait_for(self.logs['live'], READY, 30.0)
@@ -106,7 +141,7 @@ def graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Graph]:
 
 
 class Listener:
-    """rclpy subscriber (sim/wrench, rig/flap_state) and motor command publisher, spun in a thread."""
+    """rclpy subscriber (sim/wrench, rig/flap_state) and motor command publisher (own thread)."""
 
     def __init__(self, ctx: Any, graph: Graph) -> None:
         import rclpy
@@ -250,7 +285,9 @@ async def _protocol_session(graph: Graph, listener: Listener) -> dict[str, Any]:
         assert target in out['channels'], sorted(out['channels'])
         channel = out['channels'][target]
         await ws.send(
-            json.dumps({'op': 'subscribe', 'subscriptions': [{'id': 3, 'channelId': channel['id']}]})
+            json.dumps(
+                {'op': 'subscribe', 'subscriptions': [{'id': 3, 'channelId': channel['id']}]}
+            )
         )
         # Let the relay's subscription match, then take a 5 s window (and 1 s to drain it).
         t_first = None
@@ -312,7 +349,9 @@ def test_foxglove_protocol_relay_and_stop_service(graph: Graph, listener: Listen
     lo, hi = out['window']
     with listener.lock:
         published = {s: listener.wrench[s] for t, s in listener.wrench_arrival if lo <= t <= hi}
-    assert len(published) > 0.8 * 640 * 5, len(published)  # 640 Hz for 5 s (loaded machine)
+    # 3200 at 640 Hz; a heavily loaded machine slows the simulator down, but a 1 % loss must
+    # still be visible (>= 10 samples).
+    assert len(published) >= 1000, len(published)
     delivered = [s for s in published if s in relayed]
     ratio = len(delivered) / len(published)
     print(f'live relay: {len(delivered)}/{len(published)} sim/wrench samples ({ratio:.2%})')
@@ -320,7 +359,7 @@ def test_foxglove_protocol_relay_and_stop_service(graph: Graph, listener: Listen
     # The bytes went out unchanged: the decoded values are the published ones, exactly.
     assert all(relayed[s] == published[s] for s in delivered)
     # rig/stop answered, and the motor stopped (the rig's flap state, device-time stamps).
-    sid, call_id, encoding, payload = out['stop_response']
+    _, call_id, encoding, payload = out['stop_response']
     assert (call_id, encoding) == (77, b'cdr')
     success, text = decode_trigger_response(payload)
     assert success, text
@@ -355,7 +394,9 @@ def test_bench_page_in_chromium(
             first = page.evaluate('({c: {...window.flapwing.counts}, b: window.flapwing.batches})')
             t0 = time.monotonic()
             time.sleep(2.0)
-            second = page.evaluate('({c: {...window.flapwing.counts}, b: window.flapwing.batches})')
+            second = page.evaluate(
+                '({c: {...window.flapwing.counts}, b: window.flapwing.batches})'
+            )
             elapsed = time.monotonic() - t0
             for rel in ('sim/wrench', 'rig/wrench', 'rig/flap_state', 'rig/power', 'sim/power'):
                 topic = graph.topic(rel)
@@ -368,7 +409,9 @@ def test_bench_page_in_chromium(
             plots = page.evaluate('window.flapwing.plots')
             for name in ('thrust', 'lift', 'freq', 'power'):
                 assert plots[name] > 20, plots
-            page.wait_for_function('window.flapwing.state.rig_lifecycle === "active"', timeout=5000)
+            page.wait_for_function(
+                'window.flapwing.state.rig_lifecycle === "active"', timeout=5000
+            )
             # STOP: the rig answers "motor stopped" (it has sent STOP to the device) within 0.5 s
             # of the page's request (sent by the click handler; playwright's click itself can take
             # a second on a loaded machine), and its flap state then shows the motor voltage ~0.

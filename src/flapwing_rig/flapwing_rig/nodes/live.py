@@ -1,4 +1,4 @@
-"""``live``: a Foxglove WebSocket server relaying the graph, and a bench page fed by it.
+r"""``live``: a Foxglove WebSocket server relaying the graph, and a bench page fed by it.
 
 Run::
 
@@ -47,7 +47,7 @@ import foxglove
 import rclpy
 from ament_index_python.packages import get_package_share_directory
 from foxglove import Channel, Schema
-from foxglove.websocket import Capability
+from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from lifecycle_msgs.srv import GetState
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
@@ -100,12 +100,28 @@ def declare_config(node: Node) -> LiveConfig:
             d.address,
             'IP address the WebSocket and HTTP servers bind to; not loopback logs a warning',
         ),
-        port=p('port', d.port, 'Foxglove WebSocket port (0: any free port)', min_value=0,
-               max_value=65535),  # fmt: skip
-        http_port=p('http_port', d.http_port, 'Bench page HTTP port (0: any free port)',
-                    min_value=0, max_value=65535),  # fmt: skip
-        page_rate_hz=p('page_rate_hz', d.page_rate_hz, 'Bench page batches per second',
-                       unit='Hz', min_value=1.0, max_value=100.0),  # fmt: skip
+        port=p(
+            'port',
+            d.port,
+            'Foxglove WebSocket port (0: any free port)',
+            min_value=0,
+            max_value=65535,
+        ),
+        http_port=p(
+            'http_port',
+            d.http_port,
+            'Bench page HTTP port (0: any free port)',
+            min_value=0,
+            max_value=65535,
+        ),
+        page_rate_hz=p(
+            'page_rate_hz',
+            d.page_rate_hz,
+            'Bench page batches per second',
+            unit='Hz',
+            min_value=1.0,
+            max_value=100.0,
+        ),
         page_sample_rate_hz=p(
             'page_sample_rate_hz',
             d.page_sample_rate_hz,
@@ -122,21 +138,43 @@ def declare_config(node: Node) -> LiveConfig:
             min_value=64,
             max_value=1_000_000,
         ),
-        queue_depth=p('queue_depth', d.queue_depth, 'KEEP_LAST depth of the relay subscriptions',
-                      unit='messages', min_value=1, max_value=100_000),  # fmt: skip
-        discovery_period_s=p('discovery_period_s', d.discovery_period_s,
-                             'Period of polling the ROS graph for new topics', unit='s',
-                             min_value=0.05, max_value=60.0),  # fmt: skip
-        topic_regex=p('topic_regex', d.topic_regex,
-                      'Relay only topics whose name matches this regex (re.search)'),  # fmt: skip
+        queue_depth=p(
+            'queue_depth',
+            d.queue_depth,
+            'KEEP_LAST depth of the relay subscriptions',
+            unit='messages',
+            min_value=1,
+            max_value=100_000,
+        ),
+        discovery_period_s=p(
+            'discovery_period_s',
+            d.discovery_period_s,
+            'Period of polling the ROS graph for new topics',
+            unit='s',
+            min_value=0.05,
+            max_value=60.0,
+        ),
+        topic_regex=p(
+            'topic_regex',
+            d.topic_regex,
+            'Relay only topics whose name matches this regex (re.search)',
+        ),
         page_topics=tuple(
-            p('page_topics', list(d.page_topics), 'Topics the bench page shows (relative names '
-              "resolve in the node's namespace)")  # fmt: skip
+            p(
+                'page_topics',
+                list(d.page_topics),
+                "Topics the bench page shows (relative names resolve in the node's namespace)",
+            )
         ),
         rig_node=p('rig_node', d.rig_node, 'Name of the rig node (lifecycle state, services)'),
-        service_timeout_s=p('service_timeout_s', d.service_timeout_s,
-                            'A service call through the server fails after this', unit='s',
-                            min_value=0.1, max_value=60.0),  # fmt: skip
+        service_timeout_s=p(
+            'service_timeout_s',
+            d.service_timeout_s,
+            'A service call through the server fails after this',
+            unit='s',
+            min_value=0.1,
+            max_value=60.0,
+        ),
     )
 
 
@@ -151,6 +189,21 @@ class _Topic:
     subscription: Subscription | None = None
     take: Callable[[], bytes | None] | None = None
     relayed: int = 0
+
+
+class _Listener(ServerListener):
+    """The server's listener: forwards (un)subscriptions to the node (other callbacks: no-op)."""
+
+    def __init__(self, node: LiveNode) -> None:
+        self._node = node
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        """A client subscribed to a channel (server thread)."""
+        self._node.on_subscribe(client, channel)
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        """A client unsubscribed from a channel or disconnected (server thread)."""
+        self._node.on_unsubscribe(client, channel)
 
 
 class LiveNode(Node):
@@ -196,7 +249,7 @@ class LiveNode(Node):
             capabilities=[Capability.Services],
             supported_encodings=['cdr', 'json'],
             services=services,
-            server_listener=self,
+            server_listener=_Listener(self),
             context=self._fx,
             message_backlog_size=cfg.message_backlog,
         )
@@ -219,12 +272,12 @@ class LiveNode(Node):
 
     # ----------------------------------------------------------- foxglove server listener
     # Called from the server's thread: queue the event, wake the executor (thread-safe).
-    def on_subscribe(self, client: Any, channel: Any) -> None:
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         """A client subscribed to a channel (server thread)."""
         self._events.put(('sub', int(client.id), int(channel.id)))
         self._wake.trigger()
 
-    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
         """A client unsubscribed from a channel or disconnected (server thread)."""
         self._events.put(('unsub', int(client.id), int(channel.id)))
         self._wake.trigger()
@@ -256,7 +309,9 @@ class LiveNode(Node):
             self._poll_lifecycle()
 
     def _needed(self, topic: _Topic) -> bool:
-        return bool(topic.clients) or (bool(self._page_clients) and topic.name in self._page_topics)
+        return bool(topic.clients) or (
+            bool(self._page_clients) and topic.name in self._page_topics
+        )
 
     def _update_subscription(self, topic: _Topic) -> None:
         """Create or destroy the topic's raw ROS subscription as clients need it."""
@@ -279,8 +334,9 @@ class LiveNode(Node):
             log.info(f'unsubscribed {topic.name} (no client needs it)')
 
     # ------------------------------------------------------------------ data path
-    def _on_raw(self, topic: _Topic, data: bytes) -> None:
+    def _on_raw(self, topic: _Topic, first: bytes) -> None:
         """Relay one serialized message (and whatever else is queued on the subscription)."""
+        data: bytes | None = first
         page = bool(self._page_clients) and topic.name in self._page_topics
         fox = bool(topic.clients)
         log_ = topic.channel.log
@@ -453,7 +509,7 @@ def _start_http(
     root = _static_dir()
 
     class Handler(http.server.BaseHTTPRequestHandler):
-        def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+        def do_GET(self) -> None:
             path = self.path.split('?', 1)[0]
             if path == '/config.json':
                 body, ctype = json.dumps(config()).encode(), 'application/json'
@@ -470,7 +526,7 @@ def _start_http(
             self.end_headers()
             self.wfile.write(body)
 
-        def log_message(self, format: str, *args: Any) -> None:  # noqa: A002
+        def log_message(self, format: str, *args: Any) -> None:
             del format, args  # quiet: one line per request would flood the node's log
 
     server = http.server.ThreadingHTTPServer((address, port), Handler)
