@@ -13,7 +13,8 @@
     page_rate_hz: 25.0            # page batches per second [Hz] (the page redraws on each)
     page_sample_rate_hz: 400.0    # samples per second and topic kept for the page [Hz]
     message_backlog: 16384        # per-client outgoing queue [messages]; 1024 drops at 2 kHz
-    queue_depth: 1000             # KEEP_LAST depth of the relay's ROS subscriptions [messages]
+    poll_period_s: 0.01           # relayed messages are taken in batches every this [s]
+    queue_depth: 4000             # KEEP_LAST depth of the relay subscriptions [messages] (2 s at 2 kHz)
     discovery_period_s: 1.0       # ROS graph polling for new topics [s]
     topic_regex: '.*'             # relay only topics matching this (Python re.search)
     rig_node: rig                 # rig node name: lifecycle state, rig/stop, rig/tare

@@ -93,6 +93,7 @@ class LiveConfig:
         page_rate_hz: Page batches per second [Hz].
         page_sample_rate_hz: Samples per second and topic kept for the page [Hz].
         message_backlog: Per-client outgoing queue of the WebSocket server [messages].
+        poll_period_s: Period of taking the relayed messages in batches [s].
         queue_depth: KEEP_LAST depth of the relay's ROS subscriptions [messages].
         discovery_period_s: Period of the ROS graph polling for new topics [s].
         topic_regex: Only topics whose name matches (Python ``re.search``) are relayed.
@@ -107,7 +108,8 @@ class LiveConfig:
     page_rate_hz: float = 25.0
     page_sample_rate_hz: float = 400.0
     message_backlog: int = 16384
-    queue_depth: int = 1000
+    poll_period_s: float = 0.01
+    queue_depth: int = 4000
     discovery_period_s: float = 1.0
     topic_regex: str = '.*'
     page_topics: tuple[str, ...] = (
@@ -145,6 +147,7 @@ class LiveConfig:
             'message_backlog': (64, 1_000_000),
             'queue_depth': (1, 100_000),
             'discovery_period_s': (0.05, 60.0),
+            'poll_period_s': (0.001, 0.1),
             'service_timeout_s': (0.1, 60.0),
         }
         for name, (lo, hi) in ranges.items():

@@ -138,6 +138,14 @@ def declare_config(node: Node) -> LiveConfig:
             min_value=64,
             max_value=1_000_000,
         ),
+        poll_period_s=p(
+            'poll_period_s',
+            d.poll_period_s,
+            'Period of taking the relayed messages in batches (adds at most this latency)',
+            unit='s',
+            min_value=0.001,
+            max_value=0.1,
+        ),
         queue_depth=p(
             'queue_depth',
             d.queue_depth,
@@ -238,6 +246,16 @@ class LiveNode(Node):
         self._tare_client = self.create_client(Trigger, f'{cfg.rig_node}/tare')
         self._state_client = self.create_client(GetState, f'{cfg.rig_node}/get_state')
         self._wake = self.create_guard_condition(self._apply_events)
+        # Relay subscriptions live on a second node that no executor spins (see _poll).
+        self._relay = Node(
+            f'{NODE_NAME}_relay',
+            namespace=self.get_namespace(),
+            context=self.context,
+            use_global_arguments=False,
+            start_parameter_services=False,
+        )
+        self._poll_timer = self.create_timer(cfg.poll_period_s, self._poll)
+        self._poll_timer.cancel()
         services = [
             self._service(f'{ns}/{cfg.rig_node}/stop', self._stop_client),
             self._service(f'{ns}/{cfg.rig_node}/tare', self._tare_client),
@@ -261,8 +279,13 @@ class LiveNode(Node):
                 'services) is reachable from other machines'
             )
         self.create_timer(cfg.discovery_period_s, self._discover)
-        self.create_timer(1.0 / cfg.page_rate_hz, self._flush_page)
-        self.create_timer(1.0, self._poll_lifecycle)
+        # Page timers run only while a page client is subscribed (idle CPU, issue 12 target).
+        self._page_timers = [
+            self.create_timer(1.0 / cfg.page_rate_hz, self._flush_page),
+            self.create_timer(1.0, self._poll_lifecycle),
+        ]
+        for timer in self._page_timers:
+            timer.cancel()
         self._discover()
         log.info(
             f'live: Foxglove WebSocket ws://{cfg.address}:{self.server.port} '
@@ -305,6 +328,11 @@ class LiveNode(Node):
                     topic.clients.discard(client)
         for topic in self._topics.values():
             self._update_subscription(topic)
+        for timer in self._page_timers:
+            if self._page_clients and timer.is_canceled():
+                timer.reset()
+            elif not self._page_clients and not timer.is_canceled():
+                timer.cancel()
         if self._page_new_client:
             self._poll_lifecycle()
 
@@ -319,35 +347,68 @@ class LiveNode(Node):
         if self._needed(topic) and topic.subscription is None:
             offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic.name)]
             qos = subscription_qos(offered, self.config.queue_depth)
-            sub = self.create_subscription(
-                message_class(topic.msgtype),
-                topic.name,
-                functools.partial(self._on_raw, topic),
-                qos,
-                raw=True,
+            # On the relay node (not spun): the poll timer takes its messages in batches.
+            sub = self._relay.create_subscription(
+                message_class(topic.msgtype), topic.name, _unused_callback, qos, raw=True
             )
-            topic.subscription, topic.take = sub, _make_taker(sub)
+            take = _make_taker(sub)
+            if take is None:  # an rclpy without take_message: one callback per message
+                self._relay.destroy_subscription(sub)
+                sub = self.create_subscription(
+                    message_class(topic.msgtype),
+                    topic.name,
+                    functools.partial(self._on_raw, topic),
+                    qos,
+                    raw=True,
+                )
+            topic.subscription, topic.take = sub, take
             log.info(f'subscribed {topic.name} [{topic.msgtype}] ({len(topic.clients)} clients)')
         elif not self._needed(topic) and topic.subscription is not None:
-            self.destroy_subscription(topic.subscription)
+            if topic.take is not None:
+                self._relay.destroy_subscription(topic.subscription)
+            else:
+                self.destroy_subscription(topic.subscription)
             topic.subscription = topic.take = None
             log.info(f'unsubscribed {topic.name} (no client needs it)')
+        polled = any(t.take is not None for t in self._topics.values())
+        if polled and self._poll_timer.is_canceled():
+            self._poll_timer.reset()
+        elif not polled and not self._poll_timer.is_canceled():
+            self._poll_timer.cancel()
 
     # ------------------------------------------------------------------ data path
-    def _on_raw(self, topic: _Topic, first: bytes) -> None:
-        """Relay one serialized message (and whatever else is queued on the subscription)."""
-        data: bytes | None = first
-        page = bool(self._page_clients) and topic.name in self._page_topics
-        fox = bool(topic.clients)
-        log_ = topic.channel.log
-        take = topic.take
-        while data is not None:
-            if fox:
-                log_(data)
-                topic.relayed += 1
-            if page:
-                self._to_page(topic, data)
-            data = take() if take is not None else None
+    def _poll(self) -> None:
+        """Take every queued message of every relay subscription (``poll_period_s`` timer).
+
+        Why polling: rclpy's executor costs tens of microseconds per wake-up; at 4,000 messages
+        a second that alone is most of the CPU budget. Taking the messages queued over one
+        period in a batch costs a few microseconds each (benchmarks/live_node.py).
+        """
+        limit = self.config.queue_depth
+        for topic in list(self._topics.values()):
+            take = topic.take
+            if take is None:
+                continue
+            page = bool(self._page_clients) and topic.name in self._page_topics
+            fox = bool(topic.clients)
+            log_ = topic.channel.log
+            for _ in range(limit):
+                data = take()
+                if data is None:
+                    break
+                if fox:
+                    log_(data)
+                    topic.relayed += 1
+                if page:
+                    self._to_page(topic, data)
+
+    def _on_raw(self, topic: _Topic, data: bytes) -> None:
+        """Relay one serialized message (fallback path without ``take_message``)."""
+        if topic.clients:
+            topic.channel.log(data)
+            topic.relayed += 1
+        if self._page_clients and topic.name in self._page_topics:
+            self._to_page(topic, data)
 
     def _to_page(self, topic: _Topic, data: bytes) -> None:
         msgtype = topic.msgtype
@@ -488,10 +549,15 @@ class LiveNode(Node):
         }
 
     def close(self) -> None:
-        """Stop both servers."""
+        """Stop both servers and destroy the relay node."""
+        self._relay.destroy_node()
         self.server.stop()
         self.http.shutdown()
         self.http.server_close()
+
+
+def _unused_callback(_msg: bytes) -> None:
+    """Callback of the relay node's subscriptions (never spun: :meth:`LiveNode._poll` takes)."""
 
 
 def _static_dir() -> Path:
