@@ -52,6 +52,10 @@ def _wait_for(path: Path, pattern: re.Pattern[str], timeout: float) -> re.Match[
     return None
 
 
+def _params(values: tuple[str, ...]) -> list[str]:
+    return [arg for value in values for arg in ('-p', value)]
+
+
 class Graph:
     """rig (virtual device), simulator (640 Hz), live (free ports), each its own process."""
 
@@ -60,61 +64,33 @@ class Graph:
         self.ns = f'/live_e2e_{uuid.uuid4().hex[:6]}'
         self.logs = {name: tmp / f'{name}.log' for name in ('rig', 'simulator', 'live')}
         common = ['-r', f'__ns:={self.ns}']
+        # The rig's timeouts are generous: this test is about the live node, and on a loaded
+        # 2-core machine (chromium, the graph, other tests) the rig could trip on them.
+        rig_params = (
+            'autostart:=true',
+            'device.backend:=virtual',
+            f'watchdog_timeout_s:={WATCHDOG_S}',
+            'diagnostics_period_s:=0.5',
+            'clock.resync_threshold_s:=1.0',
+            'device.virtual.firmware.watchdog_s:=1.0',
+            'state_decimation:=20',
+            'ack_timeout_s:=2.0',
+            'link_timeout_s:=3.0',
+        )
+        sim_params = ('kinematics.frequency:=10.0', 'samples_per_cycle:=64')
+        live_params = ('port:=0', 'http_port:=0', 'discovery_period_s:=0.5')
         self.procs = [
             ros2_run(
-                'flapwing_rig',
-                'rig',
-                ros_args=[
-                    *common,
-                    '--params-file',
-                    str(RIG_YAML),
-                    '-p',
-                    'autostart:=true',
-                    '-p',
-                    'device.backend:=virtual',
-                    '-p',
-                    f'watchdog_timeout_s:={WATCHDOG_S}',
-                    '-p',
-                    'diagnostics_period_s:=0.5',
-                    '-p',
-                    'clock.resync_threshold_s:=1.0',
-                    '-p',
-                    'device.virtual.firmware.watchdog_s:=1.0',
-                    '-p',
-                    'state_decimation:=20',
-                ],
-                stdout=self.logs['rig'].open('w'),
-            ),
-            ros2_run(
-                'flapwing_sim',
-                'simulator',
-                ros_args=[
-                    *common,
-                    '--params-file',
-                    str(SIM_YAML),
-                    '-p',
-                    'kinematics.frequency:=10.0',
-                    '-p',
-                    'samples_per_cycle:=64',
-                ],
-                stdout=self.logs['simulator'].open('w'),
-            ),
-            ros2_run(
-                'flapwing_rig',
-                'live',
-                ros_args=[
-                    *common,
-                    '--params-file',
-                    str(LIVE_YAML),
-                    '-p',
-                    'port:=0',
-                    '-p',
-                    'http_port:=0',
-                    '-p',
-                    'discovery_period_s:=0.5',
-                ],
-                stdout=self.logs['live'].open('w'),
-            ),
+                package,
+                exe,
+                ros_args=[*common, '--params-file', str(yaml), *_params(params)],
+                stdout=self.logs[name].open('w'),
+            )
+            for name, package, exe, yaml, params in (
+                ('rig', 'flapwing_rig', 'rig', RIG_YAML, rig_params),
+                ('simulator', 'flapwing_sim', 'simulator', SIM_YAML, sim_params),
+                ('live', 'flapwing_rig', 'live', LIVE_YAML, live_params),
+            )
         ]
         self.live = self.procs[2]
         m = _wait_for(self.logs['live'], READY, 30.0)
@@ -195,10 +171,13 @@ class Listener:
         A STOP first: after a STOP the rig refuses the same set-point again until it gets a new
         command (trip latching, flapwing_rig.safety).
         """
-        self.command = (self._cmd_type.STOP, 0.0, 0.0)
-        time.sleep(0.3)
-        self.command = (self._cmd_type.VOLTAGE, MOTOR_V, 20.0)
-        assert wait(lambda: self.voltage() > 0.8 * MOTOR_V, 15.0), self.flap[-3:]
+        for _ in range(3):  # a loaded machine can make the rig trip (no ACK, link): re-arm
+            self.command = (self._cmd_type.STOP, 0.0, 0.0)
+            time.sleep(0.3)
+            self.command = (self._cmd_type.VOLTAGE, MOTOR_V, 20.0)
+            if wait(lambda: self.voltage() > 0.8 * MOTOR_V, 10.0):
+                return
+        pytest.fail(f'the rig did not apply {MOTOR_V} V: {self.flap[-3:]}')
 
     def voltage(self) -> float:
         with self.lock:

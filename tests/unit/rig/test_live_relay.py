@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -167,3 +168,67 @@ def test_trigger_cdr_matches_rosbags(store) -> None:  # type: ignore[no-untyped-
         decode_trigger_response(encode_trigger_response(True, 'motor stopped')[:-3])
     with pytest.raises(ValueError, match='little-endian'):
         decode_trigger_response(b'\x00\x00\x00\x00' + bytes(12))
+
+
+SHARE = Path(__file__).resolve().parents[3] / 'src' / 'flapwing_rig' / 'share' / 'live'
+# The graph's topics (docs/architecture.md) and their types.
+GRAPH_TYPES = {
+    'sim/twist': 'flapwing_msgs/msg/WingTwist',
+    'sim/wrench': WRENCH,
+    'sim/power': 'flapwing_msgs/msg/Power',
+    'sim/cycle': 'flapwing_msgs/msg/CycleMetrics',
+    'rig/wrench': WRENCH,
+    'rig/flap_state': 'flapwing_msgs/msg/FlapState',
+    'rig/power': 'flapwing_msgs/msg/Power',
+    'rig/cycle': 'flapwing_msgs/msg/CycleMetrics',
+    'estimator/report': 'flapwing_msgs/msg/ValidationReport',
+}
+
+
+def _walk_layout(node: object) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert isinstance(node, dict)
+    assert node['direction'] in ('row', 'column')
+    return _walk_layout(node['first']) + _walk_layout(node['second'])
+
+
+def test_foxglove_layout_plots_real_fields_and_calls_stop() -> None:
+    from flapwing_rig.bags.typestore import flapwing_typestore
+
+    store = flapwing_typestore()
+    layout = json.loads((SHARE / 'flapwing_bench_layout.json').read_text())
+    panels = _walk_layout(layout['layout'])
+    assert sorted(panels) == sorted(layout['configById'])
+    paths = [
+        p['value']
+        for key, cfg in layout['configById'].items()
+        if key.startswith('Plot!')
+        for p in cfg['paths']
+    ]
+    assert len(paths) >= 10
+    for path in paths:
+        topic, *fields = path.split('.')
+        assert topic.startswith('/flapwing/'), path
+        msgtype = GRAPH_TYPES[topic.removeprefix('/flapwing/')]
+        for name in fields:  # every field of the path exists in the message definition
+            defs = dict(store.fielddefs[msgtype][1])
+            assert name in defs, (path, name, sorted(defs))
+            _, arg = defs[name]
+            msgtype = arg if isinstance(arg, str) else msgtype  # into a nested message
+    services = {
+        cfg['serviceName']
+        for key, cfg in layout['configById'].items()
+        if key.startswith('CallService!')
+    }
+    assert services == {'/flapwing/rig/stop', '/flapwing/rig/tare'}
+    stop = layout['configById']['CallService!stop']
+    assert 'not an emergency stop' in stop['buttonText']
+
+
+def test_page_says_stop_is_not_an_emergency_stop_and_exposes_counts() -> None:
+    html = (SHARE / 'index.html').read_text()
+    assert 'Not an emergency stop' in html
+    js = (SHARE / 'bench.js').read_text()
+    assert 'window.flapwing = fw' in js
+    assert "'foxglove.sdk.v1', 'foxglove.websocket.v1'" in js

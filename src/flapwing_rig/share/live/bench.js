@@ -177,10 +177,14 @@ function plot(id, lines, xr, xlabel) {
   const { g, w, h } = setupCanvas(id);
   const L = 48, R = 8, T = 6, B = 20;
   let lo = Infinity, hi = -Infinity;
-  for (const ln of lines) for (let i = 0; i < ln.y.length; i++) {
-    const y = ln.y[i];
-    if (y === null || ln.x[i] < xr[0] || ln.x[i] > xr[1]) continue;
-    if (y < lo) lo = y; if (y > hi) hi = y;
+  for (const ln of lines) {
+    ln.inRange = 0;
+    for (let i = 0; i < ln.y.length; i++) {
+      const y = ln.y[i];
+      if (y === null || ln.x[i] < xr[0] || ln.x[i] > xr[1]) continue;
+      ln.inRange++;
+      if (y < lo) lo = y; if (y > hi) hi = y;
+    }
   }
   if (!isFinite(lo)) { lo = -1; hi = 1; }
   if (hi - lo < 1e-9) { hi += 0.5; lo -= 0.5; }
@@ -202,9 +206,11 @@ function plot(id, lines, xr, xlabel) {
   for (const ln of lines) {
     g.strokeStyle = ln.color; g.lineWidth = 1.5; g.beginPath();
     let pen = false;
-    for (let i = 0; i < ln.x.length; i++) {
+    // At most ~2 points per pixel column: the page stays light at 2 kHz sources.
+    const step = Math.max(1, Math.floor(ln.inRange / (2 * (w - L - R))));
+    for (let i = 0; i < ln.x.length; i += step) {
       const x = ln.x[i], y = ln.y[i];
-      if (y === null || x < xr[0] || x > xr[1] || (i > 0 && x < ln.x[i - 1])) { pen = false; if (y === null || x < xr[0] || x > xr[1]) continue; }
+      if (y === null || x < xr[0] || x > xr[1] || (i > 0 && x < ln.x[i - step])) { pen = false; if (y === null || x < xr[0] || x > xr[1]) continue; }
       if (pen) g.lineTo(X(x), Y(y)); else { g.moveTo(X(x), Y(y)); pen = true; }
       n++;
     }
