@@ -19,6 +19,7 @@ import json
 import math
 import os
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -35,6 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 # offline fit's starting guess. The virtual rig's "true" bench runs at bench_vehicle.yaml's speed.
 PRIOR_FORWARD_SPEED = 4.0
 STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
+LIVE_PORTS = (8765, 8766)  # the live node's defaults: Foxglove WebSocket, bench page (HTTP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,7 +61,22 @@ def build_parser() -> argparse.ArgumentParser:
         '--compress', action='store_true', help='zstd-compress the bag chunks (reference bags)'
     )
     p.add_argument('--verbose', action='store_true', help='echo every node log line')
+    p.add_argument(
+        '--live-ports',
+        default=','.join(map(str, LIVE_PORTS)),
+        help='live node WebSocket,HTTP ports on 127.0.0.1 (a busy one is replaced by a free one)',
+    )
     return p
+
+
+def loopback_port(port: int) -> int:
+    """``port`` if it is free on 127.0.0.1, else a free port chosen by the kernel."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(('127.0.0.1', port))
+        except OSError:
+            sock.bind(('127.0.0.1', 0))
+        return int(sock.getsockname()[1])
 
 
 def bench_vehicle() -> Path:
@@ -140,6 +157,14 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
                 'compression': 'zstd' if args.compress else 'none',
             },
             ready='recording|Recording',
+        ),
+        ProcessSpec(
+            name='live',
+            package='flapwing_rig',
+            executable='live',
+            params_file=str(rig_share / 'config' / 'live.yaml'),
+            parameters={'port': args.live_ws_port, 'http_port': args.live_http_port},
+            ready='Foxglove WebSocket',
         ),
         ProcessSpec(
             name='programme',
@@ -265,11 +290,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     if os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] != 'LOCALHOST':
         print('demo: refusing to run with discovery beyond LOCALHOST', file=sys.stderr)
         return 2
+    try:
+        ws_port, http_port = (int(x) for x in args.live_ports.split(','))
+    except ValueError:
+        print(
+            f'demo: --live-ports {args.live_ports!r} is not WS,HTTP (e.g. 8765,8766)',
+            file=sys.stderr,
+        )
+        return 2
     out = args.out or REPO / 'out' / time.strftime('demo-%Y%m%d-%H%M%S')
     out.mkdir(parents=True, exist_ok=False)
     log_path = out / 'graph.log'
     t0 = time.monotonic()
     print(f'flapwing demo: output in {out}')
+    args.live_ws_port, args.live_http_port = loopback_port(ws_port), loopback_port(http_port)
+    print(
+        f'live view: bench page http://127.0.0.1:{args.live_http_port}/  '
+        f'Foxglove WebSocket ws://127.0.0.1:{args.live_ws_port}  (STOP: not an emergency stop)'
+    )
     steps = len(args.frequencies.split(','))
     progress = Progress(steps)
     with log_path.open('w') as log:

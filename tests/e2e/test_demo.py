@@ -31,6 +31,11 @@ def test_demo_short_mode_end_to_end(tmp_path: Path) -> None:
     # The summary table and the paths are printed.
     assert 'thrust meas [N]' in proc.stdout
     assert str(out / 'report' / 'report.md') in proc.stdout
+    # The live node ran beside the graph, its addresses printed at the start.
+    head = proc.stdout.splitlines()[:3]
+    assert any(
+        'live view: bench page http://127.0.0.1:' in ln and 'ws://127.0.0.1:' in ln for ln in head
+    )
 
     report = json.loads((out / 'report' / 'report.json').read_text())
     steps = report['steps']
