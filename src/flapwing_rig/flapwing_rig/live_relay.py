@@ -30,6 +30,7 @@ __all__ = [
     'PAGE_FIELDS',
     'LiveConfig',
     'PageBuffer',
+    'bind_warning',
     'decode_trigger_response',
     'encode_trigger_request',
     'encode_trigger_response',
@@ -80,6 +81,16 @@ def is_loopback(address: str) -> bool:
         return ipaddress.ip_address(address).is_loopback
     except ValueError:
         return False
+
+
+def bind_warning(address: str) -> str | None:
+    """The warning the node logs when its servers bind ``address`` (None for loopback)."""
+    if is_loopback(address):
+        return None
+    return (
+        f'address={address} is not loopback: the live view and its STOP/TARE services are '
+        'reachable from other machines (STOP is not an emergency stop)'
+    )
 
 
 @dataclass(frozen=True)

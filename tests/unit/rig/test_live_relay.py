@@ -14,6 +14,7 @@ from flapwing_rig.live_relay import (
     TRIGGER_RESPONSE_DEFINITION,
     LiveConfig,
     PageBuffer,
+    bind_warning,
     decode_trigger_response,
     diagnostics_of,
     encode_trigger_request,
@@ -85,6 +86,13 @@ def test_defaults_bind_loopback_on_the_issue_ports() -> None:
 )
 def test_is_loopback(address: str, loopback: bool) -> None:
     assert is_loopback(address) is loopback
+
+
+def test_a_non_loopback_address_gets_a_warning() -> None:
+    assert bind_warning('127.0.0.1') is None
+    warning = bind_warning('0.0.0.0')
+    assert warning is not None
+    assert 'address=0.0.0.0 is not loopback' in warning
 
 
 def test_header_stamp_read_without_decoding(store) -> None:  # type: ignore[no-untyped-def]

@@ -65,11 +65,11 @@ from flapwing_rig.live_relay import (
     TRIGGER_RESPONSE_DEFINITION,
     LiveConfig,
     PageBuffer,
+    bind_warning,
     diagnostics_of,
     encode_trigger_response,
     extract_fields,
     header_stamp_s,
-    is_loopback,
 )
 from flapwing_rig.nodes.recorder import _make_taker, subscription_qos
 from flapwing_rig.tools.echo import message_class
@@ -273,11 +273,9 @@ class LiveNode(Node):
         )
         self.http = _start_http(cfg.address, cfg.http_port, self._page_config)
         self.http_port = int(self.http.server_address[1])
-        if not is_loopback(cfg.address):
-            log.warning(
-                f'address={cfg.address} is not loopback: the live view (and its STOP/TARE '
-                'services) is reachable from other machines'
-            )
+        warning = bind_warning(cfg.address)
+        if warning is not None:
+            log.warning(warning)
         self.create_timer(cfg.discovery_period_s, self._discover)
         # Page timers run only while a page client is subscribed (idle CPU, issue 12 target).
         self._page_timers = [
@@ -554,6 +552,8 @@ class LiveNode(Node):
         self.server.stop()
         self.http.shutdown()
         self.http.server_close()
+        relayed = sum(t.relayed for t in self._topics.values())
+        self.get_logger().info(f'live: servers stopped ({relayed} messages relayed)')
 
 
 def _unused_callback(_msg: bytes) -> None:
