@@ -85,13 +85,22 @@ def bench_vehicle() -> Path:
 
 
 def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
-    """The demo graph: virtual rig, rig node, simulator, estimator, recorder, programme."""
+    """The demo graph: live view, virtual rig, rig, simulator, estimator, recorder, programme."""
     rig_share = Path(get_package_share_directory('flapwing_rig'))
     sim_share = Path(get_package_share_directory('flapwing_sim'))
     tty = out / 'rig.tty'
     bench = bench_vehicle()
     load_model = args.rig_load_model or f'core:{bench}'
     return [
+        # First: its start-up (imports, message definitions) is over before the rig streams.
+        ProcessSpec(
+            name='live',
+            package='flapwing_rig',
+            executable='live',
+            params_file=str(rig_share / 'config' / 'live.yaml'),
+            parameters={'port': args.live_ws_port, 'http_port': args.live_http_port},
+            ready='Foxglove WebSocket',
+        ),
         ProcessSpec(
             name='virtual_rig',
             package='flapwing_rig',
@@ -157,14 +166,6 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
                 'compression': 'zstd' if args.compress else 'none',
             },
             ready='recording|Recording',
-        ),
-        ProcessSpec(
-            name='live',
-            package='flapwing_rig',
-            executable='live',
-            params_file=str(rig_share / 'config' / 'live.yaml'),
-            parameters={'port': args.live_ws_port, 'http_port': args.live_http_port},
-            ready='Foxglove WebSocket',
         ),
         ProcessSpec(
             name='programme',
