@@ -553,7 +553,8 @@ class LiveNode(Node):
         self.http.shutdown()
         self.http.server_close()
         relayed = sum(t.relayed for t in self._topics.values())
-        self.get_logger().info(f'live: servers stopped ({relayed} messages relayed)')
+        # print, not the ROS logger: after SIGINT the context (and /rosout) is already gone.
+        print(f'[live] shutdown: servers stopped ({relayed} messages relayed)', flush=True)
 
 
 def _unused_callback(_msg: bytes) -> None:
