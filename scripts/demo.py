@@ -22,6 +22,7 @@ import json
 import math
 import os
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -39,6 +40,7 @@ REPO = Path(__file__).resolve().parents[1]
 PRIOR_FORWARD_SPEED = 4.0
 STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
 REACHED_LINE = re.compile(r'stiffness steady: GJ = ([\d.eE+-]+) N m\^2 at f = ([\d.]+) Hz')
+LIVE_PORTS = (8765, 8766)  # the live node's defaults: Foxglove WebSocket, bench page (HTTP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,7 +88,22 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.02,
         help='morphing actuator rate limit [N m^2/s] (default %(default)s)',
     )
+    p.add_argument(
+        '--live-ports',
+        default=','.join(map(str, LIVE_PORTS)),
+        help='live node WebSocket,HTTP ports on 127.0.0.1 (a busy one is replaced by a free one)',
+    )
     return p
+
+
+def loopback_port(port: int) -> int:
+    """``port`` if it is free on 127.0.0.1, else a free port chosen by the kernel."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(('127.0.0.1', port))
+        except OSError:
+            sock.bind(('127.0.0.1', 0))
+        return int(sock.getsockname()[1])
 
 
 def bench_vehicle() -> Path:
@@ -127,7 +144,7 @@ def identification_summary(report: dict[str, Any], truth: dict[str, float] | Non
 
 
 def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
-    """The demo graph: virtual rig, rig node, simulator, estimator, recorder, programme."""
+    """The demo graph: live view, virtual rig, rig, simulator, estimator, recorder, programme."""
     rig_share = Path(get_package_share_directory('flapwing_rig'))
     sim_share = Path(get_package_share_directory('flapwing_sim'))
     tty = out / 'rig.tty'
@@ -140,6 +157,15 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
         else ('--bench', str(bench_file(args)))
     )
     specs = [
+        # First: its start-up (imports, message definitions) is over before the rig streams.
+        ProcessSpec(
+            name='live',
+            package='flapwing_rig',
+            executable='live',
+            params_file=str(rig_share / 'config' / 'live.yaml'),
+            parameters={'port': args.live_ws_port, 'http_port': args.live_http_port},
+            ready='Foxglove WebSocket',
+        ),
         ProcessSpec(
             name='virtual_rig',
             package='flapwing_rig',
@@ -238,7 +264,8 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
         ),
     ]
     if args.mcu:  # the firmware's real ELF in simavr, with the same bench physics around it
-        specs[0] = ProcessSpec(
+        at = next(i for i, spec in enumerate(specs) if spec.name == 'virtual_rig')
+        specs[at] = ProcessSpec(
             name='emulated_mcu',
             package='flapwing_rig',
             executable='emulated_mcu',
@@ -411,11 +438,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     if os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] != 'LOCALHOST':
         print('demo: refusing to run with discovery beyond LOCALHOST', file=sys.stderr)
         return 2
+    try:
+        ws_port, http_port = (int(x) for x in args.live_ports.split(','))
+    except ValueError:
+        print(
+            f'demo: --live-ports {args.live_ports!r} is not WS,HTTP (e.g. 8765,8766)',
+            file=sys.stderr,
+        )
+        return 2
     out = args.out or REPO / 'out' / time.strftime('demo-%Y%m%d-%H%M%S')
     out.mkdir(parents=True, exist_ok=False)
     log_path = out / 'graph.log'
     t0 = time.monotonic()
     print(f'flapwing demo: output in {out}')
+    args.live_ws_port, args.live_http_port = loopback_port(ws_port), loopback_port(http_port)
+    print(
+        f'live view: bench page http://127.0.0.1:{args.live_http_port}/  '
+        f'Foxglove WebSocket ws://127.0.0.1:{args.live_ws_port}  (STOP: not an emergency stop)'
+    )
     steps = len(args.frequencies.split(','))
     schedule = None
     if args.morphing:

@@ -13,6 +13,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/live', glob('share/live/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -33,6 +34,7 @@ setup(
             f'bench = {PACKAGE}.tools.bench:main',
             f'echo = {PACKAGE}.tools.echo:main',
             f'emulated_mcu = {PACKAGE}.tools.emulated_mcu:main',
+            f'live = {PACKAGE}.nodes.live:main',
         ],
     },
 )
