@@ -30,15 +30,15 @@ change while running (the modal basis does not depend on GJ). The explicit terms
 by the aerodynamic and inertial rates of the strips; :func:`steps_per_cycle` raises the
 number of steps per cycle where those rates need it.
 
-Cost per step: two or three small matrix products and 20-30 ufunc calls on (cases, N)
-arrays; flap kinematics are evaluated for a whole chunk of steps at once, and outputs (loads)
-are evaluated afterwards for recorded states, vectorised over steps
-(:meth:`TorsionSolver.outputs`).
+Cost: the step coefficients are computed once per chunk of steps (numpy, cached); the steps
+themselves and the outputs (loads) at recorded states run in compiled loops
+(:mod:`flapwing_sim.core.kernel`), about 2 us per case-step at 9 nodes. The previous numpy
+implementation of the same scheme is kept only as the benchmark baseline
+(``benchmarks/numpy_baseline``).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -46,17 +46,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from flapwing_sim.core.aero import angle_of_attack, relative_wind, wind_speed
-from flapwing_sim.core.kinematics import harmonic_flap, normal_inflow
-from flapwing_sim.core.loads import (
-    StripConstants,
-    WingLoads,
-    aero_section_forces,
-    inertial_section_forces,
-    strip_constants,
-    twisting_moment,
-    wing_loads,
-)
+from flapwing_sim.core.kernel import advance_kernel, forcing_kernel, outputs_kernel
+from flapwing_sim.core.loads import StripConstants, WingLoads, strip_constants
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.span import SpanGrid, build_span
 from flapwing_sim.errors import ParameterError
@@ -64,7 +55,6 @@ from flapwing_sim.errors import ParameterError
 __all__ = [
     'ETD_LIMIT',
     'EXPLICIT_RATE_LIMIT',
-    'FUSED_MAX_CASES',
     'SolverOutputs',
     'StateRecord',
     'TorsionSolver',
@@ -84,10 +74,6 @@ ETD_LIMIT = 2.0
 # stability limit was >= 1.84 in all of them, so 1.2 keeps a 1.5x margin.
 # (tests/unit/sim/test_solver.py::test_stability_extremes keeps this honest.)
 EXPLICIT_RATE_LIMIT = 1.2
-# Up to this many cases the linear update is one fused matrix product (fewest calls); above,
-# elementwise per mode (fewest flops). Both apply the same coefficients; results agree to
-# rounding.
-FUSED_MAX_CASES = 8
 
 
 def cycle_period(params: ModelParams) -> float:
@@ -144,14 +130,6 @@ class _Coefficients(NamedTuple):
     d0: FloatArray
     d1: FloatArray
     d2: FloatArray
-
-
-class _Kinematics(NamedTuple):
-    angle: FloatArray  # (..., cases, 1)
-    rate: FloatArray
-    acc: FloatArray
-    inflow: FloatArray  # (..., cases, N)
-    drive: FloatArray  # (..., cases, N)
 
 
 def _moments(omega: FloatArray, h: FloatArray) -> tuple[FloatArray, ...]:
@@ -249,7 +227,7 @@ def _coefficients(
     )
 
 
-_ALL = slice(None)
+_EMPTY3 = np.zeros((0, 0, 0))
 
 
 def _column(values: Sequence[float]) -> FloatArray:
@@ -311,14 +289,12 @@ class TorsionSolver:
     All cases must share geometry and spatial resolution (one :class:`SpanGrid`); everything
     else (frequency, stroke, speeds, air data, CL/CD, GJ) is per case.
 
-    Internally one row per case holds, contiguously, the nodal fields the forcing needs
-    (phi, phi + pi/2, x_cg phi_t, phi_t), the modal state [eta, eta'] and its swap
-    [eta', eta], three slots of modal force history and a constant 1. The linear update of a
-    step applies precomputed per-case, per-mode coefficients to that row and maps the new modal
-    state back to the nodal fields -- as one elementwise product and one matrix product for a
-    few cases (:data:`FUSED_MAX_CASES`), elementwise per mode plus a thin matrix product for
-    many. Then the strip forcing of :mod:`flapwing_sim.core.aero` and
-    :mod:`flapwing_sim.core.loads` is projected into the next history slot.
+    The state is the modal [eta, eta'] per case and three slots of modal force history. Step
+    coefficients (per case and mode, :func:`_coefficients`) are computed once per chunk of
+    steps; the steps themselves, nodal fields and the strip forcing of
+    :mod:`flapwing_sim.core.aero` and :mod:`flapwing_sim.core.loads` run in the compiled
+    kernel (:func:`flapwing_sim.core.kernel.advance_kernel`), one case after the other, so a
+    case computes the same numbers alone and inside a batch.
 
     Args:
         cases: Parameters of each case (at least one).
@@ -341,42 +317,13 @@ class TorsionSolver:
         m = n - 1
         self._n = n
         self._m = m
-        self._build_layout()
+        self._mo_t = np.ascontiguousarray(grid.modes_out.T)  # (m, N): phi = eta @ _mo_t
+        self._m_in = np.ascontiguousarray(grid.modes_in)  # (m, N): g = _m_in @ tau
         self._cases = list(cases)
         self._set_case_arrays()
         self.reset()
 
     # ------------------------------------------------------------------ setup and state
-    def _build_layout(self) -> None:
-        n, m = self._n, self._m
-        mo_t = self.grid.modes_out.T  # (m, N)
-        front = 4 * n + 4 * m
-        self._e0 = 4 * n  # start of [eta, eta']
-        self._g0 = 4 * n + 4 * m  # start of the three force slots
-        self._one = self._g0 + 6 * m  # a constant 1 (carries the pi/2 offset in the fused path)
-        self._width = self._one + 1
-        self._front = front
-        bout = np.zeros((2 * m, front))
-        bout[:m, :n] = mo_t
-        bout[:m, n : 2 * n] = mo_t
-        bout[m:, 2 * n : 3 * n] = mo_t * self.grid.x_cg[None, :]
-        bout[m:, 3 * n : 4 * n] = mo_t
-        bout[:, 4 * n : 4 * n + 2 * m] = np.eye(2 * m)
-        bout[m:, 4 * n + 2 * m : 4 * n + 3 * m] = np.eye(m)
-        bout[:m, 4 * n + 3 * m : 4 * n + 4 * m] = np.eye(m)
-        offset = np.zeros((1, front))
-        offset[0, n : 2 * n] = math.pi / 2.0  # sin(phi + pi/2) = cos(phi)
-        self._bout = bout
-        self._offset = offset
-        self._bout_ext = np.ascontiguousarray(np.vstack([bout, offset]))
-        # Fused path: [eta, eta' | swap | g0 | g1 | g2 | 1] * coefficients, summed and mapped
-        # to the nodal fields by one product.
-        self._wout = np.ascontiguousarray(np.vstack([bout] * 5 + [offset]))
-        self._pin = np.ascontiguousarray(
-            np.concatenate([self.grid.modes_in.T, self.grid.modes_in.T], axis=1)
-        )
-        self._mo_t = np.ascontiguousarray(mo_t)
-
     def _set_case_arrays(self) -> None:
         cases = self._cases
         kin = [p.kinematics for p in cases]
@@ -385,10 +332,6 @@ class TorsionSolver:
         self._amplitude = _column([k.amplitude for k in kin])
         self._mean_angle = _column([k.mean_angle for k in kin])
         self._forward = _column([p.flight.forward_speed for p in cases])
-        # Full (cases, N) copy for the inner loop: same-shape ufuncs skip broadcasting overhead.
-        self._forward_full = np.ascontiguousarray(
-            np.broadcast_to(self._forward, (len(cases), self._n))
-        )
         self._descent = _column([p.flight.descent_speed for p in cases])
         self.stiffness = np.asarray([p.vehicle.torsional_stiffness for p in cases], dtype=float)
         self.strips: StripConstants = strip_constants(
@@ -397,15 +340,32 @@ class TorsionSolver:
             _column([p.aero.cl_max for p in cases]),
             _column([p.aero.cd_max for p in cases]),
         )
+        st = self.strips
+        # Flat, contiguous per-case arrays for the kernels.
+        self._k_case = tuple(
+            np.ascontiguousarray(a.reshape(-1))
+            for a in (self._omega, self._amplitude, self._mean_angle, self._forward,
+                      self._descent)
+        )  # fmt: skip
+        self._k_strip = tuple(
+            np.ascontiguousarray(np.broadcast_to(a, (len(cases), self._n)))
+            for a in (st.lift_factor, st.drag_factor, st.arm_lift, st.arm_drag)
+        )
+        self._k_node = tuple(
+            np.ascontiguousarray(np.asarray(a, dtype=float))
+            for a in (st.inertial_drive, st.first_moment, st.span_mass_moment, st.weights,
+                      st.x_cg, st.y)
+        )  # fmt: skip
         self._modal_omega = np.sqrt(self.stiffness[:, None] * self.grid.eigenvalues[None, :])
-        self._modal_omega2 = self._modal_omega**2
+        self._modal_omega2 = np.ascontiguousarray(self._modal_omega**2)
         self._nominal = _column([cycle_period(p) / steps_per_cycle(p) for p in cases])
         self._set_resolved(self._nominal)
-        self._cache: dict[tuple[bytes, bytes, bytes, int], list[tuple[FloatArray, ...]]] = {}
+        self._cache: dict[tuple[bytes, bytes, bytes, int], FloatArray] = {}
+        self._chunk_cache: dict[tuple[bytes, bytes, bytes, int], FloatArray] = {}
 
     def _set_resolved(self, h: FloatArray) -> None:
         """Mask of the modes the step h resolves (ETD); the others are quasi-static (BE)."""
-        self._resolved = (self._modal_omega * h < ETD_LIMIT).astype(float)
+        self._resolved = np.ascontiguousarray((self._modal_omega * h < ETD_LIMIT).astype(float))
 
     @property
     def cases(self) -> tuple[ModelParams, ...]:
@@ -431,70 +391,40 @@ class TorsionSolver:
         c, m = self.n_cases, self._m
         tip = np.asarray([math.radians(p.kinematics.initial_tip_twist_deg) for p in self._cases])
         phi0 = tip[:, None] * (self.grid.y / self.grid.half_span)[None, :]
-        self._buf = np.zeros((c, self._width))
-        self._buf[:, self._one] = 1.0
-        self._buf[:, self._e0 : self._e0 + m] = phi0 @ self.grid.modes_project.T
-        self._alloc_work(c)
+        self._state = np.zeros((c, 2 * m))
+        self._state[:, :m] = phi0 @ self.grid.modes_project.T
+        self._slots = np.zeros((c, 3, m))
         self.time = np.zeros(c)
         self.phase = np.zeros(c)
         self._h1 = np.ones((c, 1))
         self._h2 = np.ones((c, 1))
         self._refresh()
 
-    def _alloc_work(self, cases: int) -> None:
-        self._ext = np.zeros((cases, 2 * self._m + 1))
-        self._ext[:, -1] = 1.0
-        self._tmp = np.zeros((cases, 2 * self._m))
-        self._prod = np.zeros((cases, self._width - self._e0))
-
-    def _views(self) -> None:
-        b = self._buf
-        m = self._m
-        self._state_view = b[:, self._e0 : self._e0 + 2 * m]
-        self._slots = [b[:, self._g0 + 2 * m * j : self._g0 + 2 * m * (j + 1)] for j in range(3)]
-
     def _refresh(self) -> None:
-        """Recompute nodal fields and restart the force history at the current state."""
-        self._views()
-        b = self._buf
-        b[:, : self._front] = self._state_view @ self._bout + self._offset
-        for slot in self._slots:
-            slot[...] = 0.0
+        """Restart the force history at the current state and phase."""
+        self._slots[...] = 0.0
         self._slot = 0
-        self._count = 0
-        kin = self._kinematics(self.phase.reshape(-1, 1))
-        self._slots[0][...] = self._forcing(kin.inflow, kin.drive) @ self._pin
+        forcing_kernel(
+            self._state,
+            np.ascontiguousarray(self.phase, dtype=float),
+            *self._k_case,
+            self._k_strip[2],
+            self._k_strip[3],
+            self._k_node[0],
+            self._k_node[4],
+            self._k_node[5],
+            self._mo_t,
+            self._m_in,
+            self._slots[:, 0, :],
+        )
         self._count = 1
 
-    def _kinematics(self, theta: FloatArray, idx: NDArray[np.intp] | slice = _ALL) -> _Kinematics:
-        """Flap kinematics and per-strip drives at phases theta, shape (..., cases, 1)."""
-        flap = harmonic_flap(theta, self._omega[idx], self._amplitude[idx], self._mean_angle[idx])
-        inflow = normal_inflow(self.strips.y, flap.angle, flap.rate, self._descent[idx])
-        drive = self.strips.inertial_drive * flap.acceleration
-        return _Kinematics(flap.angle, flap.rate, flap.acceleration, inflow, drive)
-
-    def _forcing(self, inflow: FloatArray, drive: FloatArray) -> FloatArray:
-        """Twisting moment per span at the current nodal fields, shape (cases, N)."""
-        n = self._n
-        b = self._buf
-        trig = np.sin(b[:, : 2 * n])
-        sp = trig[:, :n]
-        cp = trig[:, n:]
-        normal, tangential = relative_wind(sp, cp, inflow, self._forward, b[:, 2 * n : 3 * n])
-        speed = wind_speed(normal, tangential)
-        return twisting_moment(
-            cp, normal, tangential, speed, drive, self.strips.arm_lift, self.strips.arm_drag
-        )
-
     # ------------------------------------------------------------------------ stepping
-    def _plan(
-        self, h: FloatArray, h1: FloatArray, h2: FloatArray, count: int
-    ) -> list[tuple[FloatArray, ...]]:
-        """Coefficients for one step, per position of the newest force slot.
+    def _plan(self, h: FloatArray, h1: FloatArray, h2: FloatArray, count: int) -> FloatArray:
+        """Coefficients for one step, shape (cases, 5, 2 modes).
 
-        Each entry is ``(c1, c2, d_slot0, d_slot1, d_slot2, row)``: arrays (cases, 2 modes) with
-        ``[eta, eta']+ = c1 [eta, eta'] + c2 [eta', eta] + sum_j d_slotj g_slotj``, and the same
-        coefficients as one row per case aligned with the state buffer for the fused path.
+        ``[c1, c2, d_newest, d_previous, d_oldest]`` with
+        ``[eta, eta']+ = c1 [eta, eta'] + c2 [eta', eta] + sum_a d_a [g_a, g_a]``.
         """
         key = (h.tobytes(), h1.tobytes(), h2.tobytes(), count)
         cached = self._cache.get(key)
@@ -503,13 +433,7 @@ class TorsionSolver:
         if len(self._cache) > 12:
             self._cache.clear()
         co = _coefficients(self._modal_omega, h, h1, h2, count)
-        plan: list[tuple[FloatArray, ...]] = []
-        for newest in range(3):
-            by_age = [co.d0, co.d1, co.d2]  # newest, previous, oldest
-            by_slot = [by_age[(newest - j) % 3] for j in range(3)]
-            arrays = (co.c1, co.c2, *by_slot)
-            row = np.concatenate([*arrays, np.ones((self.n_cases, 1))], axis=1)
-            plan.append(tuple(np.ascontiguousarray(a, dtype=float) for a in (*arrays, row)))
+        plan = np.ascontiguousarray(np.stack([co.c1, co.c2, co.d0, co.d1, co.d2], axis=1))
         self._cache[key] = plan
         return plan
 
@@ -523,82 +447,62 @@ class TorsionSolver:
         """
         if steps <= 0:
             return
-        n, m = self._n, self._m
         h = np.ascontiguousarray(np.asarray(h, dtype=float).reshape(-1, 1))
-        k = np.arange(1, steps + 1, dtype=float).reshape(-1, 1, 1)
-        theta0 = self.phase.reshape(-1, 1)
-        thetas = theta0 + k * (self._omega * h)  # after each step, (steps, cases, 1)
-        kin = self._kinematics(thetas)
-        inflow, drive = kin.inflow, kin.drive
+        dtheta = (self._omega * h)[:, 0]
+        theta0 = self.phase
         count = self._count
         self._set_resolved(h)
-        plans = [
-            self._plan(h, self._h1, self._h2, count),
-            self._plan(h, h, self._h1, min(count + 1, 3)),
-            self._plan(h, h, h, min(count + 2, 3)),
-        ]
+        key = (h.tobytes(), self._h1.tobytes(), self._h2.tobytes(), count)
+        coef = self._chunk_cache.get(key)
+        if coef is None:
+            coef = np.ascontiguousarray(
+                np.stack([
+                    self._plan(h, self._h1, self._h2, count),
+                    self._plan(h, h, self._h1, min(count + 1, 3)),
+                    self._plan(h, h, h, min(count + 2, 3)),
+                ])
+            )  # fmt: skip
+            self._chunk_cache = {key: coef}
         if record is not None:
             r0 = record.size
-            record.phase[r0] = self.phase
-            record.phase[r0 + 1 : r0 + steps] = thetas[:-1, :, 0]
-            record.time[r0 : r0 + steps] = self.time[None, :] + k[:, :, 0] * h[:, 0] - h[:, 0]
+            k = np.arange(1, steps + 1, dtype=float).reshape(-1, 1)
+            record.phase[r0] = theta0
+            record.phase[r0 + 1 : r0 + steps] = theta0[None, :] + k[:-1] * dtheta[None, :]
+            record.time[r0 : r0 + steps] = self.time[None, :] + k * h[:, 0] - h[:, 0]
             rec_state = record.state[r0 : r0 + steps]
             rec_force = record.force[r0 : r0 + steps]
             record.size = r0 + steps
-        buf = self._buf
-        front = buf[:, : self._front]
-        angles = buf[:, : 2 * n]
-        pitch = buf[:, 2 * n : 3 * n]
-        state = self._state_view
-        swapped = buf[:, self._e0 + 2 * m : self._e0 + 4 * m]
-        slots = self._slots
-        g0, g1, g2 = slots
-        pin = self._pin
-        bout = self._bout_ext
-        ext = self._ext  # [new eta, eta' | 1]
-        new = ext[:, : 2 * m]
-        tmp = self._tmp
-        fused = self.n_cases <= FUSED_MAX_CASES
-        packed = buf[:, self._e0 :]
-        prod = self._prod
-        wout = self._wout
-        forward = self._forward_full
-        arm_lift = self.strips.arm_lift
-        arm_drag = self.strips.arm_drag
-        newest = self._slot
-        for i in range(steps):
-            if record is not None:
-                rec_state[i] = state
-                rec_force[i] = slots[newest][:, :m]
-            c1, c2, d0, d1, d2, row = plans[i if i < 2 else 2][newest]
-            if fused:
-                # Few cases: one product and one matrix product do the whole linear update.
-                np.multiply(row, packed, out=prod)
-                np.matmul(prod, wout, out=front)
-            else:
-                # Many cases: elementwise per mode (the fused product would cost ~5x the flops).
-                np.multiply(c1, state, out=new)
-                np.multiply(c2, swapped, out=tmp)
-                np.add(new, tmp, out=new)
-                np.multiply(d0, g0, out=tmp)
-                np.add(new, tmp, out=new)
-                np.multiply(d1, g1, out=tmp)
-                np.add(new, tmp, out=new)
-                np.multiply(d2, g2, out=tmp)
-                np.add(new, tmp, out=new)
-                # Nodal fields, the new state and its swap in one product (the 1 adds pi/2).
-                np.matmul(ext, bout, out=front)
-            trig = np.sin(angles)
-            sp = trig[:, :n]
-            cp = trig[:, n:]
-            normal, tangential = relative_wind(sp, cp, inflow[i], forward, pitch)
-            speed = wind_speed(normal, tangential)
-            tau = twisting_moment(cp, normal, tangential, speed, drive[i], arm_lift, arm_drag)
-            newest = newest + 1 if newest < 2 else 0
-            np.matmul(tau, pin, out=slots[newest])
-        self._slot = newest
+        else:
+            rec_state = _EMPTY3
+            rec_force = _EMPTY3
+        om, amp, mean, fwd, desc = self._k_case
+        drive, _, _, _, x_cg, y = self._k_node
+        self._slot = advance_kernel(
+            steps,
+            self._slot,
+            self._state,
+            self._slots,
+            coef,
+            theta0,
+            dtheta,
+            om,
+            amp,
+            mean,
+            fwd,
+            desc,
+            self._k_strip[2],
+            self._k_strip[3],
+            drive,
+            x_cg,
+            y,
+            self._mo_t,
+            self._m_in,
+            rec_state,
+            rec_force,
+            record is not None,
+        )
         self._count = min(count + steps, 3)
-        self.phase = thetas[-1, :, 0].copy()
+        self.phase = theta0 + steps * dtheta
         self.time = self.time + steps * h[:, 0]
         if steps >= 2:
             self._h1 = h
@@ -617,7 +521,12 @@ class TorsionSolver:
         with_aoa: bool = True,
         cases: NDArray[np.intp] | None = None,
     ) -> SolverOutputs:
-        """Evaluate all outputs for stacked states, vectorised over leading axes.
+        """Evaluate all outputs for stacked states (compiled, :func:`outputs_kernel`).
+
+        Unresolved modes follow their quasi-static response g/Omega^2: their acceleration is
+        ~(omega/Omega)^2 smaller than the rest, while g - Omega^2 eta would only amplify the
+        backward-Euler lag by Omega^2 (an O(h) error). So only resolved modes contribute to
+        the twist acceleration.
 
         Args:
             state: Modal states [eta, eta'], shape (..., cases, 2 modes).
@@ -631,54 +540,54 @@ class TorsionSolver:
             The outputs (loads are vehicle totals).
         """
         n, m = self._n, self._m
-        idx: NDArray[np.intp] | slice = _ALL if cases is None else cases
-        forward = self._forward[idx]
-        st = self.strips
-        if cases is not None:
-            st = dataclasses.replace(
-                st,
-                lift_factor=st.lift_factor[idx],
-                drag_factor=st.drag_factor[idx],
-                arm_lift=st.arm_lift[idx],
-                arm_drag=st.arm_drag[idx],
-            )
-        x = state @ self._bout + self._offset
-        trig = np.sin(x[..., : 2 * n])
-        sp = trig[..., :n]
-        cp = trig[..., n:]
-        pitch = x[..., 2 * n : 3 * n]
-        rate = x[..., 3 * n : 4 * n]
-        kin = self._kinematics(phase[..., None], idx)
-        normal, tangential = relative_wind(sp, cp, kin.inflow, forward, pitch)
-        speed = wind_speed(normal, tangential)
-        # Unresolved modes follow their quasi-static response g/Omega^2: their acceleration is
-        # ~(omega/Omega)^2 smaller than the rest, while g - Omega^2 eta would only amplify the
-        # backward-Euler lag by Omega^2 (an O(h) error). So only resolved modes contribute.
-        modal = (force - self._modal_omega2[idx] * state[..., :m]) * self._resolved[idx]
-        acc = modal @ self._mo_t
-        ta, na = aero_section_forces(
-            sp, cp, normal, tangential, speed, kin.inflow, pitch, forward, st
+        state = np.asarray(state, dtype=float)
+        lead = state.shape[:-1]
+        count = lead[-1] if lead else 1
+        idx = np.arange(self.n_cases) if cases is None else np.asarray(cases, dtype=np.intp)
+        if idx.size != count:
+            msg = f'outputs: {count} cases in the state arrays, {idx.size} case indices'
+            raise ParameterError(msg)
+        rows = int(np.prod(lead)) if lead else 1
+        row_case = np.ascontiguousarray(np.broadcast_to(idx, (rows // max(count, 1), count)))
+        flap = np.empty((rows, 3))
+        fields = np.empty((rows, 4, n))
+        loads = np.empty((rows, 5))
+        st, sl, node = self._k_case, self._k_strip, self._k_node
+        outputs_kernel(
+            np.ascontiguousarray(state.reshape(rows, 2 * m)),
+            np.ascontiguousarray(np.asarray(force, dtype=float).reshape(rows, m)),
+            np.ascontiguousarray(np.asarray(phase, dtype=float).reshape(rows)),
+            row_case.reshape(rows),
+            *st,
+            *sl,
+            *node,
+            self._mo_t,
+            self._modal_omega2,
+            self._resolved,
+            with_aoa,
+            flap,
+            fields,
+            loads,
         )
-        ti, ni = inertial_section_forces(sp, cp, rate, acc, st.first_moment)
-        angle, flap_rate, flap_acc = kin.angle[..., 0], kin.rate[..., 0], kin.acc[..., 0]
-        loads = wing_loads(ta, na, ti, ni, angle, flap_rate, flap_acc, st)
-        aoa = angle_of_attack(normal, tangential) if with_aoa else np.empty((0,))
+        field = fields.reshape(*lead, 4, n)
+        fl = flap.reshape(*lead, 3)
+        ld = loads.reshape(*lead, 5)
         return SolverOutputs(
             time=np.array(time, dtype=float),
             phase=np.array(phase, dtype=float),
-            flap_angle=angle,
-            flap_rate=flap_rate,
-            flap_acceleration=flap_acc,
-            twist=x[..., :n],
-            twist_rate=rate,
-            twist_acceleration=acc,
-            angle_of_attack=aoa,
-            loads=loads,
+            flap_angle=fl[..., 0],
+            flap_rate=fl[..., 1],
+            flap_acceleration=fl[..., 2],
+            twist=field[..., 0, :],
+            twist_rate=field[..., 1, :],
+            twist_acceleration=field[..., 2, :],
+            angle_of_attack=field[..., 3, :] if with_aoa else np.empty((0,)),
+            loads=WingLoads(*(ld[..., i] for i in range(5))),
         )
 
     def current_state(self) -> tuple[FloatArray, FloatArray]:
         """Copies of the modal state (cases, 2 modes) and modal force (cases, modes)."""
-        return self._state_view.copy(), self._slots[self._slot][:, : self._m].copy()
+        return self._state.copy(), self._slots[:, self._slot, :].copy()
 
     def sample(self, with_aoa: bool = True) -> SolverOutputs:
         """Outputs of all cases at the current state, arrays lead with (cases,)."""
@@ -687,7 +596,9 @@ class TorsionSolver:
 
     def finite(self) -> NDArray[np.bool_]:
         """Per-case flag: state finite (False means the case diverged)."""
-        return np.asarray(np.isfinite(self._buf).all(axis=1))
+        return np.asarray(
+            np.isfinite(self._state).all(axis=1) & np.isfinite(self._slots).all(axis=(1, 2))
+        )
 
     # --------------------------------------------------------------- live modifications
     def set_cases(self, cases: Sequence[ModelParams]) -> None:
@@ -723,11 +634,10 @@ class TorsionSolver:
         """Drop the cases where ``mask`` is False (batch compaction); the rest continue exactly."""
         idx = np.flatnonzero(mask)
         self._cases = [self._cases[i] for i in idx]
-        self._buf = np.ascontiguousarray(self._buf[idx])
-        self._alloc_work(idx.size)
+        self._state = np.ascontiguousarray(self._state[idx])
+        self._slots = np.ascontiguousarray(self._slots[idx])
         self.time = self.time[idx]
         self.phase = self.phase[idx]
         self._h1 = self._h1[idx]
         self._h2 = self._h2[idx]
         self._set_case_arrays()
-        self._views()

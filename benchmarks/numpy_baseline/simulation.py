@@ -1,0 +1,781 @@
+"""Running the model: a live stepping object, a single-case run, and batched runs.
+
+All three use one engine, :class:`~flapwing_sim.core.solver.TorsionSolver`, so a case run alone
+and the same case inside a batch follow the same arithmetic.
+
+* :class:`WingSimulation` -- live: ``advance(duration)`` returns a :class:`WingSample`; the flap
+  phase is integrated, so ``set_operating_point(frequency=...)`` keeps the flap angle
+  continuous and ``set_phase`` follows a measured rig phase; completed cycles come out of a
+  built-in :class:`~flapwing_sim.core.metrics.CycleAnalyzer`.
+* :func:`run` -- one case until settled (or a fixed number of cycles), with time series and
+  per-cycle metrics (:class:`RunResult`).
+* :func:`run_batch` -- many cases, vectorised: per-case summary of the last cycle and its
+  waveform over the flap phase (:class:`CaseResult`).
+
+Time stepping uses ``steps_per_cycle`` steps per cycle (raised where the explicit strip terms
+need it, :func:`~flapwing_sim.core.solver.steps_per_cycle`), i.e. each case has its own time
+step; cycle boundaries fall on steps. Runs record the state before each step, so cycle k holds
+the samples at theta = 2 pi (k + i/S), i = 0..S-1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from flapwing_sim.core.loads import WingLoads
+from flapwing_sim.core.metrics import (
+    CycleAnalyzer,
+    CycleMetrics,
+    SettleTracker,
+    cycle_arrays,
+    metrics_from_arrays,
+    settle_quantities,
+)
+from flapwing_sim.core.params import ModelParams
+from solver import (  # the baseline copy beside this file
+    SolverOutputs,
+    StateRecord,
+    TorsionSolver,
+    cycle_period,
+    grid_for,
+    steps_per_cycle,
+)
+from flapwing_sim.errors import ParameterError, SolverError
+
+__all__ = [
+    'CaseResult',
+    'CycleWaveform',
+    'RunResult',
+    'WingSample',
+    'WingSimulation',
+    'run',
+    'run_batch',
+]
+
+FloatArray = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+
+# Keys that may change while a simulation runs (geometry and resolution may not).
+LIVE_KEYS = {
+    'frequency': 'kinematics.frequency',
+    'forward_speed': 'flight.forward_speed',
+    'torsional_stiffness': 'vehicle.torsional_stiffness',
+    'descent_speed': 'flight.descent_speed',
+    'air_density': 'flight.air_density',
+}
+
+
+# --------------------------------------------------------------------------- live stepping
+@dataclass(frozen=True, eq=False)
+class WingSample:
+    """One output sample of the live model; loads are vehicle totals (both wings), SI.
+
+    Attributes:
+        time: Model time t [s].
+        phase: Flap phase wrapped to [0, 2 pi) [rad].
+        cycle_index: Completed flap cycles, floor(theta / 2 pi).
+        frequency: Flapping frequency f [Hz].
+        flap_angle: gamma [rad].
+        flap_rate: gamma_dot [rad/s].
+        flap_acceleration: gamma_ddot [rad/s^2].
+        span_stations: y of the span nodes [m], shape (N,).
+        twist: phi at the nodes [rad], (N,).
+        twist_rate: phi_t [rad/s], (N,).
+        angle_of_attack: alpha [rad], (N,).
+        thrust: F_X [N].
+        thrust_inertial: Inertial part of F_X [N].
+        lift: F_Z [N].
+        hinge_moment: Hinge moment, both wings [N m].
+        power: Mechanical power into both wings [W].
+        mid_twist: phi at y = b/4 [rad].
+        completed_cycle: Metrics of the most recent cycle completed during the call, or None.
+    """
+
+    time: float
+    phase: float
+    cycle_index: int
+    frequency: float
+    flap_angle: float
+    flap_rate: float
+    flap_acceleration: float
+    span_stations: FloatArray
+    twist: FloatArray
+    twist_rate: FloatArray
+    angle_of_attack: FloatArray
+    thrust: float
+    thrust_inertial: float
+    lift: float
+    hinge_moment: float
+    power: float
+    mid_twist: float
+    completed_cycle: CycleMetrics | None = None
+
+    @property
+    def tip_twist(self) -> float:
+        """Twist at the tip [rad]."""
+        return float(self.twist[-1])
+
+
+class WingSimulation:
+    """The model of one vehicle stepped in real time or faster (used by the simulator node).
+
+    Args:
+        params: Model parameters.
+    """
+
+    def __init__(self, params: ModelParams) -> None:
+        self._params = params
+        self._solver = TorsionSolver([params])
+        self._mid_row = self._solver.grid.mid_row
+        self.analyzer = CycleAnalyzer(params)
+        self._completed: list[CycleMetrics] = []
+        self._records: dict[int, StateRecord] = {}
+
+    @property
+    def params(self) -> ModelParams:
+        """Current parameters (operating-point changes included)."""
+        return self._params
+
+    @property
+    def time(self) -> float:
+        """Model time [s]."""
+        return float(self._solver.time[0])
+
+    @property
+    def phase(self) -> float:
+        """Unwrapped flap phase theta [rad]."""
+        return float(self._solver.phase[0])
+
+    @property
+    def span_stations(self) -> FloatArray:
+        """Span nodes y [m], shape (N,)."""
+        return self._solver.grid.y
+
+    @property
+    def nominal_step(self) -> float:
+        """Largest internal step [s]: one cycle / steps_per_cycle at the current frequency."""
+        return float(self._solver.nominal_step()[0, 0])
+
+    def reset(self) -> None:
+        """Back to t = 0 with the initial twist (current parameters kept)."""
+        self._solver.reset()
+        self.analyzer = CycleAnalyzer(self._params)
+        self._completed.clear()
+
+    def sample(self) -> WingSample:
+        """Outputs at the current state (does not feed the cycle analyzer)."""
+        return self._to_sample(self._solver.sample(), 0, None)
+
+    def advance(self, duration: float) -> WingSample:
+        """Advance the model by ``duration`` seconds and return the sample at the end.
+
+        The interval is split into the fewest equal substeps not longer than
+        :attr:`nominal_step`. Every substep end is fed to the cycle analyzer, so cycle metrics
+        do not depend on how often this is called.
+
+        Args:
+            duration: Model time to advance [s], >= 0.
+
+        Returns:
+            The sample at the new time; ``completed_cycle`` is set when a cycle completed.
+
+        Raises:
+            ValueError: Negative or non-finite duration.
+            SolverError: The state became non-finite.
+        """
+        if not (duration >= 0.0 and math.isfinite(duration)):
+            msg = f'duration must be finite and >= 0 s, got {duration!r}'
+            raise ValueError(msg)
+        if duration == 0.0:
+            return self.sample()
+        solver = self._solver
+        steps = max(1, math.ceil(duration / self.nominal_step - 1e-9))
+        h = np.full((1, 1), duration / steps)
+        record = self._records.get(steps)
+        if record is None:
+            record = StateRecord(steps, 1, solver.modes)
+            self._records = {steps: record}
+        record.clear()
+        solver.advance(steps, h, record)
+        if not solver.finite()[0]:
+            msg = f'model state diverged at t = {self.time:.6g} s'
+            raise SolverError(msg)
+        end_state, end_force = solver.current_state()
+        if steps == 1:
+            state, force = end_state[None], end_force[None]
+            phase, time = solver.phase[None], solver.time[None]
+        else:
+            state = np.concatenate([record.state[1:steps], end_state[None]], axis=0)
+            force = np.concatenate([record.force[1:steps], end_force[None]], axis=0)
+            phase = np.concatenate([record.phase[1:steps], solver.phase[None]], axis=0)
+            time = np.concatenate([record.time[1:steps], solver.time[None]], axis=0)
+        outs = solver.outputs(state, force, phase, time, with_aoa=True)
+        tip = outs.twist[:, 0, -1]
+        mid = outs.twist[:, 0, :] @ self._mid_row
+        latest: CycleMetrics | None = None
+        loads = outs.loads
+        for i in range(steps):
+            done = self.analyzer.add(
+                float(time[i, 0]),
+                float(phase[i, 0]),
+                float(outs.flap_angle[i, 0]),
+                float(loads.thrust[i, 0]),
+                float(loads.thrust_inertial[i, 0]),
+                float(loads.lift[i, 0]),
+                float(loads.power[i, 0]),
+                float(loads.hinge_moment[i, 0]),
+                float(tip[i]),
+                float(mid[i]),
+            )
+            if done is not None:
+                latest = done
+                self._completed.append(done)
+        return self._to_sample(outs, steps - 1, latest)
+
+    def pop_cycles(self) -> list[CycleMetrics]:
+        """All cycle metrics completed since the last call (oldest first)."""
+        done, self._completed = self._completed, []
+        return done
+
+    def set_operating_point(
+        self,
+        *,
+        frequency: float | None = None,
+        forward_speed: float | None = None,
+        torsional_stiffness: float | None = None,
+        descent_speed: float | None = None,
+        air_density: float | None = None,
+    ) -> ModelParams:
+        """Change the operating point while running, continuously.
+
+        The state (twist field and flap phase) is kept, so the flap angle does not jump; the
+        settle test of the cycle analyzer restarts and reports when the new state has settled.
+
+        Args:
+            frequency: f [Hz].
+            forward_speed: U [m/s].
+            torsional_stiffness: GJ [N m^2].
+            descent_speed: w [m/s].
+            air_density: rho_air [kg/m^3].
+
+        Returns:
+            The new parameters.
+
+        Raises:
+            ParameterError: An invalid value (nothing changes then).
+        """
+        given = {
+            'frequency': frequency,
+            'forward_speed': forward_speed,
+            'torsional_stiffness': torsional_stiffness,
+            'descent_speed': descent_speed,
+            'air_density': air_density,
+        }
+        changes = {LIVE_KEYS[k]: v for k, v in given.items() if v is not None}
+        if not changes:
+            return self._params
+        new = self._params.with_values(changes)
+        self._solver.set_cases([new])
+        self._params = new
+        self.analyzer.update_params(new)
+        return new
+
+    def set_phase(self, phase: float) -> None:
+        """Jump to a flap phase (e.g. the measured rig phase), keeping the twist state.
+
+        The phase is taken modulo 2 pi and the nearest unwrapped value is used, so the cycle
+        count continues.
+
+        Args:
+            phase: Flap phase [rad] (any real value).
+        """
+        current = self.phase
+        delta = (float(phase) - current + math.pi) % TWO_PI - math.pi
+        self._solver.set_phase(np.asarray([current + delta]))
+
+    def _to_sample(self, outs: SolverOutputs, row: int, latest: CycleMetrics | None) -> WingSample:
+        idx: tuple[int, ...] = (row, 0) if outs.time.ndim == 2 else (0,)
+        twist = np.array(outs.twist[idx])
+        theta = float(outs.phase[idx])
+        loads = outs.loads
+        return WingSample(
+            time=float(outs.time[idx]),
+            phase=theta % TWO_PI,
+            cycle_index=math.floor(theta / TWO_PI + 1e-9),
+            frequency=self._params.kinematics.frequency,
+            flap_angle=float(outs.flap_angle[idx]),
+            flap_rate=float(outs.flap_rate[idx]),
+            flap_acceleration=float(outs.flap_acceleration[idx]),
+            span_stations=self._solver.grid.y,
+            twist=twist,
+            twist_rate=np.array(outs.twist_rate[idx]),
+            angle_of_attack=np.array(outs.angle_of_attack[idx]),
+            thrust=float(loads.thrust[idx]),
+            thrust_inertial=float(loads.thrust_inertial[idx]),
+            lift=float(loads.lift[idx]),
+            hinge_moment=float(loads.hinge_moment[idx]),
+            power=float(loads.power[idx]),
+            mid_twist=float(twist @ self._mid_row),
+            completed_cycle=latest,
+        )
+
+
+# ------------------------------------------------------------------------------ batch engine
+@dataclass(frozen=True, eq=False)
+class CycleWaveform:
+    """One cycle of a case sampled uniformly in flap phase (vehicle totals, SI).
+
+    Attributes:
+        phase: theta mod 2 pi of each sample [rad], shape (S,), from 0.
+        flap_angle: gamma [rad], (S,).
+        flap_rate: gamma_dot [rad/s], (S,).
+        thrust: F_X [N], (S,).
+        lift: F_Z [N], (S,).
+        hinge_moment: Hinge moment [N m], (S,).
+        power: Mechanical power [W], (S,).
+        tip_twist: Tip twist [rad], (S,).
+        mid_twist: Twist at b/4 [rad], (S,).
+    """
+
+    phase: FloatArray
+    flap_angle: FloatArray
+    flap_rate: FloatArray
+    thrust: FloatArray
+    lift: FloatArray
+    hinge_moment: FloatArray
+    power: FloatArray
+    tip_twist: FloatArray
+    mid_twist: FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class CaseResult:
+    """Summary of one case of :func:`run_batch`.
+
+    Attributes:
+        params: The case parameters.
+        metrics: Metrics of the last completed cycle (``metrics.settled`` as below).
+        settled: The settle test passed at the last cycle.
+        cycles_run: Completed cycles.
+        steps_per_cycle: Time steps per cycle used.
+        waveform: The last cycle over the flap phase.
+        error: None, or why the case stopped (e.g. divergence).
+    """
+
+    params: ModelParams
+    metrics: CycleMetrics
+    settled: bool
+    cycles_run: int
+    steps_per_cycle: int
+    waveform: CycleWaveform
+    error: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """Time series and per-cycle metrics of one case (:func:`run`).
+
+    Series have one row per time step (S = steps per cycle rows per cycle); loads are vehicle
+    totals (both wings), SI.
+
+    Attributes:
+        params: Case parameters.
+        steps_per_cycle: Samples (= time steps) per cycle.
+        time: t [s], shape (rows,).
+        phase: Unwrapped flap phase [rad], (rows,).
+        flap_angle: gamma [rad], (rows,).
+        flap_rate: gamma_dot [rad/s], (rows,).
+        span_stations: y [m], (N,).
+        twist: phi [rad], (rows, N).
+        twist_rate: phi_t [rad/s], (rows, N).
+        angle_of_attack: alpha [rad], (rows, N).
+        thrust: F_X [N], (rows,).
+        thrust_inertial: Inertial part of F_X [N], (rows,).
+        lift: F_Z [N], (rows,).
+        hinge_moment: Hinge moment [N m], (rows,).
+        power: Mechanical power [W], (rows,).
+        cycles: Metrics of every completed cycle.
+        settled: The settle test passed at the last cycle.
+    """
+
+    params: ModelParams
+    steps_per_cycle: int
+    time: FloatArray
+    phase: FloatArray
+    flap_angle: FloatArray
+    flap_rate: FloatArray
+    span_stations: FloatArray
+    twist: FloatArray
+    twist_rate: FloatArray
+    angle_of_attack: FloatArray
+    thrust: FloatArray
+    thrust_inertial: FloatArray
+    lift: FloatArray
+    hinge_moment: FloatArray
+    power: FloatArray
+    cycles: tuple[CycleMetrics, ...] = field(default=())
+    settled: bool = False
+
+    @property
+    def cycles_run(self) -> int:
+        """Number of completed cycles."""
+        return len(self.cycles)
+
+    @property
+    def final(self) -> CycleMetrics:
+        """Metrics of the last cycle."""
+        return self.cycles[-1]
+
+    def cycle_rows(self, k: int) -> slice:
+        """Rows of cycle k in the series (negative k counts from the end)."""
+        if k < 0:
+            k += self.cycles_run
+        s = self.steps_per_cycle
+        return slice(k * s, (k + 1) * s)
+
+
+def _group_key(p: ModelParams) -> tuple[object, ...]:
+    n = p.numerics
+    return (
+        id(grid_for(p)),
+        steps_per_cycle(p),
+        n.max_cycles,
+        n.min_cycles,
+        n.settle_tolerance,
+        n.settle_cycles,
+    )
+
+
+def _waveform(outs: SolverOutputs, mid: FloatArray, i: int, spc: int) -> CycleWaveform:
+    loads = outs.loads
+    return CycleWaveform(
+        phase=TWO_PI * np.arange(spc) / spc,
+        flap_angle=outs.flap_angle[:, i].copy(),
+        flap_rate=outs.flap_rate[:, i].copy(),
+        thrust=loads.thrust[:, i].copy(),
+        lift=loads.lift[:, i].copy(),
+        hinge_moment=loads.hinge_moment[:, i].copy(),
+        power=loads.power[:, i].copy(),
+        tip_twist=outs.twist[:, i, -1].copy(),
+        mid_twist=mid[:, i].copy(),
+    )
+
+
+def _cycle_metrics(
+    outs: SolverOutputs,
+    mid: FloatArray,
+    columns: NDArray[np.intp],
+    cycle_index: NDArray[np.intp],
+    settled: NDArray[np.bool_],
+    cases: Sequence[ModelParams],
+) -> list[CycleMetrics]:
+    """Full metrics for selected columns of stacked cycle outputs (one column per cycle/case).
+
+    ``outs`` arrays are (S, columns); ``cycle_index``, ``settled`` and ``cases`` are per
+    selected column.
+    """
+    spc = outs.time.shape[0]
+    base = TWO_PI * np.arange(spc) / spc
+    loads = outs.loads
+    phase = TWO_PI * cycle_index[:, None] + base[None, :]
+    arrays = cycle_arrays(
+        phase,
+        outs.flap_angle[:, columns].T,
+        loads.thrust[:, columns].T,
+        loads.thrust_inertial[:, columns].T,
+        loads.lift[:, columns].T,
+        loads.power[:, columns].T,
+        loads.hinge_moment[:, columns].T,
+        outs.twist[:, columns, -1].T,
+        mid[:, columns].T,
+        uniform=True,
+    )
+    result = []
+    for j, col in enumerate(columns):
+        p = cases[j]
+        start = float(outs.time[0, col])
+        result.append(
+            metrics_from_arrays(
+                arrays,
+                j,
+                cycle_index=int(cycle_index[j]),
+                start_time=start,
+                end_time=start + cycle_period(p),
+                frequency=p.kinematics.frequency,
+                samples=spc,
+                params=p,
+                settled=bool(settled[j]),
+            )
+        )
+    return result
+
+
+class _Finished(NamedTuple):
+    local: int
+    metrics: CycleMetrics
+    waveform: CycleWaveform
+    cycles: int
+    settled: bool
+    error: str | None
+
+
+# Samples per cycle used by the settle test (every stride-th step): the test compares
+# waveforms between cycles, so it needs repeatability, not resolution; 16 samples carry
+# harmonics 0..6 and halve the output work of batch runs.
+_SETTLE_SAMPLES = 16
+
+
+def _simulate_group(
+    cases: list[ModelParams],
+    cycles: int | None,
+    on_cycle: Callable[[SolverOutputs, bool], None] | None = None,
+    with_aoa: bool = False,
+) -> list[_Finished]:
+    """Run cases sharing one grid and run control to completion.
+
+    Each cycle only the settle fingerprint is evaluated for every active case (outputs at
+    ``_SETTLE_SAMPLES`` phases); full metrics are computed from the whole last cycle of each
+    case as it finishes. ``on_cycle`` (single-case runs) receives every cycle's full outputs
+    and settle flag; the fingerprint then comes from the same rows, so the settle decisions
+    of single and batched runs are the same.
+    """
+    solver = TorsionSolver(cases)
+    first = cases[0]
+    spc = steps_per_cycle(first)
+    num = first.numerics
+    n = len(cases)
+    h = np.asarray([[cycle_period(p) / spc] for p in cases])
+    tracker = SettleTracker(n, num.settle_tolerance, num.settle_cycles, num.min_cycles)
+    active = np.arange(n)
+    mid_row = solver.grid.mid_row
+    # Every stride-th step with stride dividing spc, so the subset is uniform in phase.
+    divisors = [d for d in range(1, spc + 1) if spc % d == 0 and spc // d >= _SETTLE_SAMPLES]
+    stride = max(divisors, default=1)
+    rows = np.arange(0, spc, stride)
+    record = StateRecord(spc, n, solver.modes)
+    finished: list[_Finished] = []
+    k = 0
+    while active.size:
+        if record.state.shape[1] != active.size:
+            record = StateRecord(spc, active.size, solver.modes)
+        record.clear()
+        solver.advance(spc, h, record)
+        if on_cycle is not None:
+            full = solver.outputs(record.state, record.force, record.phase, record.time, with_aoa)
+            sub_loads, sub_twist = full.loads, full.twist
+            thrust, power, tip = (sub_loads.thrust[rows], sub_loads.power[rows],
+                                  sub_twist[rows, :, -1])  # fmt: skip
+        else:
+            sub = solver.outputs(record.state[rows], record.force[rows], record.phase[rows],
+                                 record.time[rows], with_aoa=False)  # fmt: skip
+            thrust, power, tip = sub.loads.thrust, sub.loads.power, sub.twist[:, :, -1]
+        fingerprint = settle_quantities(None, thrust.T, power.T, tip.T)
+        settled = tracker.update(fingerprint)
+        finite = solver.finite() & np.all(np.isfinite(fingerprint), axis=(1, 2))
+        k += 1
+        if on_cycle is not None:
+            on_cycle(full, bool(settled[0]))
+        if cycles is not None:
+            done = np.full(active.size, k >= cycles)
+        else:
+            done = settled | (k >= num.max_cycles)
+        done |= ~finite
+        if done.any():
+            cols = np.flatnonzero(done)
+            outs = solver.outputs(record.state[:, cols], record.force[:, cols],
+                                  record.phase[:, cols], record.time[:, cols], with_aoa=False,
+                                  cases=cols)  # fmt: skip
+            mid = outs.twist @ mid_row
+            current = solver.cases
+            metrics = _cycle_metrics(
+                outs,
+                mid,
+                np.arange(cols.size),
+                np.full(cols.size, k - 1),
+                settled[cols],
+                [current[i] for i in cols],
+            )
+            for j, i in enumerate(cols):
+                error = None if finite[i] else f'state diverged in cycle {k - 1}'
+                finished.append(
+                    _Finished(
+                        int(active[i]),
+                        metrics[j],
+                        _waveform(outs, mid, j, spc),
+                        k,
+                        bool(settled[i]),
+                        error,
+                    )
+                )
+            keep = ~done
+            active = active[keep]
+            if active.size:
+                solver.keep(keep)
+                tracker.keep(keep)
+                h = h[keep]
+    return finished
+
+
+def _expand_cases(
+    cases: Sequence[ModelParams] | Mapping[str, ArrayLike], base: ModelParams | None
+) -> list[ModelParams]:
+    if isinstance(cases, Mapping):
+        root = base if base is not None else ModelParams()
+        columns = {k: np.atleast_1d(np.asarray(v)) for k, v in cases.items()}
+        sizes = {c.size for c in columns.values()}
+        if len(sizes) > 1:
+            msg = f'run_batch: value arrays have different lengths {sorted(sizes)}'
+            raise ParameterError(msg)
+        count = sizes.pop() if sizes else 0
+        return [
+            root.with_values({k: c[i].item() for k, c in columns.items()}) for i in range(count)
+        ]
+    return list(cases)
+
+
+def run_batch(
+    cases: Sequence[ModelParams] | Mapping[str, ArrayLike],
+    *,
+    base: ModelParams | None = None,
+    cycles: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    batch_size: int = 256,
+) -> list[CaseResult]:
+    """Run many cases vectorised; each to settled (or max cycles), or for ``cycles`` cycles.
+
+    Cases are grouped by geometry, span resolution, steps per cycle and run-control numerics;
+    each group advances as one batch (the same solver a single case uses), and cases leave the
+    batch as they finish.
+
+    Args:
+        cases: A list of parameters, or ``{dotted key: values}`` (equal-length arrays) applied
+            case by case to ``base``.
+        base: Parameters the key/value form modifies (default: the reference vehicle).
+        cycles: Run exactly this many cycles instead of stopping when settled.
+        progress: Called as ``progress(done, total)`` after each batch of finished cases.
+        batch_size: Largest number of cases advanced together. Per-step work is vectorised
+            over the batch; beyond a few hundred cases the arrays leave the CPU caches and the
+            throughput per case drops, so larger groups run as several batches.
+
+    Returns:
+        One :class:`CaseResult` per case, in input order.
+
+    Raises:
+        ParameterError: Invalid case values.
+    """
+    params = _expand_cases(cases, base)
+    groups: dict[tuple[object, ...], list[int]] = {}
+    for i, p in enumerate(params):
+        groups.setdefault(_group_key(p), []).append(i)
+    results: list[CaseResult | None] = [None] * len(params)
+    total = len(params)
+    count = 0
+    chunks = [
+        indices[i : i + max(1, batch_size)]
+        for indices in groups.values()
+        for i in range(0, len(indices), max(1, batch_size))
+    ]
+    for indices in chunks:
+        members = [params[i] for i in indices]
+        spc = steps_per_cycle(members[0])
+        for f in _simulate_group(members, cycles):
+            idx = indices[f.local]
+            results[idx] = CaseResult(
+                params=params[idx],
+                metrics=f.metrics,
+                settled=f.settled,
+                cycles_run=f.cycles,
+                steps_per_cycle=spc,
+                waveform=f.waveform,
+                error=f.error,
+            )
+        count += len(indices)
+        if progress is not None:
+            progress(count, total)
+    return [r for r in results if r is not None]
+
+
+def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True) -> RunResult:
+    """Run one case with full time series.
+
+    Args:
+        params: Case parameters.
+        cycles: Run exactly this many cycles; None runs until settled (at least
+            ``numerics.min_cycles``, at most ``numerics.max_cycles``).
+        with_aoa: Record the spanwise angle of attack.
+
+    Returns:
+        Series and per-cycle metrics.
+
+    Raises:
+        SolverError: The state became non-finite.
+    """
+    chunks: list[SolverOutputs] = []
+    flags: list[bool] = []
+
+    def on_cycle(outs: SolverOutputs, settled: bool) -> None:
+        chunks.append(outs)
+        flags.append(settled)
+
+    (last,) = _simulate_group([params], cycles, on_cycle, with_aoa)
+    if last.error:
+        raise SolverError(last.error)
+
+    def cat(get: Callable[[SolverOutputs], FloatArray]) -> FloatArray:
+        return np.concatenate([get(c) for c in chunks], axis=-1)
+
+    # Every cycle as one column: (S, cycles) arrays, metrics for all cycles in one call.
+    steps = steps_per_cycle(params)
+    by_cycle = SolverOutputs(
+        time=cat(lambda c: c.time),
+        phase=cat(lambda c: c.phase),
+        flap_angle=cat(lambda c: c.flap_angle),
+        flap_rate=cat(lambda c: c.flap_rate),
+        flap_acceleration=cat(lambda c: c.flap_acceleration),
+        twist=np.concatenate([c.twist for c in chunks], axis=1),
+        twist_rate=np.empty((0,)),
+        twist_acceleration=np.empty((0,)),
+        angle_of_attack=np.empty((0,)),
+        loads=WingLoads(*(np.concatenate([c.loads[i] for c in chunks], axis=-1)
+                          for i in range(len(WingLoads._fields)))),
+    )  # fmt: skip
+    mid = by_cycle.twist @ grid_for(params).mid_row
+    count = len(chunks)
+    metrics = _cycle_metrics(
+        by_cycle,
+        mid,
+        np.arange(count),
+        np.arange(count),
+        np.asarray(flags),
+        [params] * count,
+    )
+
+    def series(get: Callable[[SolverOutputs], FloatArray]) -> FloatArray:
+        return np.concatenate([get(c)[:, 0] for c in chunks], axis=0)
+
+    aoa = series(lambda c: c.angle_of_attack) if with_aoa else np.empty((0, 0))
+    return RunResult(
+        params=params,
+        steps_per_cycle=steps,
+        time=series(lambda c: c.time),
+        phase=series(lambda c: c.phase),
+        flap_angle=series(lambda c: c.flap_angle),
+        flap_rate=series(lambda c: c.flap_rate),
+        span_stations=grid_for(params).y,
+        twist=series(lambda c: c.twist),
+        twist_rate=series(lambda c: c.twist_rate),
+        angle_of_attack=aoa,
+        thrust=series(lambda c: c.loads.thrust),
+        thrust_inertial=series(lambda c: c.loads.thrust_inertial),
+        lift=series(lambda c: c.loads.lift),
+        hinge_moment=series(lambda c: c.loads.hinge_moment),
+        power=series(lambda c: c.loads.power),
+        cycles=tuple(metrics),
+        settled=last.settled,
+    )
