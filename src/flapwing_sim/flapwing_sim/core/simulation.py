@@ -46,6 +46,14 @@ from flapwing_sim.core.solver import (
     grid_for,
     steps_per_cycle,
 )
+from flapwing_sim.core.stepguard import (
+    EARLY_FRACTION,
+    FINAL_FRACTION,
+    FIRST_CYCLE,
+    MAX_REFINE,
+    high_band_fraction,
+    spurious_message,
+)
 from flapwing_sim.errors import ParameterError, SolverError
 
 __all__ = [
@@ -440,11 +448,11 @@ class RunResult:
         return slice(k * s, (k + 1) * s)
 
 
-def _group_key(p: ModelParams) -> tuple[object, ...]:
+def _group_key(p: ModelParams, level: int = 0) -> tuple[object, ...]:
     n = p.numerics
     return (
         id(grid_for(p)),
-        steps_per_cycle(p),
+        steps_per_cycle(p) << level,
         n.max_cycles,
         n.min_cycles,
         n.settle_tolerance,
@@ -518,11 +526,12 @@ def _cycle_metrics(
 
 class _Finished(NamedTuple):
     local: int
-    metrics: CycleMetrics
-    waveform: CycleWaveform
+    metrics: CycleMetrics | None
+    waveform: CycleWaveform | None
     cycles: int
     settled: bool
     error: str | None
+    spurious: bool = False
 
 
 # Samples per cycle used by the settle test (every stride-th step): the test compares
@@ -536,6 +545,7 @@ def _simulate_group(
     cycles: int | None,
     on_cycle: Callable[[SolverOutputs, bool], None] | None = None,
     with_aoa: bool = False,
+    level: int = 0,
 ) -> list[_Finished]:
     """Run cases sharing one grid and run control to completion.
 
@@ -544,10 +554,14 @@ def _simulate_group(
     case as it finishes. ``on_cycle`` (single-case runs) receives every cycle's full outputs
     and settle flag; the fingerprint then comes from the same rows, so the settle decisions
     of single and batched runs are the same.
+
+    ``level`` runs at ``2**level`` times the automatic steps per cycle. The step guard
+    (:mod:`flapwing_sim.core.stepguard`) checks every cycle of every case; a case it flags
+    finishes at once with ``spurious=True`` and no metrics, for the caller to refine.
     """
     solver = TorsionSolver(cases)
     first = cases[0]
-    spc = steps_per_cycle(first)
+    spc = steps_per_cycle(first) << level
     num = first.numerics
     n = len(cases)
     h = np.asarray([[cycle_period(p) / spc] for p in cases])
@@ -558,6 +572,7 @@ def _simulate_group(
     divisors = [d for d in range(1, spc + 1) if spc % d == 0 and spc // d >= _SETTLE_SAMPLES]
     stride = max(divisors, default=1)
     rows = np.arange(0, spc, stride)
+    tip_row = np.ascontiguousarray(solver.grid.modes_out[-1])  # eta -> tip twist
     record = StateRecord(spc, n, solver.modes)
     finished: list[_Finished] = []
     k = 0
@@ -579,12 +594,45 @@ def _simulate_group(
         settled = tracker.update(fingerprint)
         finite = solver.finite() & np.all(np.isfinite(fingerprint), axis=(1, 2))
         k += 1
-        if on_cycle is not None:
-            on_cycle(full, bool(settled[0]))
         if cycles is not None:
             done = np.full(active.size, k >= cycles)
         else:
             done = settled | (k >= num.max_cycles)
+        # Step guard: a spurious step-scale oscillation is never returned (module docstring).
+        band = high_band_fraction(record.state[:, :, : solver.modes] @ tip_row)
+        spurious = finite & (
+            ((k - 1 >= FIRST_CYCLE) & (band > EARLY_FRACTION)) | (done & (band > FINAL_FRACTION))
+        )
+        if level >= MAX_REFINE:
+            # No further refinement: such a case stops here with an error, never settled.
+            failed = spurious
+            done |= failed
+            settled = settled & ~failed
+            spurious = np.zeros_like(spurious)
+        else:
+            failed = np.zeros_like(spurious)
+        if spurious.any():
+            for i in np.flatnonzero(spurious):
+                finished.append(_Finished(int(active[i]), None, None, k, False, None, True))
+            if on_cycle is not None:
+                return finished
+            keep = ~spurious
+            active, done, settled, finite = active[keep], done[keep], settled[keep], finite[keep]
+            failed = failed[keep]
+            if not active.size:
+                break
+            solver.keep(keep)
+            tracker.keep(keep)
+            h = h[keep]
+            kept = StateRecord(spc, active.size, solver.modes)
+            kept.state[:] = record.state[:, keep]
+            kept.force[:] = record.force[:, keep]
+            kept.phase[:] = record.phase[:, keep]
+            kept.time[:] = record.time[:, keep]
+            kept.size = spc
+            record = kept
+        if on_cycle is not None:
+            on_cycle(full, bool(settled[0]))
         done |= ~finite
         if done.any():
             cols = np.flatnonzero(done)
@@ -603,6 +651,8 @@ def _simulate_group(
             )
             for j, i in enumerate(cols):
                 error = None if finite[i] else f'state diverged in cycle {k - 1}'
+                if failed[i]:
+                    error = spurious_message(current[i], spc)
                 finished.append(
                     _Finished(
                         int(active[i]),
@@ -670,34 +720,44 @@ def run_batch(
         ParameterError: Invalid case values.
     """
     params = _expand_cases(cases, base)
-    groups: dict[tuple[object, ...], list[int]] = {}
-    for i, p in enumerate(params):
-        groups.setdefault(_group_key(p), []).append(i)
     results: list[CaseResult | None] = [None] * len(params)
     total = len(params)
     count = 0
-    chunks = [
-        indices[i : i + max(1, batch_size)]
-        for indices in groups.values()
-        for i in range(0, len(indices), max(1, batch_size))
-    ]
-    for indices in chunks:
-        members = [params[i] for i in indices]
-        spc = steps_per_cycle(members[0])
-        for f in _simulate_group(members, cycles):
-            idx = indices[f.local]
-            results[idx] = CaseResult(
-                params=params[idx],
-                metrics=f.metrics,
-                settled=f.settled,
-                cycles_run=f.cycles,
-                steps_per_cycle=spc,
-                waveform=f.waveform,
-                error=f.error,
-            )
-        count += len(indices)
-        if progress is not None:
-            progress(count, total)
+    pending = list(range(len(params)))
+    level = 0
+    # Cases the step guard flags run again with twice the steps (stepguard.MAX_REFINE times).
+    while pending:
+        groups: dict[tuple[object, ...], list[int]] = {}
+        for i in pending:
+            groups.setdefault(_group_key(params[i], level), []).append(i)
+        chunks = [
+            indices[i : i + max(1, batch_size)]
+            for indices in groups.values()
+            for i in range(0, len(indices), max(1, batch_size))
+        ]
+        pending = []
+        for indices in chunks:
+            members = [params[i] for i in indices]
+            spc = steps_per_cycle(members[0]) << level
+            for f in _simulate_group(members, cycles, level=level):
+                idx = indices[f.local]
+                if f.spurious or f.metrics is None or f.waveform is None:
+                    pending.append(idx)
+                    continue
+                results[idx] = CaseResult(
+                    params=params[idx],
+                    metrics=f.metrics,
+                    settled=f.settled,
+                    cycles_run=f.cycles,
+                    steps_per_cycle=spc,
+                    waveform=f.waveform,
+                    error=f.error,
+                )
+                count += 1
+            if progress is not None:
+                progress(count, total)
+        pending.sort()
+        level += 1
     return [r for r in results if r is not None]
 
 
@@ -714,7 +774,8 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         Series and per-cycle metrics.
 
     Raises:
-        SolverError: The state became non-finite.
+        SolverError: The state became non-finite, or the step guard found a spurious
+            oscillation that refinement did not remove (:mod:`flapwing_sim.core.stepguard`).
     """
     chunks: list[SolverOutputs] = []
     flags: list[bool] = []
@@ -723,7 +784,15 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         chunks.append(outs)
         flags.append(settled)
 
-    (last,) = _simulate_group([params], cycles, on_cycle, with_aoa)
+    level = 0
+    while True:
+        (last,) = _simulate_group([params], cycles, on_cycle, with_aoa, level)
+        if not last.spurious:
+            break
+        # The step guard rejected the run: again from t = 0 with twice the steps per cycle.
+        chunks.clear()
+        flags.clear()
+        level += 1
     if last.error:
         raise SolverError(last.error)
 
@@ -731,7 +800,7 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         return np.concatenate([get(c) for c in chunks], axis=-1)
 
     # Every cycle as one column: (S, cycles) arrays, metrics for all cycles in one call.
-    steps = steps_per_cycle(params)
+    steps = steps_per_cycle(params) << level
     by_cycle = SolverOutputs(
         time=cat(lambda c: c.time),
         phase=cat(lambda c: c.phase),
