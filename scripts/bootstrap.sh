@@ -3,7 +3,8 @@
 #   0. the Debian packages of scripts/apt-packages.txt (AVR toolchain, simavr, chromium);
 #   1. a venv in .venv with the pinned ROS 2 Jazzy wheels and tools (requirements/jazzy.txt);
 #   2. the one CMake-export patch the interface wheels need (docs: ../shared/docs/environment.md);
-#   3. colcon build --symlink-install of src/ into install/.
+#   3. colcon build --symlink-install of src/ into install/;
+#   4. the numba kernels of the model compiled into their on-disk cache.
 # Each step is skipped when its inputs have not changed, so a second run on an up-to-date tree
 # takes about a second. On a bench PC with ROS 2 from apt, do not use this script: see README.
 set -euo pipefail
@@ -76,5 +77,18 @@ if [[ ! -f "$stamps/build" || ! -d install ]] || [[ -n "$(find src \( -name __py
   touch "$stamps/build"
 else
   log "workspace build up to date"
+fi
+# 4. Compile the model kernels (numba) into the on-disk cache once, here, so that the first
+#    node or `model` call compiles nothing (flapwing_sim/core/kernel.py: cache location). The
+#    installed package and the source tree (benchmarks) import the kernel from different paths,
+#    and numba keys its cache by path: warm both. Repeated only after a rebuild.
+if [[ ! -f "$stamps/kernel" || "$stamps/build" -nt "$stamps/kernel" ]]; then
+  log "compiling the model kernels into the cache (first time about 30 s)"
+  (set +u; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; source scripts/env.sh; set -u
+   python -c 'from flapwing_sim.core.kernel import main; main()'
+   PYTHONPATH="$here/src/flapwing_sim" python -c 'from flapwing_sim.core.kernel import main; main()')
+  touch "$stamps/kernel"
+else
+  log "model kernels cached"
 fi
 log "ready: source scripts/env.sh"

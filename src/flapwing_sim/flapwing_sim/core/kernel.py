@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['CACHE_DIR', 'advance_kernel', 'forcing_kernel', 'outputs_kernel', 'warm']
+__all__ = ['CACHE_DIR', 'advance_kernel', 'forcing_kernel', 'main', 'outputs_kernel', 'warm']
 
 
 def _cache_dir() -> Path:
@@ -377,3 +377,13 @@ def warm() -> Path:
 
     run(ModelParams(), cycles=1, with_aoa=True)
     return CACHE_DIR
+
+
+
+def main() -> None:
+    """Warm the cache and say how long it took (called by scripts/bootstrap.sh)."""
+    import time
+
+    t0 = time.perf_counter()
+    where = warm()
+    print(f'flapwing model kernels ready in {time.perf_counter() - t0:.1f} s (cache: {where})')
