@@ -27,6 +27,14 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from solver import (  # the baseline copy beside this file
+    SolverOutputs,
+    StateRecord,
+    TorsionSolver,
+    cycle_period,
+    grid_for,
+    steps_per_cycle,
+)
 
 from flapwing_sim.core.loads import WingLoads
 from flapwing_sim.core.metrics import (
@@ -38,14 +46,6 @@ from flapwing_sim.core.metrics import (
     settle_quantities,
 )
 from flapwing_sim.core.params import ModelParams
-from solver import (  # the baseline copy beside this file
-    SolverOutputs,
-    StateRecord,
-    TorsionSolver,
-    cycle_period,
-    grid_for,
-    steps_per_cycle,
-)
 from flapwing_sim.errors import ParameterError, SolverError
 
 __all__ = [

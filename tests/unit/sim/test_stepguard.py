@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from flapwing_sim.core import ModelParams, SolverError, run, run_batch, steps_per_cycle
-from flapwing_sim.core import stepguard
+from flapwing_sim.core import ModelParams, SolverError, run, run_batch, stepguard, steps_per_cycle
 
 # docs/validation.md, known issue 1: 32 (104) automatic steps gave 406 deg / -1.45 N, 171 deg /
 # -1.19 N and 52.5 deg / -1.44 N where the converged answers are 12.4 deg / +0.31 N,
@@ -74,7 +73,8 @@ def test_unrefinable_case_fails_naming_the_parameters(monkeypatch):
         run(p, with_aoa=False)
     (b,) = run_batch([p])
     assert not b.settled
-    assert b.error is not None and 'spurious' in b.error
+    assert b.error is not None
+    assert 'spurious' in b.error
 
 
 def test_grid_automatic_step_against_four_times_finer():

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,13 +43,22 @@ import numba  # noqa: E402  (after NUMBA_CACHE_DIR: numba reads it at import)
 
 FloatArray = NDArray[np.float64]
 
+
+def _compiled(**options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """numba.njit with the options of every kernel here (cached on disk, no GIL, IEEE errors)."""
+    return cast(
+        'Callable[[Callable[..., Any]], Any]',
+        numba.njit(cache=True, nogil=True, error_model='numpy', **options),
+    )
+
+
 # Same floor as flapwing_sim.core.aero.SPEED_FLOOR (squared): V > 0 without a branch.
 _FLOOR_SQUARED = 1e-150 * 1e-150
 # Number of vehicle wings (flapwing_sim.core.loads.WINGS; model.md: two mirror-image wings).
 _WINGS = 2.0
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy', inline='always')
+@_compiled(inline='always')
 def _modal_force(
     c: int,
     theta: float,
@@ -100,7 +111,7 @@ def _modal_force(
         out[j] = acc
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@_compiled()
 def forcing_kernel(
     state: FloatArray,
     theta: FloatArray,
@@ -140,7 +151,7 @@ def forcing_kernel(
         )  # fmt: skip
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@_compiled()
 def advance_kernel(
     steps: int,
     newest: int,
@@ -245,7 +256,7 @@ def advance_kernel(
     return last
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@_compiled()
 def outputs_kernel(
     state: FloatArray,
     force: FloatArray,
@@ -285,9 +296,21 @@ def outputs_kernel(
         force: Modal forces (R, m).
         phase: Flap phases [rad], (R,).
         case: Case row of each state into the per-case arrays, (R,).
-        omega, amplitude, mean_angle, forward, descent: Per case, (C,).
-        lift_factor, drag_factor, arm_lift, arm_drag: Per case, (C, N).
-        inertial_drive, first_moment, span_mass_moment, weights, x_cg, y: Per node, (N,).
+        omega: 2 pi f [rad/s], per case (C,).
+        amplitude: Flap amplitude A [rad], (C,).
+        mean_angle: Mean flap angle [rad], (C,).
+        forward: U [m/s], (C,).
+        descent: w [m/s], (C,).
+        lift_factor: rho c CL_max [kg/m^2], (C, N).
+        drag_factor: rho c CD_max / 2 [kg/m^2], (C, N).
+        arm_lift: x_ac lift_factor [kg/m], (C, N).
+        arm_drag: x_ac drag_factor [kg/m], (C, N).
+        inertial_drive: m' x_cg y [kg], (N,).
+        first_moment: m' x_cg [kg], (N,).
+        span_mass_moment: m' y [kg], (N,).
+        weights: Span quadrature weights [m], (N,).
+        x_cg: Chordwise c.g. offset [m], (N,).
+        y: Span stations [m], (N,).
         modes_out: (m, N).
         modal_omega2: Omega^2 per case and mode, (C, m).
         resolved: 1 for modes the step resolves, else 0, (C, m).
@@ -377,7 +400,6 @@ def warm() -> Path:
 
     run(ModelParams(), cycles=1, with_aoa=True)
     return CACHE_DIR
-
 
 
 def main() -> None:

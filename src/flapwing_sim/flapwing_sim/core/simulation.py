@@ -612,8 +612,10 @@ def _simulate_group(
         else:
             failed = np.zeros_like(spurious)
         if spurious.any():
-            for i in np.flatnonzero(spurious):
-                finished.append(_Finished(int(active[i]), None, None, k, False, None, True))
+            finished.extend(
+                _Finished(int(active[i]), None, None, k, False, None, True)
+                for i in np.flatnonzero(spurious)
+            )
             if on_cycle is not None:
                 return finished
             keep = ~spurious
