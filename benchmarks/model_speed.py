@@ -5,6 +5,8 @@ and the same cycle metrics, each until settled, on one core:
 
 * fast: :func:`flapwing_sim.core.run` at the default numerics (spectral GLL grid, modal
   ETD/backward-Euler stepping, ``numerics.steps_per_cycle`` steps per cycle);
+* numpy: the previous numpy implementation of the same scheme (``benchmarks/numpy_baseline``,
+  a copy kept only for this comparison): results must agree to rounding, speed is compared;
 * baseline: :func:`flapwing_sim.core.solve_mol` -- uniform finite-difference grid, nodal
   state, scipy ``solve_ivp`` RK45, one case at a time. Its grid is the coarsest of a list
   whose mean thrust is within the accuracy target, so the comparison is at matched accuracy.
@@ -38,6 +40,10 @@ if _SRC.is_dir() and str(_SRC) not in sys.path:
     sys.path.insert(0, str(_SRC))
 
 from flapwing_sim.core import load_params, run, solve_mol  # noqa: E402
+
+# The previous numpy implementation of the same scheme (issue 13 baseline, benchmarks only).
+sys.path.insert(0, str(Path(__file__).resolve().parent / 'numpy_baseline'))
+import simulation as numpy_baseline  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,11 +127,24 @@ def main(argv: list[str] | None = None) -> int:
     # load bursts on a shared machine hit both alike and are filtered out.
     fast_rate = float('inf')
     base_rate = float('inf')
+    numpy_rate = float('inf')
     k = args.timing_cycles
+    check = run(params, cycles=k, with_aoa=False)
+    old = numpy_baseline.run(params, cycles=k, with_aoa=False)
+    numpy_diff = float(
+        max(
+            abs(check.thrust - old.thrust).max() / abs(old.thrust).max(),
+            abs(check.power - old.power).max() / abs(old.power).max(),
+            abs(check.twist - old.twist).max() / abs(old.twist).max(),
+        )
+    )
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         run(params, cycles=k, with_aoa=False)
         fast_rate = min(fast_rate, (time.perf_counter() - t0) / (k / f))
+        t0 = time.perf_counter()
+        numpy_baseline.run(params, cycles=k, with_aoa=False)
+        numpy_rate = min(numpy_rate, (time.perf_counter() - t0) / (k / f))
         if chosen is not None:
             case = params.with_values({'numerics.span_nodes': chosen['nodes']})
             t0 = time.perf_counter()
@@ -162,6 +181,11 @@ def main(argv: list[str] | None = None) -> int:
             'real_time_factor': 1.0 / fast_rate,
             'mean_thrust': fast.final.mean_thrust,
             'error': fast_err,
+        },
+        'numpy': {
+            'timed_wall_per_sim_s': numpy_rate,
+            'speedup': numpy_rate / fast_rate,
+            'max_relative_difference': numpy_diff,
         },
         'baseline': {'method': 'RK45', 'rtol': args.rtol, 'grid': 'uniform', 'attempts': attempts},
         'speedup': (base_rate / fast_rate) if chosen else None,
@@ -200,6 +224,11 @@ def main(argv: list[str] | None = None) -> int:
         f'timing ({args.repeats} interleaved runs of {k} cycles each, best kept): fast '
         f'{fast_rate * 1e3:.2f} ms per simulated second -> real-time factor '
         f'{1.0 / fast_rate:.0f}x'
+    )
+    print(
+        f'previous numpy implementation: {numpy_rate * 1e3:.2f} ms per simulated second -> '
+        f'compiled kernel {numpy_rate / fast_rate:.1f}x faster; results differ by '
+        f'{numpy_diff:.2g} (relative, thrust/power/twist series of {k} cycles)'
     )
     if chosen:
         print(
