@@ -26,7 +26,17 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['CACHE_DIR', 'advance_kernel', 'forcing_kernel', 'main', 'outputs_kernel', 'warm']
+__all__ = [
+    'CACHE_DIR',
+    'CASE_FIELDS',
+    'NODE_FIELDS',
+    'STRIP_FIELDS',
+    'advance_kernel',
+    'forcing_kernel',
+    'main',
+    'outputs_kernel',
+    'warm',
+]
 
 
 def _cache_dir() -> Path:
@@ -58,22 +68,27 @@ _FLOOR_SQUARED = 1e-150 * 1e-150
 _WINGS = 2.0
 
 
+# Packed layouts of the kernel inputs (fewer arguments: numba's dispatch cost is per argument).
+# case_data (C, 5): omega = 2 pi f [rad/s], flap amplitude A [rad], mean flap angle [rad],
+#   forward speed U [m/s], descent speed w [m/s].
+# strip_data (4, C, N): rho c CL_max, rho c CD_max / 2 [kg/m^2], and both times x_ac [kg/m].
+# node_data (6, N): m' x_cg y [kg], m' x_cg [kg], m' y [kg], quadrature weights [m],
+#   x_cg [m], y [m].
+# modes (2, m, N): modes_out (phi = eta @ modes_out) and modes_in (g = modes_in @ tau).
+CASE_FIELDS = ('omega', 'amplitude', 'mean_angle', 'forward', 'descent')
+STRIP_FIELDS = ('lift_factor', 'drag_factor', 'arm_lift', 'arm_drag')
+NODE_FIELDS = ('inertial_drive', 'first_moment', 'span_mass_moment', 'weights', 'x_cg', 'y')
+
+
 @_compiled(inline='always')
 def _modal_force(
     c: int,
     theta: float,
     phi: FloatArray,
     rate: FloatArray,
-    omega: FloatArray,
-    amplitude: FloatArray,
-    mean_angle: FloatArray,
-    forward: FloatArray,
-    descent: FloatArray,
-    arm_lift: FloatArray,
-    arm_drag: FloatArray,
-    inertial_drive: FloatArray,
-    x_cg: FloatArray,
-    y: FloatArray,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
     modes_in: FloatArray,
     tau: FloatArray,
     out: FloatArray,
@@ -86,24 +101,25 @@ def _modal_force(
     """
     n = phi.shape[0]
     m = modes_in.shape[0]
-    u = forward[c]
-    a = amplitude[c]
-    aw = a * omega[c]
+    omega = case_data[c, 0]
+    a = case_data[c, 1]
+    u = case_data[c, 3]
+    aw = a * omega
     st = math.sin(theta)
-    angle = a * st + mean_angle[c]
+    angle = a * st + case_data[c, 2]
     flap_rate = aw * math.cos(theta)
-    flap_acc = -(aw * omega[c]) * st
-    wc = descent[c] * math.cos(angle)
+    flap_acc = -(aw * omega) * st
+    wc = case_data[c, 4] * math.cos(angle)
     for p in range(n):
         sp = math.sin(phi[p])
         cp = math.cos(phi[p])
-        inflow = wc - y[p] * flap_rate
-        normal = u * sp + inflow * cp + x_cg[p] * rate[p]
+        inflow = wc - node_data[5, p] * flap_rate
+        normal = u * sp + inflow * cp + node_data[4, p] * rate[p]
         tangential = u * cp - inflow * sp
         speed = math.sqrt(normal * normal + tangential * tangential + _FLOOR_SQUARED)
-        aero = normal * (arm_lift[c, p] * (tangential * tangential)
-                         + arm_drag[c, p] * (normal * normal))  # fmt: skip
-        tau[p] = inertial_drive[p] * flap_acc * cp - aero / speed
+        aero = normal * (strip_data[2, c, p] * (tangential * tangential)
+                         + strip_data[3, c, p] * (normal * normal))  # fmt: skip
+        tau[p] = node_data[0, p] * flap_acc * cp - aero / speed
     for j in range(m):
         acc = 0.0
         for p in range(n):
@@ -115,24 +131,20 @@ def _modal_force(
 def forcing_kernel(
     state: FloatArray,
     theta: FloatArray,
-    omega: FloatArray,
-    amplitude: FloatArray,
-    mean_angle: FloatArray,
-    forward: FloatArray,
-    descent: FloatArray,
-    arm_lift: FloatArray,
-    arm_drag: FloatArray,
-    inertial_drive: FloatArray,
-    x_cg: FloatArray,
-    y: FloatArray,
-    modes_out: FloatArray,
-    modes_in: FloatArray,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes: FloatArray,
     out: FloatArray,
 ) -> None:
-    """Modal force of every case at its state (C, 2m) and phase theta (C,) into out (C, m)."""
+    """Modal force of every case at its state (C, 2m) and phase theta (C,) into out (C, m).
+
+    Layouts of ``case_data``, ``strip_data``, ``node_data`` and ``modes``: see the comment
+    above :data:`CASE_FIELDS`.
+    """
     cases = state.shape[0]
-    m = modes_out.shape[0]
-    n = modes_out.shape[1]
+    m = modes.shape[1]
+    n = modes.shape[2]
     phi = np.empty(n)
     rate = np.empty(n)
     tau = np.empty(n)
@@ -141,14 +153,12 @@ def forcing_kernel(
             acc_phi = 0.0
             acc_rate = 0.0
             for j in range(m):
-                acc_phi += state[c, j] * modes_out[j, p]
-                acc_rate += state[c, m + j] * modes_out[j, p]
+                acc_phi += state[c, j] * modes[0, j, p]
+                acc_rate += state[c, m + j] * modes[0, j, p]
             phi[p] = acc_phi
             rate[p] = acc_rate
-        _modal_force(
-            c, theta[c], phi, rate, omega, amplitude, mean_angle, forward, descent, arm_lift,
-            arm_drag, inertial_drive, x_cg, y, modes_in, tau, out[c],
-        )  # fmt: skip
+        _modal_force(c, theta[c], phi, rate, case_data, strip_data, node_data, modes[1], tau,
+                     out[c])  # fmt: skip
 
 
 @_compiled()
@@ -160,21 +170,12 @@ def advance_kernel(
     coef: FloatArray,
     theta0: FloatArray,
     dtheta: FloatArray,
-    omega: FloatArray,
-    amplitude: FloatArray,
-    mean_angle: FloatArray,
-    forward: FloatArray,
-    descent: FloatArray,
-    arm_lift: FloatArray,
-    arm_drag: FloatArray,
-    inertial_drive: FloatArray,
-    x_cg: FloatArray,
-    y: FloatArray,
-    modes_out: FloatArray,
-    modes_in: FloatArray,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes: FloatArray,
     rec_state: FloatArray,
     rec_force: FloatArray,
-    record: bool,
 ) -> int:
     """Advance every case by ``steps`` steps, in place; returns the new newest-slot index.
 
@@ -190,25 +191,20 @@ def advance_kernel(
             ``[eta, eta']+ = c1 [eta, eta'] + c2 [eta', eta] + sum_a d_a [g_a, g_a]``.
         theta0: Flap phase at the start per case [rad], (C,).
         dtheta: Phase advance per step, omega h [rad], (C,).
-        omega: 2 pi f [rad/s], (C,).
-        amplitude: Flap amplitude A [rad], (C,).
-        mean_angle: Mean flap angle [rad], (C,).
-        forward: U [m/s], (C,).
-        descent: w [m/s], (C,).
-        arm_lift: x_ac rho c CL_max [kg/m], (C, N).
-        arm_drag: x_ac rho c CD_max / 2 [kg/m], (C, N).
-        inertial_drive: m' x_cg y [kg], (N,).
-        x_cg: Chordwise c.g. offset [m], (N,).
-        y: Span stations [m], (N,).
-        modes_out: Modal to nodal map, (m, N): phi = eta @ modes_out.
-        modes_in: Nodal moment to modal force, (m, N): g = modes_in @ tau.
-        rec_state: Output (>= steps, C, 2m): the state before each step (if ``record``).
-        rec_force: Output (>= steps, C, m): the newest force before each step.
-        record: Write ``rec_state``/``rec_force``.
+        case_data: Per-case data (C, 5) (layout: comment above :data:`CASE_FIELDS`).
+        strip_data: Per-case strip factors (4, C, N).
+        node_data: Per-node data (6, N).
+        modes: modes_out and modes_in, (2, m, N).
+        rec_state: Output (steps, C, 2m): the state before each step, or an empty array for
+            no record.
+        rec_force: Output (steps, C, m): the newest force before each step (or empty).
     """
     cases = state.shape[0]
-    m = modes_out.shape[0]
-    n = modes_out.shape[1]
+    m = modes.shape[1]
+    n = modes.shape[2]
+    record = rec_state.shape[0] > 0
+    modes_out = modes[0]
+    modes_in = modes[1]
     phi = np.empty(n)
     rate = np.empty(n)
     tau = np.empty(n)
@@ -248,10 +244,8 @@ def advance_kernel(
                 rate[p] = acc_rate
             theta = theta0[c] + (i + 1) * dtheta[c]
             slot = slot + 1 if slot < 2 else 0
-            _modal_force(
-                c, theta, phi, rate, omega, amplitude, mean_angle, forward, descent, arm_lift,
-                arm_drag, inertial_drive, x_cg, y, modes_in, tau, slots[c, slot],
-            )  # fmt: skip
+            _modal_force(c, theta, phi, rate, case_data, strip_data, node_data, modes_in, tau,
+                         slots[c, slot])  # fmt: skip
         last = slot
     return last
 
@@ -262,22 +256,10 @@ def outputs_kernel(
     force: FloatArray,
     phase: FloatArray,
     case: NDArray[np.intp],
-    omega: FloatArray,
-    amplitude: FloatArray,
-    mean_angle: FloatArray,
-    forward: FloatArray,
-    descent: FloatArray,
-    lift_factor: FloatArray,
-    drag_factor: FloatArray,
-    arm_lift: FloatArray,
-    arm_drag: FloatArray,
-    inertial_drive: FloatArray,
-    first_moment: FloatArray,
-    span_mass_moment: FloatArray,
-    weights: FloatArray,
-    x_cg: FloatArray,
-    y: FloatArray,
-    modes_out: FloatArray,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes: FloatArray,
     modal_omega2: FloatArray,
     resolved: FloatArray,
     with_aoa: bool,
@@ -296,22 +278,10 @@ def outputs_kernel(
         force: Modal forces (R, m).
         phase: Flap phases [rad], (R,).
         case: Case row of each state into the per-case arrays, (R,).
-        omega: 2 pi f [rad/s], per case (C,).
-        amplitude: Flap amplitude A [rad], (C,).
-        mean_angle: Mean flap angle [rad], (C,).
-        forward: U [m/s], (C,).
-        descent: w [m/s], (C,).
-        lift_factor: rho c CL_max [kg/m^2], (C, N).
-        drag_factor: rho c CD_max / 2 [kg/m^2], (C, N).
-        arm_lift: x_ac lift_factor [kg/m], (C, N).
-        arm_drag: x_ac drag_factor [kg/m], (C, N).
-        inertial_drive: m' x_cg y [kg], (N,).
-        first_moment: m' x_cg [kg], (N,).
-        span_mass_moment: m' y [kg], (N,).
-        weights: Span quadrature weights [m], (N,).
-        x_cg: Chordwise c.g. offset [m], (N,).
-        y: Span stations [m], (N,).
-        modes_out: (m, N).
+        case_data: Per-case data (C, 5) (layout: comment above :data:`CASE_FIELDS`).
+        strip_data: Per-case strip factors (4, C, N).
+        node_data: Per-node data (6, N).
+        modes: modes_out and modes_in, (2, m, N).
         modal_omega2: Omega^2 per case and mode, (C, m).
         resolved: 1 for modes the step resolves, else 0, (C, m).
         with_aoa: Also fill the angle of attack.
@@ -320,13 +290,14 @@ def outputs_kernel(
         loads: Output (R, 5): thrust, thrust_inertial, lift, hinge_moment, power.
     """
     rows = state.shape[0]
-    m = modes_out.shape[0]
-    n = modes_out.shape[1]
+    m = modes.shape[1]
+    n = modes.shape[2]
+    modes_out = modes[0]
     mass_moment = 0.0
     mass_inertia = 0.0
     for p in range(n):
-        mass_moment += _WINGS * weights[p] * span_mass_moment[p]
-        mass_inertia += _WINGS * weights[p] * y[p] * span_mass_moment[p]
+        mass_moment += _WINGS * node_data[3, p] * node_data[2, p]
+        mass_inertia += _WINGS * node_data[3, p] * node_data[5, p] * node_data[2, p]
     modal = np.empty(m)
     for r in range(rows):
         c = case[r]
@@ -334,15 +305,16 @@ def outputs_kernel(
             modal[j] = (force[r, j] - modal_omega2[c, j] * state[r, j]) * resolved[c, j]
         theta = phase[r]
         st = math.sin(theta)
-        a = amplitude[c]
-        angle = a * st + mean_angle[c]
-        flap_rate = (a * omega[c]) * math.cos(theta)
-        flap_acc = -(a * omega[c] * omega[c]) * st
+        omega = case_data[c, 0]
+        a = case_data[c, 1]
+        angle = a * st + case_data[c, 2]
+        flap_rate = (a * omega) * math.cos(theta)
+        flap_acc = -(a * omega * omega) * st
         flap[r, 0] = angle
         flap[r, 1] = flap_rate
         flap[r, 2] = flap_acc
-        u = forward[c]
-        wc = descent[c] * math.cos(angle)
+        u = case_data[c, 3]
+        wc = case_data[c, 4] * math.cos(angle)
         thrust_aero = 0.0
         thrust_inertial = 0.0
         normal_sum = 0.0
@@ -361,25 +333,25 @@ def outputs_kernel(
             fields[r, 2, p] = acc
             sp = math.sin(phi)
             cp = math.cos(phi)
-            pitch = x_cg[p] * rate
-            inflow = wc - y[p] * flap_rate
+            pitch = node_data[4, p] * rate
+            inflow = wc - node_data[5, p] * flap_rate
             normal = u * sp + inflow * cp + pitch
             tangential = u * cp - inflow * sp
             speed = math.sqrt(normal * normal + tangential * tangential + _FLOOR_SQUARED)
-            lift = lift_factor[c, p] * (normal * tangential)
-            drag = drag_factor[c, p] * (normal * normal)
+            lift = strip_data[0, c, p] * (normal * tangential)
+            drag = strip_data[1, c, p] * (normal * normal)
             s_b = inflow + pitch * cp
             c_b = u + pitch * sp
             ta = (lift * s_b - drag * c_b) / speed
             na = (lift * c_b + drag * s_b) / speed
             rate2 = rate * rate
-            ti = -first_moment[p] * (acc * sp + rate2 * cp)
-            ni = first_moment[p] * (acc * cp - rate2 * sp)
-            wp = _WINGS * weights[p]
+            ti = -node_data[1, p] * (acc * sp + rate2 * cp)
+            ni = node_data[1, p] * (acc * cp - rate2 * sp)
+            wp = _WINGS * node_data[3, p]
             thrust_aero += ta * wp
             thrust_inertial += ti * wp
             normal_sum += (na + ni) * wp
-            hinge_sum += (na + ni) * (wp * y[p])
+            hinge_sum += (na + ni) * (wp * node_data[5, p])
             if with_aoa:
                 fields[r, 3, p] = math.atan2(normal, tangential)
         f_normal = normal_sum - mass_moment * flap_acc

@@ -46,7 +46,13 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from flapwing_sim.core.kernel import advance_kernel, forcing_kernel, outputs_kernel
+from flapwing_sim.core.kernel import (
+    NODE_FIELDS,
+    STRIP_FIELDS,
+    advance_kernel,
+    forcing_kernel,
+    outputs_kernel,
+)
 from flapwing_sim.core.loads import StripConstants, WingLoads, strip_constants
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.span import SpanGrid, build_span
@@ -317,8 +323,8 @@ class TorsionSolver:
         m = n - 1
         self._n = n
         self._m = m
-        self._mo_t = np.ascontiguousarray(grid.modes_out.T)  # (m, N): phi = eta @ _mo_t
-        self._m_in = np.ascontiguousarray(grid.modes_in)  # (m, N): g = _m_in @ tau
+        # (2, m, N): modes_out.T (phi = eta @ [0]) and modes_in (g = [1] @ tau)
+        self._modes = np.ascontiguousarray(np.stack([grid.modes_out.T, grid.modes_in]))
         self._cases = list(cases)
         self._set_case_arrays()
         self.reset()
@@ -341,31 +347,32 @@ class TorsionSolver:
             _column([p.aero.cd_max for p in cases]),
         )
         st = self.strips
-        # Flat, contiguous per-case arrays for the kernels.
-        self._k_case = tuple(
-            np.ascontiguousarray(a.reshape(-1))
-            for a in (self._omega, self._amplitude, self._mean_angle, self._forward,
-                      self._descent)
+        # Packed, contiguous inputs of the kernels (layouts: flapwing_sim.core.kernel).
+        self._case_data = np.ascontiguousarray(
+            np.hstack([self._omega, self._amplitude, self._mean_angle, self._forward,
+                       self._descent])
         )  # fmt: skip
-        self._k_strip = tuple(
-            np.ascontiguousarray(np.broadcast_to(a, (len(cases), self._n)))
-            for a in (st.lift_factor, st.drag_factor, st.arm_lift, st.arm_drag)
+        self._strip_data = np.ascontiguousarray(
+            np.stack([np.broadcast_to(getattr(st, f), (len(cases), self._n))
+                      for f in STRIP_FIELDS])
+        )  # fmt: skip
+        self._node_data = np.ascontiguousarray(
+            np.stack([np.asarray(getattr(st, f), dtype=float) for f in NODE_FIELDS])
         )
-        self._k_node = tuple(
-            np.ascontiguousarray(np.asarray(a, dtype=float))
-            for a in (st.inertial_drive, st.first_moment, st.span_mass_moment, st.weights,
-                      st.x_cg, st.y)
-        )  # fmt: skip
         self._modal_omega = np.sqrt(self.stiffness[:, None] * self.grid.eigenvalues[None, :])
         self._modal_omega2 = np.ascontiguousarray(self._modal_omega**2)
         self._nominal = _column([cycle_period(p) / steps_per_cycle(p) for p in cases])
+        self._resolved_h = b''
         self._set_resolved(self._nominal)
         self._cache: dict[tuple[bytes, bytes, bytes, int], FloatArray] = {}
-        self._chunk_cache: dict[tuple[bytes, bytes, bytes, int], FloatArray] = {}
+        self._chunk_cache: dict[tuple[bytes, bytes, bytes, int], tuple[FloatArray, ...]] = {}
 
     def _set_resolved(self, h: FloatArray) -> None:
         """Mask of the modes the step h resolves (ETD); the others are quasi-static (BE)."""
-        self._resolved = np.ascontiguousarray((self._modal_omega * h < ETD_LIMIT).astype(float))
+        key = h.tobytes()
+        if key != self._resolved_h:
+            self._resolved = np.ascontiguousarray((self._modal_omega * h < ETD_LIMIT) * 1.0)
+            self._resolved_h = key
 
     @property
     def cases(self) -> tuple[ModelParams, ...]:
@@ -407,14 +414,10 @@ class TorsionSolver:
         forcing_kernel(
             self._state,
             np.ascontiguousarray(self.phase, dtype=float),
-            *self._k_case,
-            self._k_strip[2],
-            self._k_strip[3],
-            self._k_node[0],
-            self._k_node[4],
-            self._k_node[5],
-            self._mo_t,
-            self._m_in,
+            self._case_data,
+            self._strip_data,
+            self._node_data,
+            self._modes,
             self._slots[:, 0, :],
         )
         self._count = 1
@@ -448,13 +451,15 @@ class TorsionSolver:
         if steps <= 0:
             return
         h = np.ascontiguousarray(np.asarray(h, dtype=float).reshape(-1, 1))
-        dtheta = (self._omega * h)[:, 0]
         theta0 = self.phase
         count = self._count
         self._set_resolved(h)
         key = (h.tobytes(), self._h1.tobytes(), self._h2.tobytes(), count)
-        coef = self._chunk_cache.get(key)
-        if coef is None:
+        cached = self._chunk_cache.get(key)
+        if cached is not None:
+            coef, dtheta = cached
+        else:
+            dtheta = np.ascontiguousarray((self._omega * h)[:, 0])
             coef = np.ascontiguousarray(
                 np.stack([
                     self._plan(h, self._h1, self._h2, count),
@@ -462,7 +467,7 @@ class TorsionSolver:
                     self._plan(h, h, h, min(count + 2, 3)),
                 ])
             )  # fmt: skip
-            self._chunk_cache = {key: coef}
+            self._chunk_cache = {key: (coef, dtheta)}
         if record is not None:
             r0 = record.size
             k = np.arange(1, steps + 1, dtype=float).reshape(-1, 1)
@@ -475,8 +480,6 @@ class TorsionSolver:
         else:
             rec_state = _EMPTY3
             rec_force = _EMPTY3
-        om, amp, mean, fwd, desc = self._k_case
-        drive, _, _, _, x_cg, y = self._k_node
         self._slot = advance_kernel(
             steps,
             self._slot,
@@ -485,21 +488,12 @@ class TorsionSolver:
             coef,
             theta0,
             dtheta,
-            om,
-            amp,
-            mean,
-            fwd,
-            desc,
-            self._k_strip[2],
-            self._k_strip[3],
-            drive,
-            x_cg,
-            y,
-            self._mo_t,
-            self._m_in,
+            self._case_data,
+            self._strip_data,
+            self._node_data,
+            self._modes,
             rec_state,
             rec_force,
-            record is not None,
         )
         self._count = min(count + steps, 3)
         self.phase = theta0 + steps * dtheta
@@ -543,25 +537,30 @@ class TorsionSolver:
         state = np.asarray(state, dtype=float)
         lead = state.shape[:-1]
         count = lead[-1] if lead else 1
-        idx = np.arange(self.n_cases) if cases is None else np.asarray(cases, dtype=np.intp)
-        if idx.size != count:
-            msg = f'outputs: {count} cases in the state arrays, {idx.size} case indices'
-            raise ParameterError(msg)
-        rows = int(np.prod(lead)) if lead else 1
-        row_case = np.ascontiguousarray(np.broadcast_to(idx, (rows // max(count, 1), count)))
+        rows = math.prod(lead)
+        if cases is None:
+            if count != self.n_cases:
+                msg = f'outputs: {count} cases in the state arrays, expected {self.n_cases}'
+                raise ParameterError(msg)
+            row_case = np.arange(rows) % count if count > 1 else np.zeros(rows, dtype=np.intp)
+        else:
+            idx = np.asarray(cases, dtype=np.intp)
+            if idx.size != count:
+                msg = f'outputs: {count} cases in the state arrays, {idx.size} case indices'
+                raise ParameterError(msg)
+            row_case = np.tile(idx, rows // max(count, 1))
         flap = np.empty((rows, 3))
         fields = np.empty((rows, 4, n))
         loads = np.empty((rows, 5))
-        st, sl, node = self._k_case, self._k_strip, self._k_node
         outputs_kernel(
             np.ascontiguousarray(state.reshape(rows, 2 * m)),
             np.ascontiguousarray(np.asarray(force, dtype=float).reshape(rows, m)),
             np.ascontiguousarray(np.asarray(phase, dtype=float).reshape(rows)),
-            row_case.reshape(rows),
-            *st,
-            *sl,
-            *node,
-            self._mo_t,
+            row_case,
+            self._case_data,
+            self._strip_data,
+            self._node_data,
+            self._modes,
             self._modal_omega2,
             self._resolved,
             with_aoa,
