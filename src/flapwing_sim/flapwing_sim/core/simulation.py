@@ -197,14 +197,39 @@ class WingSimulation:
             ValueError: Negative or non-finite duration.
             SolverError: The state became non-finite.
         """
+        return self.advance_many(duration, 1)[0]
+
+    def advance_many(self, duration: float, count: int) -> list[WingSample]:
+        """Advance by ``count`` intervals of ``duration`` seconds in one kernel call.
+
+        Gives the samples that ``count`` calls of :meth:`advance` would give (to rounding), at
+        a fraction of the per-sample cost: one compiled run over all substeps and one
+        compiled output evaluation.
+
+        Args:
+            duration: Model time per interval [s], >= 0.
+            count: Number of intervals (samples), >= 1.
+
+        Returns:
+            The sample at the end of each interval, oldest first; ``completed_cycle`` of a
+            sample is the most recent cycle completed in its interval (None if none).
+
+        Raises:
+            ValueError: Negative or non-finite duration, or count < 1.
+            SolverError: The state became non-finite.
+        """
         if not (duration >= 0.0 and math.isfinite(duration)):
             msg = f'duration must be finite and >= 0 s, got {duration!r}'
             raise ValueError(msg)
+        if count < 1:
+            msg = f'count must be >= 1 sample, got {count!r}'
+            raise ValueError(msg)
         if duration == 0.0:
-            return self.sample()
+            return [self.sample()] * count
         solver = self._solver
-        steps = max(1, math.ceil(duration / self.nominal_step - 1e-9))
-        h = np.full((1, 1), duration / steps)
+        per = max(1, math.ceil(duration / self.nominal_step - 1e-9))
+        steps = per * count
+        h = np.full((1, 1), duration / per)
         record = self._records.get(steps)
         if record is None:
             record = StateRecord(steps, 1, solver.modes)
@@ -226,25 +251,23 @@ class WingSimulation:
         outs = solver.outputs(state, force, phase, time, with_aoa=True)
         tip = outs.twist[:, 0, -1]
         mid = outs.twist[:, 0, :] @ self._mid_row
-        latest: CycleMetrics | None = None
         loads = outs.loads
-        for i in range(steps):
-            done = self.analyzer.add(
-                float(time[i, 0]),
-                float(phase[i, 0]),
-                float(outs.flap_angle[i, 0]),
-                float(loads.thrust[i, 0]),
-                float(loads.thrust_inertial[i, 0]),
-                float(loads.lift[i, 0]),
-                float(loads.power[i, 0]),
-                float(loads.hinge_moment[i, 0]),
-                float(tip[i]),
-                float(mid[i]),
-            )
+        columns = (time[:, 0], phase[:, 0], outs.flap_angle[:, 0], loads.thrust[:, 0],
+                   loads.thrust_inertial[:, 0], loads.lift[:, 0], loads.power[:, 0],
+                   loads.hinge_moment[:, 0], tip, mid)  # fmt: skip
+        rows = zip(*(c.tolist() for c in columns), strict=True)
+        samples: list[WingSample] = []
+        latest: CycleMetrics | None = None
+        add = self.analyzer.add
+        for i, row in enumerate(rows):
+            done = add(*row)
             if done is not None:
                 latest = done
                 self._completed.append(done)
-        return self._to_sample(outs, steps - 1, latest)
+            if (i + 1) % per == 0:
+                samples.append(self._to_sample(outs, i, latest))
+                latest = None
+        return samples
 
     def pop_cycles(self) -> list[CycleMetrics]:
         """All cycle metrics completed since the last call (oldest first)."""

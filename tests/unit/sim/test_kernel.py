@@ -1,0 +1,122 @@
+"""The compiled kernel: same arithmetic as the readable strip functions, cached on disk."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from flapwing_sim.core import ModelParams, WingSimulation, run, run_batch
+from flapwing_sim.core import kernel
+from flapwing_sim.core.aero import angle_of_attack, relative_wind, wind_speed
+from flapwing_sim.core.kinematics import harmonic_flap, normal_inflow
+from flapwing_sim.core.loads import (
+    aero_section_forces,
+    inertial_section_forces,
+    twisting_moment,
+    wing_loads,
+)
+from flapwing_sim.core.solver import TorsionSolver
+
+P = ModelParams().with_values({'vehicle.torsional_stiffness': 0.05})
+CASES = [
+    P,
+    P.with_values({'kinematics.frequency': 8.0, 'flight.forward_speed': 0.0}),
+    P.with_values({'flight.descent_speed': 0.7, 'vehicle.torsional_stiffness': 0.2,
+                   'aero.cl_max': 0.9, 'flight.air_density': 2.0}),
+]  # fmt: skip
+
+
+def _random_states(solver: TorsionSolver, rows: int, seed: int = 3):
+    rng = np.random.default_rng(seed)
+    c, m = solver.n_cases, solver.modes
+    state = rng.normal(scale=0.3, size=(rows, c, 2 * m))
+    state[..., m:] *= 40.0  # rates
+    force = rng.normal(scale=50.0, size=(rows, c, m))
+    phase = rng.uniform(0.0, 20.0, size=(rows, c))
+    return state, force, phase
+
+
+def test_outputs_kernel_equals_the_strip_functions():
+    solver = TorsionSolver(CASES)
+    solver.advance(3, solver.nominal_step())
+    state, force, phase = _random_states(solver, 5)
+    outs = solver.outputs(state, force, phase, np.zeros_like(phase), with_aoa=True)
+    # the same quantities from the vectorised functions of aero/kinematics/loads
+    grid, st = solver.grid, solver.strips
+    m = solver.modes
+    mo_t = grid.modes_out.T
+    phi = state[..., :m] @ mo_t
+    rate = state[..., m:] @ mo_t
+    omega = np.asarray([[2 * np.pi * p.kinematics.frequency] for p in CASES])
+    amp = np.asarray([[p.kinematics.amplitude] for p in CASES])
+    mean = np.asarray([[p.kinematics.mean_angle] for p in CASES])
+    fwd = np.asarray([[p.flight.forward_speed] for p in CASES])
+    desc = np.asarray([[p.flight.descent_speed] for p in CASES])
+    flap = harmonic_flap(phase[..., None], omega, amp, mean)
+    inflow = normal_inflow(st.y, flap.angle, flap.rate, desc)
+    sp, cp = np.sin(phi), np.cos(phi)
+    pitch = st.x_cg * rate
+    normal, tangential = relative_wind(sp, cp, inflow, fwd, pitch)
+    speed = wind_speed(normal, tangential)
+    omega2 = solver.stiffness[:, None] * grid.eigenvalues[None, :]
+    resolved = (np.sqrt(omega2) * solver.nominal_step() < 2.0) * 1.0
+    acc = ((force - omega2 * state[..., :m]) * resolved) @ mo_t
+    ta, na = aero_section_forces(sp, cp, normal, tangential, speed, inflow, pitch, fwd, st)
+    ti, ni = inertial_section_forces(sp, cp, rate, acc, st.first_moment)
+    loads = wing_loads(ta, na, ti, ni, flap.angle[..., 0], flap.rate[..., 0],
+                       flap.acceleration[..., 0], st)  # fmt: skip
+    np.testing.assert_allclose(outs.twist, phi, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(outs.twist_acceleration, acc, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(outs.angle_of_attack, angle_of_attack(normal, tangential),
+                               rtol=1e-12, atol=1e-14)  # fmt: skip
+    for name in ('thrust', 'thrust_inertial', 'lift', 'hinge_moment', 'power'):
+        expect = getattr(loads, name)
+        got = getattr(outs.loads, name)
+        np.testing.assert_allclose(got, expect, rtol=1e-10, atol=1e-12 * np.abs(expect).max())
+    # and the modal forcing of the step kernel is the twisting moment projected
+    tau = twisting_moment(cp, normal, tangential, speed, st.inertial_drive * flap.acceleration,
+                          st.arm_lift, st.arm_drag)  # fmt: skip
+    g = np.empty((len(CASES), m))
+    kernel.forcing_kernel(
+        np.ascontiguousarray(state[0]), np.ascontiguousarray(phase[0]), solver._case_data,
+        solver._strip_data, solver._node_data, solver._modes, g,
+    )  # fmt: skip
+    np.testing.assert_allclose(g, tau[0] @ grid.modes_in.T, rtol=1e-10, atol=1e-12)
+
+
+def test_batch_equals_single_through_the_kernel():
+    batch = run_batch(CASES, cycles=4)
+    for case, res in zip(CASES, batch, strict=True):
+        single = run(case, cycles=4, with_aoa=False)
+        assert res.metrics.mean_thrust == pytest.approx(single.final.mean_thrust, rel=1e-12)
+        np.testing.assert_allclose(res.waveform.thrust, single.thrust[single.cycle_rows(-1)],
+                                   rtol=1e-12, atol=1e-14)  # fmt: skip
+
+
+def test_advance_many_equals_repeated_advance():
+    dt = 1.0 / (64 * P.kinematics.frequency)
+    one, many = WingSimulation(P), WingSimulation(P)
+    singles = [one.advance(dt) for _ in range(200)]
+    batched = many.advance_many(dt, 50) + many.advance_many(dt, 150)
+    assert len(batched) == len(singles)
+    for a, b in zip(singles, batched, strict=True):
+        assert b.time == pytest.approx(a.time, rel=1e-12)
+        assert b.thrust == pytest.approx(a.thrust, rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(b.twist, a.twist, rtol=1e-9, atol=1e-13)
+        assert (a.completed_cycle is None) == (b.completed_cycle is None)
+    assert [c.mean_thrust for c in one.pop_cycles()] == pytest.approx(
+        [c.mean_thrust for c in many.pop_cycles()], rel=1e-9
+    )
+    with pytest.raises(ValueError, match='count'):
+        many.advance_many(dt, 0)
+
+
+def test_cache_lives_in_the_user_cache_dir():
+    # numba reads NUMBA_CACHE_DIR at import; the kernel module sets it before importing numba.
+    assert os.environ['NUMBA_CACHE_DIR'] == str(kernel.CACHE_DIR)
+    for fn in (kernel.advance_kernel, kernel.outputs_kernel, kernel.forcing_kernel):
+        assert fn.stats.cache_hits or fn.stats.cache_misses  # caching is on for each kernel
+    cached = list(kernel.CACHE_DIR.rglob('*.nbi'))
+    assert cached, f'no numba index files under {kernel.CACHE_DIR}'
