@@ -7,8 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from flapwing_sim.core import ModelParams, WingSimulation, run, run_batch
-from flapwing_sim.core import kernel
+from flapwing_sim.core import ModelParams, WingSimulation, kernel, run, run_batch
 from flapwing_sim.core.aero import angle_of_attack, relative_wind, wind_speed
 from flapwing_sim.core.kinematics import harmonic_flap, normal_inflow
 from flapwing_sim.core.loads import (

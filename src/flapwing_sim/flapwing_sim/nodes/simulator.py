@@ -123,8 +123,10 @@ from flapwing_sim.conversions import CycleMetricsMsg, FlapState, Power, WingTwis
 from flapwing_sim.core import (
     PARAM_SPECS,
     SPECS_BY_KEY,
+    CycleMetrics,
     ModelParams,
     ParamSpec,
+    WingSample,
     WingSimulation,
     cycle_period,
     load_params,
@@ -349,6 +351,7 @@ class SimulatorNode(Node):
         self._rig: conv.FlapStateReading | None = None
         self._rig_sub: Subscription | None = None
         self._window = (0, 0, 0.0)  # (clock ns, samples, model time) at the last diagnostics
+        self._cycles: list[CycleMetrics] = []  # completed, not yet published (_emit)
 
         qos = sample_qos(SAMPLE_DEPTH)
         self._pub_twist = self.create_publisher(WingTwist, 'sim/twist', qos)
@@ -579,10 +582,14 @@ class SimulatorNode(Node):
             self.stats.max_lateness_ns = max(self.stats.max_lateness_ns, lateness)
             if lateness > max(wall_period, MIN_TICK_NS):
                 self.stats.overruns += 1  # more than one sample (one tick) was due
+        # All samples due now come from one kernel call (WingSimulation.advance_many).
+        t_model = self.sim.time
         published = 0
         while due <= now and published < MAX_BATCH:
-            self._publish_sample()
             published += 1
+            due = pacer.due_ns(t_model + (published + 1) * self._dt)
+        if published:
+            self._publish_samples(published)
             due = pacer.due_ns(self.sim.time + self._dt)
         now = self._now_ns()
         if published == MAX_BATCH:
@@ -636,9 +643,23 @@ class SimulatorNode(Node):
 
     def _publish_sample(self) -> None:
         """Advance the model by one sample period and publish the sample (and closed cycles)."""
+        self._publish_samples(1)
+
+    def _publish_samples(self, count: int) -> None:
+        """Advance by ``count`` sample periods in one kernel call and publish each sample.
+
+        While following the rig the phase is nudged before every sample, so then the samples
+        are computed one at a time.
+        """
         if self.config.follow_rig:
-            self._nudge_phase()
-        sample = self.sim.advance(self._dt)
+            for _ in range(count):
+                self._nudge_phase()
+                self._emit(self.sim.advance(self._dt))
+            return
+        for sample in self.sim.advance_many(self._dt, count):
+            self._emit(sample)
+
+    def _emit(self, sample: WingSample) -> None:
         stamp = self.pacer.stamp_ns(sample.time)
         frame = self.config.frame_id
         self._pub_twist.publish(conv.wing_twist_msg(sample, stamp, frame, self._msg_twist))
@@ -646,7 +667,11 @@ class SimulatorNode(Node):
         self._pub_power.publish(conv.power_msg(sample, stamp, frame, self._msg_power))
         self.stats.samples += 1
         if sample.completed_cycle is not None:
-            for metrics in self.sim.pop_cycles():
+            # A batch of samples has fed the analyzer up to its last sample: publish only the
+            # cycles that ended by this sample, the others with the sample that closes them.
+            self._cycles.extend(self.sim.pop_cycles())
+            while self._cycles and self._cycles[0].end_time <= sample.time + 1e-9:
+                metrics = self._cycles.pop(0)
                 end = self.pacer.stamp_ns(metrics.end_time)
                 self._pub_cycle.publish(conv.cycle_metrics_msg(metrics, end, frame))
                 self.stats.cycles += 1
