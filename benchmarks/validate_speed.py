@@ -1,0 +1,103 @@
+"""Speed of ``validate`` on bags/sweep_2_8hz: compiled kernel against the previous numpy step.
+
+In one process, interleaved, best of ``--repeats`` each:
+
+* kernel: :func:`flapwing_sim.tools.validate.validate_bag` as shipped (trim included, where
+  most of the time goes into model runs);
+* numpy: the same call with the model's solver class replaced by the previous numpy
+  implementation of the same scheme (``benchmarks/numpy_baseline/solver.py``, a copy kept only
+  as this baseline).
+
+Both must report the same trimmed parameters (to rounding); printed: wall times, ratio, the
+largest relative difference of the fitted values. Run (about a minute)::
+
+    PYTHONPATH=src/flapwing_sim .venv/bin/python benchmarks/validate_speed.py [--repeats 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
+_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(_ROOT / 'benchmarks' / 'numpy_baseline'))
+import solver as numpy_solver  # noqa: E402
+
+import flapwing_sim.core.simulation as simulation  # noqa: E402
+from flapwing_sim.tools.validate import validate_bag  # noqa: E402
+
+
+def _numbers(obj: Any, prefix: str = '') -> dict[str, float]:
+    """Flatten the finite numbers of a JSON-like report."""
+    out: dict[str, float] = {}
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(_numbers(v, f'{prefix}.{k}' if prefix else str(k)))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out.update(_numbers(v, f'{prefix}[{i}]'))
+    elif isinstance(obj, int | float) and not isinstance(obj, bool) and math.isfinite(obj):
+        out[prefix] = float(obj)
+    return out
+
+
+def _timed(bag: Path) -> tuple[float, dict[str, Any]]:
+    t0 = time.perf_counter()
+    val = validate_bag(bag)
+    return time.perf_counter() - t0, val.report
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--bag', type=Path, default=_ROOT / 'bags' / 'sweep_2_8hz')
+    parser.add_argument('--repeats', type=int, default=2, help='interleaved repeats (best kept)')
+    args = parser.parse_args(argv)
+    kernel_solver = simulation.TorsionSolver
+    _timed(args.bag)  # warm-up (kernel cache load, bag reader imports)
+    best = {'kernel': math.inf, 'numpy': math.inf}
+    reports: dict[str, dict[str, Any]] = {}
+    for _ in range(args.repeats):
+        for name, cls in (('kernel', kernel_solver), ('numpy', numpy_solver.TorsionSolver)):
+            simulation.TorsionSolver = cls  # type: ignore[misc]
+            try:
+                wall, reports[name] = _timed(args.bag)
+            finally:
+                simulation.TorsionSolver = kernel_solver  # type: ignore[misc]
+            best[name] = min(best[name], wall)
+    a, b = _numbers(reports['kernel']), _numbers(reports['numpy'])
+    common = [k for k in a if k in b and 'time' not in k and 'wall' not in k]
+    rel = sorted(
+        ((abs(a[k] - b[k]) / max(abs(b[k]), 1e-12), k) for k in common if abs(b[k]) > 1e-9),
+        reverse=True,
+    )
+    diff = rel[0][0] if rel else 0.0
+    result = {
+        'bag': str(args.bag),
+        'kernel_s': best['kernel'],
+        'numpy_s': best['numpy'],
+        'speedup': best['numpy'] / best['kernel'],
+        'report_numbers_compared': len(common),
+        'max_relative_difference': diff,
+        'load_average': os.getloadavg()[0],
+    }
+    print(f'validate {args.bag.name} (best of {args.repeats}, interleaved, one process):')
+    print(f'  compiled kernel {best["kernel"]:.2f} s, previous numpy step {best["numpy"]:.2f} s '
+          f'-> {result["speedup"]:.2f}x')  # fmt: skip
+    print(f'  {len(common)} report numbers compared: largest relative difference {diff:.2g}')
+    for d, k in rel[:8]:
+        print(f'    {k}: kernel {a[k]:.6g}, numpy {b[k]:.6g} (relative difference {d:.2g})')
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
