@@ -40,6 +40,7 @@ if _SRC.is_dir() and str(_SRC) not in sys.path:
     sys.path.insert(0, str(_SRC))
 
 from flapwing_sim.core import load_params, run, solve_mol  # noqa: E402
+from flapwing_sim.core.solver import StateRecord, TorsionSolver, steps_per_cycle  # noqa: E402
 
 # The previous numpy implementation of the same scheme (issue 13 baseline, benchmarks only).
 sys.path.insert(0, str(Path(__file__).resolve().parent / 'numpy_baseline'))
@@ -138,10 +139,22 @@ def main(argv: list[str] | None = None) -> int:
             abs(check.twist - old.twist).max() / abs(old.twist).max(),
         )
     )
+    kernel_rate = float('inf')
+    spc = steps_per_cycle(params)
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         run(params, cycles=k, with_aoa=False)
         fast_rate = min(fast_rate, (time.perf_counter() - t0) / (k / f))
+        # The kernel alone: every step advanced and its loads evaluated, no cycle metrics.
+        t0 = time.perf_counter()
+        solver = TorsionSolver([params])
+        record = StateRecord(spc, 1, solver.modes)
+        h = solver.nominal_step()
+        for _ in range(k):
+            record.clear()
+            solver.advance(spc, h, record)
+            solver.outputs(record.state, record.force, record.phase, record.time, False)
+        kernel_rate = min(kernel_rate, (time.perf_counter() - t0) / (k / f))
         t0 = time.perf_counter()
         numpy_baseline.run(params, cycles=k, with_aoa=False)
         numpy_rate = min(numpy_rate, (time.perf_counter() - t0) / (k / f))
@@ -182,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             'mean_thrust': fast.final.mean_thrust,
             'error': fast_err,
         },
+        'kernel_only': {'timed_wall_per_sim_s': kernel_rate, 'real_time_factor': 1 / kernel_rate},
         'numpy': {
             'timed_wall_per_sim_s': numpy_rate,
             'speedup': numpy_rate / fast_rate,
@@ -224,6 +238,11 @@ def main(argv: list[str] | None = None) -> int:
         f'timing ({args.repeats} interleaved runs of {k} cycles each, best kept): fast '
         f'{fast_rate * 1e3:.2f} ms per simulated second -> real-time factor '
         f'{1.0 / fast_rate:.0f}x'
+    )
+    print(
+        f'stepping kernel alone (advance + loads of every step, no cycle metrics): '
+        f'{kernel_rate * 1e3:.3f} ms per simulated second -> real-time factor '
+        f'{1.0 / kernel_rate:.0f}x; run() spends the rest on settle tests and cycle metrics'
     )
     print(
         f'previous numpy implementation: {numpy_rate * 1e3:.2f} ms per simulated second -> '
