@@ -1,6 +1,7 @@
 """ROS-free aeroelastic model of a flexible flapping wing (Pourtakdoust & Aliabadi 2012).
 
-numpy/scipy/stdlib only. The model is docs/model.md; this package implements it:
+numpy/scipy/stdlib, plus numba for the compiled stepping kernel (:mod:`.kernel`, cached on
+disk). The model is docs/model.md; this package implements it:
 
 * Parameters -- :data:`PARAM_SPECS` (one table: keys, types, defaults, units, ranges, used for
   validation, YAML and the ROS parameter declarations), :class:`ModelParams`,

@@ -14,8 +14,10 @@ and the same case inside a batch follow the same arithmetic.
 
 Time stepping uses ``steps_per_cycle`` steps per cycle (raised where the explicit strip terms
 need it, :func:`~flapwing_sim.core.solver.steps_per_cycle`), i.e. each case has its own time
-step; cycle boundaries fall on steps. Runs record the state before each step, so cycle k holds
-the samples at theta = 2 pi (k + i/S), i = 0..S-1.
+step; cycle boundaries fall on steps. :func:`run` and :func:`run_batch` check every cycle with
+the step guard (:mod:`flapwing_sim.core.stepguard`) and run a case again with twice the steps
+when it finds a spurious step-scale oscillation. Runs record the state before each step, so
+cycle k holds the samples at theta = 2 pi (k + i/S), i = 0..S-1.
 """
 
 from __future__ import annotations
