@@ -74,7 +74,11 @@ def main(argv: list[str] | None = None) -> int:
                 simulation.TorsionSolver = kernel_solver  # type: ignore[misc]
             best[name] = min(best[name], wall)
     a, b = _numbers(reports['kernel']), _numbers(reports['numpy'])
-    common = [k for k in a if k in b and 'time' not in k and 'wall' not in k]
+    # Wall times differ by design; standard errors of the trim are reported apart (they come
+    # from the fit's curvature and are sensitive to rounding where a parameter is flat).
+    common = [k for k in a if k in b and not k.startswith('timing') and 'time' not in k]
+    spread = [k for k in common if k.endswith('_stderr')]
+    common = [k for k in common if not k.endswith('_stderr')]
     rel = sorted(
         ((abs(a[k] - b[k]) / max(abs(b[k]), 1e-12), k) for k in common if abs(b[k]) > 1e-9),
         reverse=True,
@@ -93,8 +97,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f'  compiled kernel {best["kernel"]:.2f} s, previous numpy step {best["numpy"]:.2f} s '
           f'-> {result["speedup"]:.2f}x')  # fmt: skip
     print(f'  {len(common)} report numbers compared: largest relative difference {diff:.2g}')
-    for d, k in rel[:8]:
+    for d, k in rel[:5]:
         print(f'    {k}: kernel {a[k]:.6g}, numpy {b[k]:.6g} (relative difference {d:.2g})')
+    worst = max((abs(a[k] - b[k]) / max(abs(b[k]), 1e-12) for k in spread), default=0.0)
+    print(f'  {len(spread)} standard errors of the trim: largest relative difference {worst:.2g}')
     print(json.dumps(result))
     return 0
 
