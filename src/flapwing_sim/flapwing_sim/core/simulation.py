@@ -25,11 +25,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flapwing_sim.core.cycleloop import CycleLoop
+from flapwing_sim.core.kernel import DIVERGED, FAILED, RUNNING, SPURIOUS
 from flapwing_sim.core.loads import WingLoads
 from flapwing_sim.core.metrics import (
     CycleAnalyzer,
@@ -804,74 +806,98 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         SolverError: The state became non-finite, or the step guard found a spurious
             oscillation that refinement did not remove (:mod:`flapwing_sim.core.stepguard`).
     """
-    chunks: list[SolverOutputs] = []
-    flags: list[bool] = []
-
-    def on_cycle(outs: SolverOutputs, settled: bool) -> None:
-        chunks.append(outs)
-        flags.append(settled)
-
     level = 0
     while True:
-        (last,) = _simulate_group([params], cycles, on_cycle, with_aoa, level)
-        if not last.spurious:
+        status, count, spc, parts = _single_cycles(params, cycles, with_aoa, level)
+        if status != SPURIOUS:
             break
         # The step guard rejected the run: again from t = 0 with twice the steps per cycle.
-        chunks.clear()
-        flags.clear()
         level += 1
-    if last.error:
-        raise SolverError(last.error)
+    if status == DIVERGED:
+        msg = f'state diverged in cycle {count - 1}'
+        raise SolverError(msg)
+    if status == FAILED:
+        raise SolverError(spurious_message(params, spc))
 
-    def cat(get: Callable[[SolverOutputs], FloatArray]) -> FloatArray:
-        return np.concatenate([get(c) for c in chunks], axis=-1)
+    def cat(i: int) -> NDArray[Any]:
+        return parts[0][i] if len(parts) == 1 else np.concatenate([p[i] for p in parts])
+
+    time_, phase, flap, fields, loads, flags = (cat(i) for i in range(6))
+
+    def cycle_major(x: FloatArray) -> FloatArray:
+        """(rows, ...) -> (S, cycles, ...), contiguous."""
+        return np.ascontiguousarray(np.swapaxes(x.reshape(count, spc, *x.shape[1:]), 0, 1))
 
     # Every cycle as one column: (S, cycles) arrays, metrics for all cycles in one call.
-    steps = steps_per_cycle(params) << level
     by_cycle = SolverOutputs(
-        time=cat(lambda c: c.time),
-        phase=cat(lambda c: c.phase),
-        flap_angle=cat(lambda c: c.flap_angle),
-        flap_rate=cat(lambda c: c.flap_rate),
-        flap_acceleration=cat(lambda c: c.flap_acceleration),
-        twist=np.concatenate([c.twist for c in chunks], axis=1),
+        time=cycle_major(time_),
+        phase=cycle_major(phase),
+        flap_angle=cycle_major(flap[:, 0]),
+        flap_rate=cycle_major(flap[:, 1]),
+        flap_acceleration=cycle_major(flap[:, 2]),
+        twist=cycle_major(fields[:, 0, :]),
         twist_rate=np.empty((0,)),
         twist_acceleration=np.empty((0,)),
         angle_of_attack=np.empty((0,)),
-        loads=WingLoads(*(np.concatenate([c.loads[i] for c in chunks], axis=-1)
-                          for i in range(len(WingLoads._fields)))),
-    )  # fmt: skip
+        loads=WingLoads(*(cycle_major(loads[:, i]) for i in range(len(WingLoads._fields)))),
+    )
     mid = by_cycle.twist @ grid_for(params).mid_row
-    count = len(chunks)
     metrics = _cycle_metrics(
-        by_cycle,
-        mid,
-        np.arange(count),
-        np.arange(count),
-        np.asarray(flags),
-        [params] * count,
+        by_cycle, mid, np.arange(count), np.arange(count), flags.astype(bool), [params] * count
     )
 
-    def series(get: Callable[[SolverOutputs], FloatArray]) -> FloatArray:
-        return np.concatenate([get(c)[:, 0] for c in chunks], axis=0)
+    def series(x: FloatArray) -> FloatArray:
+        return np.ascontiguousarray(x)
 
-    aoa = series(lambda c: c.angle_of_attack) if with_aoa else np.empty((0, 0))
+    aoa = series(fields[:, 3, :]) if with_aoa else np.empty((0, 0))
     return RunResult(
         params=params,
-        steps_per_cycle=steps,
-        time=series(lambda c: c.time),
-        phase=series(lambda c: c.phase),
-        flap_angle=series(lambda c: c.flap_angle),
-        flap_rate=series(lambda c: c.flap_rate),
+        steps_per_cycle=spc,
+        time=series(time_),
+        phase=series(phase),
+        flap_angle=series(flap[:, 0]),
+        flap_rate=series(flap[:, 1]),
         span_stations=grid_for(params).y,
-        twist=series(lambda c: c.twist),
-        twist_rate=series(lambda c: c.twist_rate),
+        twist=series(fields[:, 0, :]),
+        twist_rate=series(fields[:, 1, :]),
         angle_of_attack=aoa,
-        thrust=series(lambda c: c.loads.thrust),
-        thrust_inertial=series(lambda c: c.loads.thrust_inertial),
-        lift=series(lambda c: c.loads.lift),
-        hinge_moment=series(lambda c: c.loads.hinge_moment),
-        power=series(lambda c: c.loads.power),
+        thrust=series(loads[:, 0]),
+        thrust_inertial=series(loads[:, 1]),
+        lift=series(loads[:, 2]),
+        hinge_moment=series(loads[:, 3]),
+        power=series(loads[:, 4]),
         cycles=tuple(metrics),
-        settled=last.settled,
+        settled=bool(flags[-1]),
     )
+
+
+def _single_cycles(
+    params: ModelParams, cycles: int | None, with_aoa: bool, level: int
+) -> tuple[int, int, int, list[tuple[NDArray[Any], ...]]]:
+    """One case in the compiled cycle loop (every cycle recorded with its outputs).
+
+    Returns:
+        ``(status, cycles run, steps per cycle, parts)``: kernel status
+        (:data:`~flapwing_sim.core.kernel.DONE` etc.) and per kernel call the arrays
+        ``(time (R,), phase (R,), flap (R, 3), fields (R, 4, N), loads (R, 5), flags (K,))``.
+    """
+    solver = TorsionSolver([params])
+    spc = steps_per_cycle(params) << level
+    h = np.asarray([[cycle_period(params) / spc]])
+    total = max(int(cycles), 1) if cycles is not None else params.numerics.max_cycles
+    loop = CycleLoop(params, 1, solver.modes, solver.grid.nodes, spc, cycles, level >= MAX_REFINE,
+                     keep_all=True, full=True, with_aoa=with_aoa)  # fmt: skip
+    parts: list[tuple[NDArray[Any], ...]] = []
+    chunk = 64
+    while True:
+        before = int(loop.count[0])
+        limit = max(1, min(chunk, total - before))
+        loop.allocate(limit)
+        solver.advance_cycles(spc, h, loop, limit)
+        ran = int(loop.count[0]) - before
+        r = ran * spc
+        parts.append((loop.rec_time[:r, 0], loop.rec_phase[:r, 0], loop.flap[:r, 0],
+                      loop.fields[:r, 0], loop.loads[:r, 0], loop.flags[:ran, 0]))  # fmt: skip
+        if loop.status[0] != RUNNING:
+            return int(loop.status[0]), int(loop.count[0]), spc, parts
+        chunk *= 2
