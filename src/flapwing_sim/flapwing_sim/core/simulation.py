@@ -38,7 +38,7 @@ from flapwing_sim.core.metrics import (
     CycleMetrics,
     SettleTracker,
     cycle_arrays,
-    metrics_from_arrays,
+    metrics_from_columns,
     settle_quantities,
 )
 from flapwing_sim.core.params import ModelParams
@@ -531,24 +531,16 @@ def _cycle_metrics(
         mid[:, columns].T,
         uniform=True,
     )
-    result = []
-    for j, col in enumerate(columns):
-        p = cases[j]
-        start = float(outs.time[0, col])
-        result.append(
-            metrics_from_arrays(
-                arrays,
-                j,
-                cycle_index=int(cycle_index[j]),
-                start_time=start,
-                end_time=start + cycle_period(p),
-                frequency=p.kinematics.frequency,
-                samples=spc,
-                params=p,
-                settled=bool(settled[j]),
-            )
-        )
-    return result
+    start = outs.time[0, columns].tolist()
+    return metrics_from_columns(
+        arrays,
+        cycle_index=cycle_index.tolist(),
+        start_time=start,
+        end_time=[t + cycle_period(p) for t, p in zip(start, cases, strict=True)],
+        samples=spc,
+        params=cases,
+        settled=settled.tolist(),
+    )
 
 
 class _Finished(NamedTuple):
