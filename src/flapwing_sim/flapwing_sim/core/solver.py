@@ -216,8 +216,11 @@ def _coefficients(
     h1: FloatArray,
     h2: FloatArray,
     count: int,
+    moments: tuple[FloatArray, ...] | None = None,
 ) -> _Coefficients:
-    c1e, c2e, c1v, c2v, e0, e1, e2, v0, v1, v2 = _moments(omega, h)
+    if moments is None:
+        moments = _moments(omega, h)
+    c1e, c2e, c1v, c2v, e0, e1, e2, v0, v1, v2 = moments
     fit = _fit_weights(h1, h2, count)
     e = (e0, e1, e2)
     v = (v0, v1, v2)
@@ -369,6 +372,7 @@ class TorsionSolver:
         self._resolved_h = b''
         self._set_resolved(self._nominal)
         self._cache: dict[tuple[bytes, bytes, bytes, int], FloatArray] = {}
+        self._moments_cache: dict[bytes, tuple[FloatArray, ...]] = {}
         self._chunk_cache: dict[tuple[bytes, bytes, bytes, int], tuple[FloatArray, ...]] = {}
 
     def _set_resolved(self, h: FloatArray) -> None:
@@ -439,7 +443,13 @@ class TorsionSolver:
             return cached
         if len(self._cache) > 12:
             self._cache.clear()
-        co = _coefficients(self._modal_omega, h, h1, h2, count)
+        hkey = key[0]
+        moments = self._moments_cache.get(hkey)
+        if moments is None:
+            # the propagation data depend on h only (one _moments per step size, not per plan)
+            moments = _moments(self._modal_omega, h)
+            self._moments_cache = {hkey: moments}
+        co = _coefficients(self._modal_omega, h, h1, h2, count, moments)
         plan = np.ascontiguousarray(np.stack([co.c1, co.c2, co.d0, co.d1, co.d2], axis=1))
         self._cache[key] = plan
         return plan
