@@ -401,26 +401,41 @@ def metrics_from_columns(
         One :class:`CycleMetrics` per row.
     """
     lists = {name: values.tolist() for name, values in arrays.items()}
-    consts: dict[int, GroupConstants] = {}
+    # Groups vectorised over the rows of each parameter object (same arithmetic per row).
+    members: dict[int, list[int]] = {}
+    for j, p in enumerate(params):
+        members.setdefault(id(p), []).append(j)
+    group_rows: list[tuple[float, ...]] = [()] * len(params)
+    for rows in members.values():
+        p = params[rows[0]]
+        values = dimensionless_groups(
+            np.asarray([lists['mean_thrust'][j] for j in rows], dtype=float),
+            np.asarray([lists['mean_power'][j] for j in rows], dtype=float),
+            np.full(len(rows), p.kinematics.frequency, dtype=float),
+            GroupConstants.for_case(p),
+        )
+        columns = [np.asarray(v, dtype=float).reshape(-1).tolist() for v in values]
+        for i, j in enumerate(rows):
+            group_rows[j] = tuple(c[i] for c in columns)
     out = []
     for j, p in enumerate(params):
-        key = id(p)
-        gc = consts.get(key)
-        if gc is None:
-            gc = consts[key] = GroupConstants.for_case(p)
-
         row = {name: values[j] for name, values in lists.items()}
 
         def val(name: str, row: dict[str, Any] = row) -> float:
             return float(row[name])
 
         def harm(name: str, row: dict[str, Any] = row) -> tuple[float, ...]:
-            return tuple(float(v) for v in row[f'{name}_harmonics'])
+            return tuple(row[f'{name}_harmonics'])
 
+        groups = group_rows[j]
+        undefined = tuple(
+            name
+            for name, value in zip(GroupValues._fields, groups, strict=True)
+            if not math.isfinite(value)
+        )
         frequency = p.kinematics.frequency
         mean_thrust = val('mean_thrust')
         mean_power = val('mean_power')
-        groups = dimensionless_groups(mean_thrust, mean_power, frequency, gc)
         v = p.vehicle
         out.append(
             CycleMetrics(
@@ -449,11 +464,11 @@ def metrics_from_columns(
                 mid_twist_min=val('mid_min'),
                 tip_twist_amplitude=(val('tip_max') - val('tip_min')) / 2.0,
                 twist_phase=val('twist_phase'),
-                thrust_coefficient=float(groups.thrust_coefficient),
-                propulsive_efficiency=float(groups.propulsive_efficiency),
-                reduced_frequency=float(groups.reduced_frequency),
-                stiffness_parameter=float(groups.stiffness_parameter),
-                undefined_groups=undefined_groups(groups),
+                thrust_coefficient=groups[0],
+                propulsive_efficiency=groups[1],
+                reduced_frequency=groups[2],
+                stiffness_parameter=groups[3],
+                undefined_groups=undefined,
                 settled=bool(settled[j]),
             )
         )
