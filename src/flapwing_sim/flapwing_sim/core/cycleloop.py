@@ -131,4 +131,4 @@ class CycleLoop:
         self.flap = np.empty((out_rows, c, 3))
         self.fields = np.empty((out_rows, c, 4, n))
         self.loads = np.empty((out_rows, c, 5))
-        self.flags = np.zeros((limit, c), dtype=np.bool_)
+        self.flags = np.zeros((limit if self.keep_all else 1, c), dtype=np.bool_)

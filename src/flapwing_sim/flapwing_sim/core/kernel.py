@@ -536,7 +536,8 @@ def cycles_kernel(
         flap: Outputs (R, C, 3) (with ``full``; layout of :func:`outputs_kernel`).
         fields: Outputs (R, C, 4, N) (with ``full``).
         loads: Outputs (R, C, 5) (with ``full``).
-        flags: Settle flag of each cycle of this call, (limit, C).
+        flags: Settle flag of each cycle of this call, (limit, C) (``keep_all``), else of
+            the last cycle, (1, C).
     """
     cases = state.shape[0]
     m = modes.shape[1]
@@ -668,7 +669,7 @@ def cycles_kernel(
                 done = done or failed
                 settled = settled and not failed
                 spurious = False
-            flags[local, c] = settled
+            flags[local if keep_all else 0, c] = settled
             if spurious:
                 status[c] = SPURIOUS
             elif not finite:

@@ -36,10 +36,8 @@ from flapwing_sim.core.loads import WingLoads
 from flapwing_sim.core.metrics import (
     CycleAnalyzer,
     CycleMetrics,
-    SettleTracker,
     cycle_arrays,
     metrics_from_columns,
-    settle_quantities,
 )
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.solver import (
@@ -51,11 +49,7 @@ from flapwing_sim.core.solver import (
     steps_per_cycle,
 )
 from flapwing_sim.core.stepguard import (
-    EARLY_FRACTION,
-    FINAL_FRACTION,
-    FIRST_CYCLE,
     MAX_REFINE,
-    high_band_fraction,
     spurious_message,
 )
 from flapwing_sim.errors import ParameterError, SolverError
@@ -553,26 +547,17 @@ class _Finished(NamedTuple):
     spurious: bool = False
 
 
-# Samples per cycle used by the settle test (every stride-th step): the test compares
-# waveforms between cycles, so it needs repeatability, not resolution; 16 samples carry
-# harmonics 0..6 and halve the output work of batch runs.
-_SETTLE_SAMPLES = 16
-
-
 def _simulate_group(
     cases: list[ModelParams],
     cycles: int | None,
-    on_cycle: Callable[[SolverOutputs, bool], None] | None = None,
-    with_aoa: bool = False,
     level: int = 0,
 ) -> list[_Finished]:
     """Run cases sharing one grid and run control to completion.
 
-    Each cycle only the settle fingerprint is evaluated for every active case (outputs at
-    ``_SETTLE_SAMPLES`` phases); full metrics are computed from the whole last cycle of each
-    case as it finishes. ``on_cycle`` (single-case runs) receives every cycle's full outputs
-    and settle flag; the fingerprint then comes from the same rows, so the settle decisions
-    of single and batched runs are the same.
+    All cycles of every case run in one compiled call (:meth:`TorsionSolver.advance_cycles`:
+    steps, settle fingerprint at ``SETTLE_SAMPLES`` phases, step guard); full metrics are
+    computed from the last cycle of each case afterwards. The settle decisions are those of a
+    single run of the same case.
 
     ``level`` runs at ``2**level`` times the automatic steps per cycle. The step guard
     (:mod:`flapwing_sim.core.stepguard`) checks every cycle of every case; a case it flags
@@ -581,115 +566,50 @@ def _simulate_group(
     solver = TorsionSolver(cases)
     first = cases[0]
     spc = steps_per_cycle(first) << level
-    num = first.numerics
     n = len(cases)
     h = np.asarray([[cycle_period(p) / spc] for p in cases])
-    tracker = SettleTracker(n, num.settle_tolerance, num.settle_cycles, num.min_cycles)
-    active = np.arange(n)
-    mid_row = solver.grid.mid_row
-    # Every stride-th step with stride dividing spc, so the subset is uniform in phase.
-    divisors = [d for d in range(1, spc + 1) if spc % d == 0 and spc // d >= _SETTLE_SAMPLES]
-    stride = max(divisors, default=1)
-    rows = np.arange(0, spc, stride)
-    tip_row = np.ascontiguousarray(solver.grid.modes_out[-1])  # eta -> tip twist
-    record = StateRecord(spc, n, solver.modes)
-    finished: list[_Finished] = []
-    k = 0
-    while active.size:
-        if record.state.shape[1] != active.size:
-            record = StateRecord(spc, active.size, solver.modes)
-        record.clear()
-        solver.advance(spc, h, record)
-        if on_cycle is not None:
-            full = solver.outputs(record.state, record.force, record.phase, record.time, with_aoa)
-            sub_loads, sub_twist = full.loads, full.twist
-            thrust, power, tip = (sub_loads.thrust[rows], sub_loads.power[rows],
-                                  sub_twist[rows, :, -1])  # fmt: skip
-        else:
-            sub = solver.outputs(record.state[rows], record.force[rows], record.phase[rows],
-                                 record.time[rows], with_aoa=False)  # fmt: skip
-            thrust, power, tip = sub.loads.thrust, sub.loads.power, sub.twist[:, :, -1]
-        fingerprint = settle_quantities(None, thrust.T, power.T, tip.T)
-        settled = tracker.update(fingerprint)
-        finite = solver.finite() & np.all(np.isfinite(fingerprint), axis=(1, 2))
-        k += 1
-        if cycles is not None:
-            done = np.full(active.size, k >= cycles)
-        else:
-            done = settled | (k >= num.max_cycles)
-        # Step guard: a spurious step-scale oscillation is never returned (module docstring).
-        band = high_band_fraction(record.state[:, :, : solver.modes] @ tip_row)
-        spurious = finite & (
-            ((k - 1 >= FIRST_CYCLE) & (band > EARLY_FRACTION)) | (done & (band > FINAL_FRACTION))
+    total = max(int(cycles), 1) if cycles is not None else first.numerics.max_cycles
+    loop = CycleLoop(first, n, solver.modes, solver.grid.nodes, spc, cycles,
+                     level >= MAX_REFINE, keep_all=False, full=False, with_aoa=False)  # fmt: skip
+    loop.allocate(total)
+    solver.advance_cycles(spc, h, loop, total)
+    status = loop.status
+    count = loop.count
+    settled = loop.flags[0]
+    finished = [
+        _Finished(int(i), None, None, int(count[i]), False, None, True)
+        for i in np.flatnonzero(status == SPURIOUS)
+    ]
+    cols = np.flatnonzero(status != SPURIOUS)
+    if cols.size:
+        outs = solver.outputs(loop.rec_state[:, cols], loop.rec_force[:, cols],
+                              loop.rec_phase[:, cols], loop.rec_time[:, cols], with_aoa=False,
+                              cases=cols)  # fmt: skip
+        mid = outs.twist @ solver.grid.mid_row
+        metrics = _cycle_metrics(
+            outs,
+            mid,
+            np.arange(cols.size),
+            count[cols] - 1,
+            settled[cols],
+            [cases[i] for i in cols],
         )
-        if level >= MAX_REFINE:
-            # No further refinement: such a case stops here with an error, never settled.
-            failed = spurious
-            done |= failed
-            settled = settled & ~failed
-            spurious = np.zeros_like(spurious)
-        else:
-            failed = np.zeros_like(spurious)
-        if spurious.any():
-            finished.extend(
-                _Finished(int(active[i]), None, None, k, False, None, True)
-                for i in np.flatnonzero(spurious)
-            )
-            if on_cycle is not None:
-                return finished
-            keep = ~spurious
-            active, done, settled, finite = active[keep], done[keep], settled[keep], finite[keep]
-            failed = failed[keep]
-            if not active.size:
-                break
-            solver.keep(keep)
-            tracker.keep(keep)
-            h = h[keep]
-            kept = StateRecord(spc, active.size, solver.modes)
-            kept.state[:] = record.state[:, keep]
-            kept.force[:] = record.force[:, keep]
-            kept.phase[:] = record.phase[:, keep]
-            kept.time[:] = record.time[:, keep]
-            kept.size = spc
-            record = kept
-        if on_cycle is not None:
-            on_cycle(full, bool(settled[0]))
-        done |= ~finite
-        if done.any():
-            cols = np.flatnonzero(done)
-            outs = solver.outputs(record.state[:, cols], record.force[:, cols],
-                                  record.phase[:, cols], record.time[:, cols], with_aoa=False,
-                                  cases=cols)  # fmt: skip
-            mid = outs.twist @ mid_row
-            current = solver.cases
-            metrics = _cycle_metrics(
-                outs,
-                mid,
-                np.arange(cols.size),
-                np.full(cols.size, k - 1),
-                settled[cols],
-                [current[i] for i in cols],
-            )
-            for j, i in enumerate(cols):
-                error = None if finite[i] else f'state diverged in cycle {k - 1}'
-                if failed[i]:
-                    error = spurious_message(current[i], spc)
-                finished.append(
-                    _Finished(
-                        int(active[i]),
-                        metrics[j],
-                        _waveform(outs, mid, j, spc),
-                        k,
-                        bool(settled[i]),
-                        error,
-                    )
+        for j, i in enumerate(cols):
+            error = None
+            if status[i] == DIVERGED:
+                error = f'state diverged in cycle {count[i] - 1}'
+            elif status[i] == FAILED:
+                error = spurious_message(cases[i], spc)
+            finished.append(
+                _Finished(
+                    int(i),
+                    metrics[j],
+                    _waveform(outs, mid, j, spc),
+                    int(count[i]),
+                    bool(settled[i]),
+                    error,
                 )
-            keep = ~done
-            active = active[keep]
-            if active.size:
-                solver.keep(keep)
-                tracker.keep(keep)
-                h = h[keep]
+            )
     return finished
 
 
