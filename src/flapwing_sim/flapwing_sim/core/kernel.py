@@ -681,11 +681,17 @@ def cycles_kernel(
 
 
 def warm() -> Path:
-    """Compile (or load from the cache) both kernels with a tiny run; returns the cache dir."""
-    from flapwing_sim.core.params import ModelParams
-    from flapwing_sim.core.simulation import run
+    """Compile (or load from the cache) every kernel with tiny runs; returns the cache dir.
 
-    run(ModelParams(), cycles=1, with_aoa=True)
+    ``run`` uses :func:`cycles_kernel` (and :func:`forcing_kernel`), the live simulation
+    :func:`advance_kernel` and :func:`outputs_kernel`.
+    """
+    from flapwing_sim.core.params import ModelParams
+    from flapwing_sim.core.simulation import WingSimulation, run
+
+    params = ModelParams()
+    run(params, cycles=1, with_aoa=True)
+    WingSimulation(params).advance_many(0.01, 2)
     return CACHE_DIR
 
 
