@@ -195,7 +195,11 @@ def main(argv: list[str] | None = None) -> int:
             'mean_thrust': fast.final.mean_thrust,
             'error': fast_err,
         },
-        'kernel_only': {'timed_wall_per_sim_s': kernel_rate, 'real_time_factor': 1 / kernel_rate},
+        'kernel_only': {
+            'timed_wall_per_sim_s': kernel_rate,
+            'real_time_factor': 1 / kernel_rate,
+            'run_over_kernel': fast_rate / kernel_rate,
+        },
         'numpy': {
             'timed_wall_per_sim_s': numpy_rate,
             'speedup': numpy_rate / fast_rate,
@@ -242,7 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f'stepping kernel alone (advance + loads of every step, no cycle metrics): '
         f'{kernel_rate * 1e3:.3f} ms per simulated second -> real-time factor '
-        f'{1.0 / kernel_rate:.0f}x; run() spends the rest on settle tests and cycle metrics'
+        f'{1.0 / kernel_rate:.0f}x (one Python call per cycle); run() takes '
+        f'{fast_rate / kernel_rate:.2f}x this time (cycles, settle test and step guard in one '
+        f'compiled call, then solver set-up and the full metrics of every cycle)'
     )
     print(
         f'previous numpy implementation: {numpy_rate * 1e3:.2f} ms per simulated second -> '

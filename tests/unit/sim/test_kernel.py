@@ -115,7 +115,10 @@ def test_advance_many_equals_repeated_advance():
 def test_cache_lives_in_the_user_cache_dir():
     # numba reads NUMBA_CACHE_DIR at import; the kernel module sets it before importing numba.
     assert os.environ['NUMBA_CACHE_DIR'] == str(kernel.CACHE_DIR)
-    for fn in (kernel.advance_kernel, kernel.outputs_kernel, kernel.forcing_kernel):
+    kernel.warm()
+    kernels = (kernel.advance_kernel, kernel.outputs_kernel, kernel.forcing_kernel,
+               kernel.cycles_kernel)  # fmt: skip
+    for fn in kernels:
         assert fn.stats.cache_hits or fn.stats.cache_misses  # caching is on for each kernel
     cached = list(kernel.CACHE_DIR.rglob('*.nbi'))
     assert cached, f'no numba index files under {kernel.CACHE_DIR}'

@@ -29,9 +29,12 @@ from numpy.typing import NDArray
 __all__ = [
     'CACHE_DIR',
     'CASE_FIELDS',
+    'CYCLE_FCTRL',
+    'CYCLE_ICTRL',
     'NODE_FIELDS',
     'STRIP_FIELDS',
     'advance_kernel',
+    'cycles_kernel',
     'forcing_kernel',
     'main',
     'outputs_kernel',
@@ -161,6 +164,75 @@ def forcing_kernel(
                      out[c])  # fmt: skip
 
 
+@_compiled(inline='always')
+def _advance_case(
+    c: int,
+    steps: int,
+    slot: int,
+    state: FloatArray,
+    slots: FloatArray,
+    coef: FloatArray,
+    theta0: float,
+    dtheta: float,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes: FloatArray,
+    record: bool,
+    r0: int,
+    rec_state: FloatArray,
+    rec_force: FloatArray,
+    phi: FloatArray,
+    rate: FloatArray,
+    tau: FloatArray,
+    new: FloatArray,
+) -> int:
+    """Advance case c by ``steps`` steps (see :func:`advance_kernel`); returns its newest slot.
+
+    Records (when ``record``) go to rows ``r0 .. r0 + steps - 1`` of ``rec_state`` and
+    ``rec_force``; ``phi``, ``rate``, ``tau`` (N,) and ``new`` (2m,) are scratch space.
+    """
+    m = modes.shape[1]
+    n = modes.shape[2]
+    modes_out = modes[0]
+    modes_in = modes[1]
+    for i in range(steps):
+        if record:
+            for j in range(2 * m):
+                rec_state[r0 + i, c, j] = state[c, j]
+            for j in range(m):
+                rec_force[r0 + i, c, j] = slots[c, slot, j]
+        k = 0 if i == 0 else (1 if i == 1 else 2)
+        s1 = slot - 1 if slot > 0 else 2
+        s2 = s1 - 1 if s1 > 0 else 2
+        for j in range(m):
+            g0 = slots[c, slot, j]
+            g1 = slots[c, s1, j]
+            g2 = slots[c, s2, j]
+            e = state[c, j]
+            v = state[c, m + j]
+            q = m + j
+            new[j] = (coef[k, c, 0, j] * e + coef[k, c, 1, j] * v + coef[k, c, 2, j] * g0
+                      + coef[k, c, 3, j] * g1 + coef[k, c, 4, j] * g2)  # fmt: skip
+            new[q] = (coef[k, c, 0, q] * v + coef[k, c, 1, q] * e + coef[k, c, 2, q] * g0
+                      + coef[k, c, 3, q] * g1 + coef[k, c, 4, q] * g2)  # fmt: skip
+        for j in range(2 * m):
+            state[c, j] = new[j]
+        for p in range(n):
+            acc_phi = 0.0
+            acc_rate = 0.0
+            for j in range(m):
+                acc_phi += new[j] * modes_out[j, p]
+                acc_rate += new[m + j] * modes_out[j, p]
+            phi[p] = acc_phi
+            rate[p] = acc_rate
+        theta = theta0 + (i + 1) * dtheta
+        slot = slot + 1 if slot < 2 else 0
+        _modal_force(c, theta, phi, rate, case_data, strip_data, node_data, modes_in, tau,
+                     slots[c, slot])  # fmt: skip
+    return slot
+
+
 @_compiled()
 def advance_kernel(
     steps: int,
@@ -203,50 +275,15 @@ def advance_kernel(
     m = modes.shape[1]
     n = modes.shape[2]
     record = rec_state.shape[0] > 0
-    modes_out = modes[0]
-    modes_in = modes[1]
     phi = np.empty(n)
     rate = np.empty(n)
     tau = np.empty(n)
     new = np.empty(2 * m)
     last = newest
     for c in range(cases):
-        slot = newest
-        for i in range(steps):
-            if record:
-                for j in range(2 * m):
-                    rec_state[i, c, j] = state[c, j]
-                for j in range(m):
-                    rec_force[i, c, j] = slots[c, slot, j]
-            k = 0 if i == 0 else (1 if i == 1 else 2)
-            s1 = slot - 1 if slot > 0 else 2
-            s2 = s1 - 1 if s1 > 0 else 2
-            for j in range(m):
-                g0 = slots[c, slot, j]
-                g1 = slots[c, s1, j]
-                g2 = slots[c, s2, j]
-                e = state[c, j]
-                v = state[c, m + j]
-                q = m + j
-                new[j] = (coef[k, c, 0, j] * e + coef[k, c, 1, j] * v + coef[k, c, 2, j] * g0
-                          + coef[k, c, 3, j] * g1 + coef[k, c, 4, j] * g2)  # fmt: skip
-                new[q] = (coef[k, c, 0, q] * v + coef[k, c, 1, q] * e + coef[k, c, 2, q] * g0
-                          + coef[k, c, 3, q] * g1 + coef[k, c, 4, q] * g2)  # fmt: skip
-            for j in range(2 * m):
-                state[c, j] = new[j]
-            for p in range(n):
-                acc_phi = 0.0
-                acc_rate = 0.0
-                for j in range(m):
-                    acc_phi += new[j] * modes_out[j, p]
-                    acc_rate += new[m + j] * modes_out[j, p]
-                phi[p] = acc_phi
-                rate[p] = acc_rate
-            theta = theta0[c] + (i + 1) * dtheta[c]
-            slot = slot + 1 if slot < 2 else 0
-            _modal_force(c, theta, phi, rate, case_data, strip_data, node_data, modes_in, tau,
-                         slots[c, slot])  # fmt: skip
-        last = slot
+        last = _advance_case(c, steps, newest, state, slots, coef, theta0[c], dtheta[c],
+                             case_data, strip_data, node_data, modes, record, 0, rec_state,
+                             rec_force, phi, rate, tau, new)  # fmt: skip
     return last
 
 
@@ -291,86 +328,370 @@ def outputs_kernel(
     """
     rows = state.shape[0]
     m = modes.shape[1]
-    n = modes.shape[2]
-    modes_out = modes[0]
-    mass_moment = 0.0
-    mass_inertia = 0.0
-    for p in range(n):
-        mass_moment += _WINGS * node_data[3, p] * node_data[2, p]
-        mass_inertia += _WINGS * node_data[3, p] * node_data[5, p] * node_data[2, p]
+    mass_moment, mass_inertia = _mass_moments(node_data)
     modal = np.empty(m)
     for r in range(rows):
-        c = case[r]
+        _output_row(state[r], force[r], phase[r], case[r], case_data, strip_data, node_data,
+                    modes[0], modal_omega2, resolved, with_aoa, mass_moment, mass_inertia, modal,
+                    flap[r], fields[r], loads[r])  # fmt: skip
+
+
+@_compiled(inline='always')
+def _mass_moments(node_data: FloatArray) -> tuple[float, float]:
+    """Span integrals of m' y and m' y^2 over both wings [kg], [kg m] (flap inertia terms)."""
+    mass_moment = 0.0
+    mass_inertia = 0.0
+    for p in range(node_data.shape[1]):
+        mass_moment += _WINGS * node_data[3, p] * node_data[2, p]
+        mass_inertia += _WINGS * node_data[3, p] * node_data[5, p] * node_data[2, p]
+    return mass_moment, mass_inertia
+
+
+@_compiled(inline='always')
+def _output_row(
+    state: FloatArray,
+    force: FloatArray,
+    theta: float,
+    c: int,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes_out: FloatArray,
+    modal_omega2: FloatArray,
+    resolved: FloatArray,
+    with_aoa: bool,
+    mass_moment: float,
+    mass_inertia: float,
+    modal: FloatArray,
+    flap: FloatArray,
+    fields: FloatArray,
+    loads: FloatArray,
+) -> None:
+    """Outputs of one state (2m,) with force (m,) of case c (see :func:`outputs_kernel`).
+
+    Writes flap (3,), fields (4, N) and loads (5,); ``modal`` (m,) is scratch space.
+    """
+    m = modes_out.shape[0]
+    n = modes_out.shape[1]
+    for j in range(m):
+        modal[j] = (force[j] - modal_omega2[c, j] * state[j]) * resolved[c, j]
+    st = math.sin(theta)
+    omega = case_data[c, 0]
+    a = case_data[c, 1]
+    angle = a * st + case_data[c, 2]
+    flap_rate = (a * omega) * math.cos(theta)
+    flap_acc = -(a * omega * omega) * st
+    flap[0] = angle
+    flap[1] = flap_rate
+    flap[2] = flap_acc
+    u = case_data[c, 3]
+    wc = case_data[c, 4] * math.cos(angle)
+    thrust_aero = 0.0
+    thrust_inertial = 0.0
+    normal_sum = 0.0
+    hinge_sum = 0.0
+    for p in range(n):
+        phi = 0.0
+        rate = 0.0
+        acc = 0.0
         for j in range(m):
-            modal[j] = (force[r, j] - modal_omega2[c, j] * state[r, j]) * resolved[c, j]
-        theta = phase[r]
-        st = math.sin(theta)
-        omega = case_data[c, 0]
-        a = case_data[c, 1]
-        angle = a * st + case_data[c, 2]
-        flap_rate = (a * omega) * math.cos(theta)
-        flap_acc = -(a * omega * omega) * st
-        flap[r, 0] = angle
-        flap[r, 1] = flap_rate
-        flap[r, 2] = flap_acc
-        u = case_data[c, 3]
-        wc = case_data[c, 4] * math.cos(angle)
-        thrust_aero = 0.0
-        thrust_inertial = 0.0
-        normal_sum = 0.0
-        hinge_sum = 0.0
-        for p in range(n):
-            phi = 0.0
-            rate = 0.0
-            acc = 0.0
-            for j in range(m):
-                mo = modes_out[j, p]
-                phi += state[r, j] * mo
-                rate += state[r, m + j] * mo
-                acc += modal[j] * mo
-            fields[r, 0, p] = phi
-            fields[r, 1, p] = rate
-            fields[r, 2, p] = acc
-            sp = math.sin(phi)
-            cp = math.cos(phi)
-            pitch = node_data[4, p] * rate
-            inflow = wc - node_data[5, p] * flap_rate
-            normal = u * sp + inflow * cp + pitch
-            tangential = u * cp - inflow * sp
-            speed = math.sqrt(normal * normal + tangential * tangential + _FLOOR_SQUARED)
-            lift = strip_data[0, c, p] * (normal * tangential)
-            drag = strip_data[1, c, p] * (normal * normal)
-            s_b = inflow + pitch * cp
-            c_b = u + pitch * sp
-            ta = (lift * s_b - drag * c_b) / speed
-            na = (lift * c_b + drag * s_b) / speed
-            rate2 = rate * rate
-            ti = -node_data[1, p] * (acc * sp + rate2 * cp)
-            ni = node_data[1, p] * (acc * cp - rate2 * sp)
-            wp = _WINGS * node_data[3, p]
-            thrust_aero += ta * wp
-            thrust_inertial += ti * wp
-            normal_sum += (na + ni) * wp
-            hinge_sum += (na + ni) * (wp * node_data[5, p])
-            if with_aoa:
-                fields[r, 3, p] = math.atan2(normal, tangential)
-        f_normal = normal_sum - mass_moment * flap_acc
-        hinge = hinge_sum - mass_inertia * flap_acc
-        loads[r, 0] = thrust_aero + thrust_inertial
-        loads[r, 1] = thrust_inertial
-        loads[r, 2] = (mass_moment * flap_rate * flap_rate) * math.sin(angle) + f_normal * (
-            math.cos(angle)
-        )
-        loads[r, 3] = hinge
-        loads[r, 4] = -flap_rate * hinge
+            mo = modes_out[j, p]
+            phi += state[j] * mo
+            rate += state[m + j] * mo
+            acc += modal[j] * mo
+        fields[0, p] = phi
+        fields[1, p] = rate
+        fields[2, p] = acc
+        sp = math.sin(phi)
+        cp = math.cos(phi)
+        pitch = node_data[4, p] * rate
+        inflow = wc - node_data[5, p] * flap_rate
+        normal = u * sp + inflow * cp + pitch
+        tangential = u * cp - inflow * sp
+        speed = math.sqrt(normal * normal + tangential * tangential + _FLOOR_SQUARED)
+        lift = strip_data[0, c, p] * (normal * tangential)
+        drag = strip_data[1, c, p] * (normal * normal)
+        s_b = inflow + pitch * cp
+        c_b = u + pitch * sp
+        ta = (lift * s_b - drag * c_b) / speed
+        na = (lift * c_b + drag * s_b) / speed
+        rate2 = rate * rate
+        ti = -node_data[1, p] * (acc * sp + rate2 * cp)
+        ni = node_data[1, p] * (acc * cp - rate2 * sp)
+        wp = _WINGS * node_data[3, p]
+        thrust_aero += ta * wp
+        thrust_inertial += ti * wp
+        normal_sum += (na + ni) * wp
+        hinge_sum += (na + ni) * (wp * node_data[5, p])
+        if with_aoa:
+            fields[3, p] = math.atan2(normal, tangential)
+    f_normal = normal_sum - mass_moment * flap_acc
+    hinge = hinge_sum - mass_inertia * flap_acc
+    loads[0] = thrust_aero + thrust_inertial
+    loads[1] = thrust_inertial
+    loads[2] = (mass_moment * flap_rate * flap_rate) * math.sin(angle) + f_normal * (
+        math.cos(angle)
+    )
+    loads[3] = hinge
+    loads[4] = -flap_rate * hinge
+
+
+# Run control of cycles_kernel, integer part (ictrl) and float part (fctrl).
+CYCLE_ICTRL = ('fixed_cycles', 'max_cycles', 'min_cycles', 'settle_cycles', 'first_cycle',
+               'final_level', 'first_high_harmonic')  # fmt: skip
+CYCLE_FCTRL = ('tolerance', 'abs_tol', 'early_fraction', 'final_fraction', 'amplitude_floor')
+# Status codes of cycles_kernel per case.
+RUNNING, DONE, SPURIOUS, FAILED, DIVERGED = 0, 1, 2, 3, 4
+
+
+@_compiled()
+def cycles_kernel(
+    limit: int,
+    spc: int,
+    ictrl: NDArray[np.int64],
+    fctrl: FloatArray,
+    count: NDArray[np.int64],
+    streak: NDArray[np.int64],
+    prev: NDArray[np.complex128],
+    status: NDArray[np.int64],
+    slot: NDArray[np.int64],
+    state: FloatArray,
+    slots: FloatArray,
+    coef_first: FloatArray,
+    coef_steady: FloatArray,
+    theta0: FloatArray,
+    time0: FloatArray,
+    dtheta: FloatArray,
+    h: FloatArray,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes: FloatArray,
+    modal_omega2: FloatArray,
+    resolved: FloatArray,
+    sub_rows: NDArray[np.int64],
+    basis: NDArray[np.complex128],
+    band_cos: FloatArray,
+    band_sin: FloatArray,
+    keep_all: bool,
+    full: bool,
+    with_aoa: bool,
+    rec_state: FloatArray,
+    rec_force: FloatArray,
+    rec_phase: FloatArray,
+    rec_time: FloatArray,
+    flap: FloatArray,
+    fields: FloatArray,
+    loads: FloatArray,
+    flags: NDArray[np.bool_],
+) -> None:
+    """Whole cycles of every case with the settle test and the step guard, in place.
+
+    Each case runs up to ``limit`` cycles of ``spc`` steps or until it finishes, one case
+    after the other; per cycle it does what :func:`flapwing_sim.core.simulation._simulate_group`
+    describes: the steps (:func:`_advance_case`), the settle fingerprint (harmonics 0..6 of
+    thrust, power and tip twist at ``sub_rows``, :func:`flapwing_sim.core.metrics.
+    settle_quantities` and :class:`~flapwing_sim.core.metrics.SettleTracker`), the finiteness
+    check and the high-band tip-twist fraction of :mod:`flapwing_sim.core.stepguard`.
+
+    Shapes: C cases, m modes, N nodes, S = spc, R = S * limit if ``keep_all`` else S.
+
+    Args:
+        limit: Largest number of cycles in this call.
+        spc: Steps per cycle S.
+        ictrl: Integer run control (names: :data:`CYCLE_ICTRL`; ``fixed_cycles`` 0 runs
+            until settled; ``final_level`` 1 turns spurious cycles into failures).
+        fctrl: Float run control (names: :data:`CYCLE_FCTRL`).
+        count: Cycles completed per case, (C,), updated.
+        streak: Settle streak per case, (C,), updated.
+        prev: Previous fingerprint per case, (C, 3, 7), updated (NaN before the first).
+        status: Per case (C,): :data:`RUNNING` (limit reached), :data:`DONE`,
+            :data:`SPURIOUS`, :data:`FAILED` or :data:`DIVERGED`; only RUNNING cases run.
+        slot: Newest force slot per case, (C,), updated.
+        state: Solver state (C, 2m), updated.
+        slots: Force history (C, 3, m), updated.
+        coef_first: Step coefficients of the first cycle of a case (count 0), (3, C, 5, 2m).
+        coef_steady: Step coefficients of later cycles, (3, C, 5, 2m).
+        theta0: Phase at the start of the next cycle [rad], (C,), updated.
+        time0: Time at the start of the next cycle [s], (C,), updated.
+        dtheta: Phase advance per step [rad], (C,).
+        h: Step per case [s], (C,).
+        case_data: As in :func:`outputs_kernel`.
+        strip_data: As in :func:`outputs_kernel`.
+        node_data: As in :func:`outputs_kernel`.
+        modes: As in :func:`outputs_kernel`.
+        modal_omega2: As in :func:`outputs_kernel`.
+        resolved: As in :func:`outputs_kernel`.
+        sub_rows: Rows of a cycle used by the settle test, (Q,).
+        basis: Settle basis exp(-i k theta_q) / Q, (Q, 7).
+        band_cos: cos(2 pi k j / S) for harmonics k = 1..S/2 and rows j, (S/2, S).
+        band_sin: sin(2 pi k j / S), (S/2, S).
+        keep_all: Record every cycle of this call (rows k S ..), else only the last one.
+        full: Evaluate the outputs of every recorded row into ``flap``, ``fields``, ``loads``.
+        with_aoa: With ``full``: also the angle of attack.
+        rec_state: Record (R, C, 2m) of the state before each step.
+        rec_force: Record (R, C, m) of the newest force before each step.
+        rec_phase: Record (R, C) of the phase [rad] before each step.
+        rec_time: Record (R, C) of the time [s] before each step.
+        flap: Outputs (R, C, 3) (with ``full``; layout of :func:`outputs_kernel`).
+        fields: Outputs (R, C, 4, N) (with ``full``).
+        loads: Outputs (R, C, 5) (with ``full``).
+        flags: Settle flag of each cycle of this call, (limit, C) (``keep_all``), else of
+            the last cycle, (1, C).
+    """
+    cases = state.shape[0]
+    m = modes.shape[1]
+    n = modes.shape[2]
+    q_rows = sub_rows.shape[0]
+    harmonics = basis.shape[1]
+    fixed = ictrl[0]
+    max_cycles = ictrl[1]
+    min_cycles = ictrl[2]
+    settle_cycles = ictrl[3]
+    first_cycle = ictrl[4]
+    final_level = ictrl[5] != 0
+    first_high = ictrl[6]
+    tolerance = fctrl[0]
+    abs_tol = fctrl[1]
+    early = fctrl[2]
+    final_fraction = fctrl[3]
+    floor = (fctrl[4] * spc) * (fctrl[4] * spc)
+    mass_moment, mass_inertia = _mass_moments(node_data)
+    modes_out = modes[0]
+    phi = np.empty(n)
+    rate = np.empty(n)
+    tau = np.empty(n)
+    new = np.empty(2 * m)
+    modal = np.empty(m)
+    sub_flap = np.empty(3)
+    sub_fields = np.empty((4, n))
+    sub_loads = np.empty(5)
+    signal = np.empty((3, q_rows))
+    fp = np.empty((3, harmonics), dtype=np.complex128)
+    tip = np.empty(spc)
+    for c in range(cases):
+        for local in range(limit):
+            if status[c] != RUNNING:
+                break
+            r0 = local * spc if keep_all else 0
+            coef = coef_first if count[c] == 0 else coef_steady
+            t0 = theta0[c]
+            for i in range(spc):
+                rec_phase[r0 + i, c] = t0 + i * dtheta[c]
+                rec_time[r0 + i, c] = time0[c] + (i + 1) * h[c] - h[c]
+            slot[c] = _advance_case(c, spc, slot[c], state, slots, coef, t0, dtheta[c],
+                                    case_data, strip_data, node_data, modes, True, r0,
+                                    rec_state, rec_force, phi, rate, tau, new)  # fmt: skip
+            theta0[c] = t0 + spc * dtheta[c]
+            time0[c] = time0[c] + spc * h[c]
+            # outputs: every recorded row (full), else only the rows of the settle test
+            if full:
+                for i in range(spc):
+                    r = r0 + i
+                    _output_row(rec_state[r, c], rec_force[r, c], rec_phase[r, c], c,
+                                case_data, strip_data, node_data, modes_out, modal_omega2,
+                                resolved, with_aoa, mass_moment, mass_inertia, modal,
+                                flap[r, c], fields[r, c], loads[r, c])  # fmt: skip
+                for qi in range(q_rows):
+                    r = r0 + sub_rows[qi]
+                    signal[0, qi] = loads[r, c, 0]
+                    signal[1, qi] = loads[r, c, 4]
+                    signal[2, qi] = fields[r, c, 0, n - 1]
+            else:
+                for qi in range(q_rows):
+                    r = r0 + sub_rows[qi]
+                    _output_row(rec_state[r, c], rec_force[r, c], rec_phase[r, c], c,
+                                case_data, strip_data, node_data, modes_out, modal_omega2,
+                                resolved, False, mass_moment, mass_inertia, modal, sub_flap,
+                                sub_fields, sub_loads)  # fmt: skip
+                    signal[0, qi] = sub_loads[0]
+                    signal[1, qi] = sub_loads[4]
+                    signal[2, qi] = sub_fields[0, n - 1]
+            finite = True
+            for s in range(3):
+                for k in range(harmonics):
+                    acc = 0j
+                    for qi in range(q_rows):
+                        acc += signal[s, qi] * basis[qi, k]
+                    fp[s, k] = acc if k == 0 else 2.0 * acc
+                    if not (math.isfinite(fp[s, k].real) and math.isfinite(fp[s, k].imag)):
+                        finite = False
+            ok = True
+            for s in range(3):
+                scale = 0.0
+                for k in range(harmonics):
+                    scale += abs(fp[s, k])
+                bound = tolerance * scale + abs_tol
+                for k in range(harmonics):
+                    if not (abs(fp[s, k] - prev[c, s, k]) <= bound):
+                        ok = False
+                    prev[c, s, k] = fp[s, k]
+            streak[c] = streak[c] + 1 if ok else 0
+            count[c] += 1
+            done_cycles = count[c]
+            settled = streak[c] >= settle_cycles and done_cycles >= min_cycles
+            for j in range(2 * m):
+                if not math.isfinite(state[c, j]):
+                    finite = False
+            for a in range(3):
+                for j in range(m):
+                    if not math.isfinite(slots[c, a, j]):
+                        finite = False
+            done = (done_cycles >= fixed) if fixed > 0 else (settled or done_cycles >= max_cycles)
+            # step guard: high-band fraction of the tip twist over the cycle
+            for i in range(spc):
+                acc_tip = 0.0
+                for j in range(m):
+                    acc_tip += rec_state[r0 + i, c, j] * modes_out[j, n - 1]
+                tip[i] = acc_tip
+            high = 0.0
+            total = 0.0
+            for k in range(band_cos.shape[0]):
+                re = 0.0
+                im = 0.0
+                for i in range(spc):
+                    re += tip[i] * band_cos[k, i]
+                    im -= tip[i] * band_sin[k, i]
+                e = re * re + im * im
+                total += e
+                if k + 1 >= first_high:
+                    high += e
+            band = high / (total + floor)
+            if not math.isfinite(band):
+                band = 1.0
+            spurious = finite and (
+                (done_cycles - 1 >= first_cycle and band > early)
+                or (done and band > final_fraction)
+            )
+            failed = False
+            if final_level:
+                failed = spurious
+                done = done or failed
+                settled = settled and not failed
+                spurious = False
+            flags[local if keep_all else 0, c] = settled
+            if spurious:
+                status[c] = SPURIOUS
+            elif not finite:
+                status[c] = DIVERGED
+            elif failed:
+                status[c] = FAILED
+            elif done:
+                status[c] = DONE
 
 
 def warm() -> Path:
-    """Compile (or load from the cache) both kernels with a tiny run; returns the cache dir."""
-    from flapwing_sim.core.params import ModelParams
-    from flapwing_sim.core.simulation import run
+    """Compile (or load from the cache) every kernel with tiny runs; returns the cache dir.
 
-    run(ModelParams(), cycles=1, with_aoa=True)
+    ``run`` uses :func:`cycles_kernel` (and :func:`forcing_kernel`), the live simulation
+    :func:`advance_kernel` and :func:`outputs_kernel`.
+    """
+    from flapwing_sim.core.params import ModelParams
+    from flapwing_sim.core.simulation import WingSimulation, run
+
+    params = ModelParams()
+    run(params, cycles=1, with_aoa=True)
+    WingSimulation(params).advance_many(0.01, 2)
     return CACHE_DIR
 
 

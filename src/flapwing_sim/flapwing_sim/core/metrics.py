@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -49,6 +50,7 @@ __all__ = [
     'SettleTracker',
     'cycle_arrays',
     'metrics_from_arrays',
+    'metrics_from_columns',
     'settle_quantities',
 ]
 
@@ -369,6 +371,108 @@ def metrics_from_arrays(
         undefined_groups=undefined_groups(groups),
         settled=settled,
     )
+
+
+def metrics_from_columns(
+    arrays: dict[str, FloatArray],
+    *,
+    cycle_index: Sequence[int],
+    start_time: Sequence[float],
+    end_time: Sequence[float],
+    samples: int,
+    params: Sequence[ModelParams],
+    settled: Sequence[bool],
+) -> list[CycleMetrics]:
+    """:func:`metrics_from_arrays` for every case row of ``arrays`` at once (same values).
+
+    The arrays are converted to Python floats once, and the group constants are computed once
+    per distinct parameter object, so many cycles of one run cost little Python time.
+
+    Args:
+        arrays: Output of :func:`cycle_arrays` with rows j = 0..J-1.
+        cycle_index: Cycle number per row.
+        start_time: Time of the first sample per row [s].
+        end_time: End of the cycle per row [s].
+        samples: Number of samples per cycle.
+        params: Case parameters per row (frequency, groups, input-power estimate).
+        settled: Settle flag per row.
+
+    Returns:
+        One :class:`CycleMetrics` per row.
+    """
+    lists = {name: values.tolist() for name, values in arrays.items()}
+    # Groups vectorised over the rows of each parameter object (same arithmetic per row).
+    members: dict[int, list[int]] = {}
+    for j, p in enumerate(params):
+        members.setdefault(id(p), []).append(j)
+    group_rows: list[tuple[float, ...]] = [()] * len(params)
+    for rows in members.values():
+        p = params[rows[0]]
+        values = dimensionless_groups(
+            np.asarray([lists['mean_thrust'][j] for j in rows], dtype=float),
+            np.asarray([lists['mean_power'][j] for j in rows], dtype=float),
+            np.full(len(rows), p.kinematics.frequency, dtype=float),
+            GroupConstants.for_case(p),
+        )
+        columns = [np.asarray(v, dtype=float).reshape(-1).tolist() for v in values]
+        for i, j in enumerate(rows):
+            group_rows[j] = tuple(c[i] for c in columns)
+    out = []
+    for j, p in enumerate(params):
+        row = {name: values[j] for name, values in lists.items()}
+
+        def val(name: str, row: dict[str, Any] = row) -> float:
+            return float(row[name])
+
+        def harm(name: str, row: dict[str, Any] = row) -> tuple[float, ...]:
+            return tuple(row[f'{name}_harmonics'])
+
+        groups = group_rows[j]
+        undefined = tuple(
+            name
+            for name, value in zip(GroupValues._fields, groups, strict=True)
+            if not math.isfinite(value)
+        )
+        frequency = p.kinematics.frequency
+        mean_thrust = val('mean_thrust')
+        mean_power = val('mean_power')
+        v = p.vehicle
+        out.append(
+            CycleMetrics(
+                cycle_index=int(cycle_index[j]),
+                start_time=float(start_time[j]),
+                end_time=float(end_time[j]),
+                frequency=frequency,
+                samples=samples,
+                mean_thrust=mean_thrust,
+                mean_thrust_inertial=val('mean_thrust_inertial'),
+                mean_lift=val('mean_lift'),
+                mean_power=mean_power,
+                mean_input_power=(mean_power + v.friction_power) / v.mechanism_efficiency,
+                mean_hinge_moment=val('mean_hinge'),
+                thrust_amplitude=(val('thrust_max') - val('thrust_min')) / 2.0,
+                lift_amplitude=(val('lift_max') - val('lift_min')) / 2.0,
+                power_amplitude=(val('power_max') - val('power_min')) / 2.0,
+                hinge_moment_amplitude=(val('hinge_max') - val('hinge_min')) / 2.0,
+                thrust_harmonics=harm('thrust'),
+                lift_harmonics=harm('lift'),
+                power_harmonics=harm('power'),
+                tip_twist_harmonics=harm('tip'),
+                tip_twist_max=val('tip_max'),
+                tip_twist_min=val('tip_min'),
+                mid_twist_max=val('mid_max'),
+                mid_twist_min=val('mid_min'),
+                tip_twist_amplitude=(val('tip_max') - val('tip_min')) / 2.0,
+                twist_phase=val('twist_phase'),
+                thrust_coefficient=groups[0],
+                propulsive_efficiency=groups[1],
+                reduced_frequency=groups[2],
+                stiffness_parameter=groups[3],
+                undefined_groups=undefined,
+                settled=bool(settled[j]),
+            )
+        )
+    return out
 
 
 @functools.lru_cache(maxsize=32)

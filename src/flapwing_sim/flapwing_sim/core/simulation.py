@@ -25,19 +25,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flapwing_sim.core.cycleloop import CycleLoop
+from flapwing_sim.core.kernel import DIVERGED, FAILED, RUNNING, SPURIOUS
 from flapwing_sim.core.loads import WingLoads
 from flapwing_sim.core.metrics import (
     CycleAnalyzer,
     CycleMetrics,
-    SettleTracker,
     cycle_arrays,
-    metrics_from_arrays,
-    settle_quantities,
+    metrics_from_columns,
 )
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.solver import (
@@ -49,11 +49,7 @@ from flapwing_sim.core.solver import (
     steps_per_cycle,
 )
 from flapwing_sim.core.stepguard import (
-    EARLY_FRACTION,
-    FINAL_FRACTION,
-    FIRST_CYCLE,
     MAX_REFINE,
-    high_band_fraction,
     spurious_message,
 )
 from flapwing_sim.errors import ParameterError, SolverError
@@ -529,24 +525,16 @@ def _cycle_metrics(
         mid[:, columns].T,
         uniform=True,
     )
-    result = []
-    for j, col in enumerate(columns):
-        p = cases[j]
-        start = float(outs.time[0, col])
-        result.append(
-            metrics_from_arrays(
-                arrays,
-                j,
-                cycle_index=int(cycle_index[j]),
-                start_time=start,
-                end_time=start + cycle_period(p),
-                frequency=p.kinematics.frequency,
-                samples=spc,
-                params=p,
-                settled=bool(settled[j]),
-            )
-        )
-    return result
+    start = outs.time[0, columns].tolist()
+    return metrics_from_columns(
+        arrays,
+        cycle_index=cycle_index.tolist(),
+        start_time=start,
+        end_time=[t + cycle_period(p) for t, p in zip(start, cases, strict=True)],
+        samples=spc,
+        params=cases,
+        settled=settled.tolist(),
+    )
 
 
 class _Finished(NamedTuple):
@@ -559,26 +547,17 @@ class _Finished(NamedTuple):
     spurious: bool = False
 
 
-# Samples per cycle used by the settle test (every stride-th step): the test compares
-# waveforms between cycles, so it needs repeatability, not resolution; 16 samples carry
-# harmonics 0..6 and halve the output work of batch runs.
-_SETTLE_SAMPLES = 16
-
-
 def _simulate_group(
     cases: list[ModelParams],
     cycles: int | None,
-    on_cycle: Callable[[SolverOutputs, bool], None] | None = None,
-    with_aoa: bool = False,
     level: int = 0,
 ) -> list[_Finished]:
     """Run cases sharing one grid and run control to completion.
 
-    Each cycle only the settle fingerprint is evaluated for every active case (outputs at
-    ``_SETTLE_SAMPLES`` phases); full metrics are computed from the whole last cycle of each
-    case as it finishes. ``on_cycle`` (single-case runs) receives every cycle's full outputs
-    and settle flag; the fingerprint then comes from the same rows, so the settle decisions
-    of single and batched runs are the same.
+    All cycles of every case run in one compiled call (:meth:`TorsionSolver.advance_cycles`:
+    steps, settle fingerprint at ``SETTLE_SAMPLES`` phases, step guard); full metrics are
+    computed from the last cycle of each case afterwards. The settle decisions are those of a
+    single run of the same case.
 
     ``level`` runs at ``2**level`` times the automatic steps per cycle. The step guard
     (:mod:`flapwing_sim.core.stepguard`) checks every cycle of every case; a case it flags
@@ -587,115 +566,50 @@ def _simulate_group(
     solver = TorsionSolver(cases)
     first = cases[0]
     spc = steps_per_cycle(first) << level
-    num = first.numerics
     n = len(cases)
     h = np.asarray([[cycle_period(p) / spc] for p in cases])
-    tracker = SettleTracker(n, num.settle_tolerance, num.settle_cycles, num.min_cycles)
-    active = np.arange(n)
-    mid_row = solver.grid.mid_row
-    # Every stride-th step with stride dividing spc, so the subset is uniform in phase.
-    divisors = [d for d in range(1, spc + 1) if spc % d == 0 and spc // d >= _SETTLE_SAMPLES]
-    stride = max(divisors, default=1)
-    rows = np.arange(0, spc, stride)
-    tip_row = np.ascontiguousarray(solver.grid.modes_out[-1])  # eta -> tip twist
-    record = StateRecord(spc, n, solver.modes)
-    finished: list[_Finished] = []
-    k = 0
-    while active.size:
-        if record.state.shape[1] != active.size:
-            record = StateRecord(spc, active.size, solver.modes)
-        record.clear()
-        solver.advance(spc, h, record)
-        if on_cycle is not None:
-            full = solver.outputs(record.state, record.force, record.phase, record.time, with_aoa)
-            sub_loads, sub_twist = full.loads, full.twist
-            thrust, power, tip = (sub_loads.thrust[rows], sub_loads.power[rows],
-                                  sub_twist[rows, :, -1])  # fmt: skip
-        else:
-            sub = solver.outputs(record.state[rows], record.force[rows], record.phase[rows],
-                                 record.time[rows], with_aoa=False)  # fmt: skip
-            thrust, power, tip = sub.loads.thrust, sub.loads.power, sub.twist[:, :, -1]
-        fingerprint = settle_quantities(None, thrust.T, power.T, tip.T)
-        settled = tracker.update(fingerprint)
-        finite = solver.finite() & np.all(np.isfinite(fingerprint), axis=(1, 2))
-        k += 1
-        if cycles is not None:
-            done = np.full(active.size, k >= cycles)
-        else:
-            done = settled | (k >= num.max_cycles)
-        # Step guard: a spurious step-scale oscillation is never returned (module docstring).
-        band = high_band_fraction(record.state[:, :, : solver.modes] @ tip_row)
-        spurious = finite & (
-            ((k - 1 >= FIRST_CYCLE) & (band > EARLY_FRACTION)) | (done & (band > FINAL_FRACTION))
+    total = max(int(cycles), 1) if cycles is not None else first.numerics.max_cycles
+    loop = CycleLoop(first, n, solver.modes, solver.grid.nodes, spc, cycles,
+                     level >= MAX_REFINE, keep_all=False, full=False, with_aoa=False)  # fmt: skip
+    loop.allocate(total)
+    solver.advance_cycles(spc, h, loop, total)
+    status = loop.status
+    count = loop.count
+    settled = loop.flags[0]
+    finished = [
+        _Finished(int(i), None, None, int(count[i]), False, None, True)
+        for i in np.flatnonzero(status == SPURIOUS)
+    ]
+    cols = np.flatnonzero(status != SPURIOUS)
+    if cols.size:
+        outs = solver.outputs(loop.rec_state[:, cols], loop.rec_force[:, cols],
+                              loop.rec_phase[:, cols], loop.rec_time[:, cols], with_aoa=False,
+                              cases=cols)  # fmt: skip
+        mid = outs.twist @ solver.grid.mid_row
+        metrics = _cycle_metrics(
+            outs,
+            mid,
+            np.arange(cols.size),
+            count[cols] - 1,
+            settled[cols],
+            [cases[i] for i in cols],
         )
-        if level >= MAX_REFINE:
-            # No further refinement: such a case stops here with an error, never settled.
-            failed = spurious
-            done |= failed
-            settled = settled & ~failed
-            spurious = np.zeros_like(spurious)
-        else:
-            failed = np.zeros_like(spurious)
-        if spurious.any():
-            finished.extend(
-                _Finished(int(active[i]), None, None, k, False, None, True)
-                for i in np.flatnonzero(spurious)
-            )
-            if on_cycle is not None:
-                return finished
-            keep = ~spurious
-            active, done, settled, finite = active[keep], done[keep], settled[keep], finite[keep]
-            failed = failed[keep]
-            if not active.size:
-                break
-            solver.keep(keep)
-            tracker.keep(keep)
-            h = h[keep]
-            kept = StateRecord(spc, active.size, solver.modes)
-            kept.state[:] = record.state[:, keep]
-            kept.force[:] = record.force[:, keep]
-            kept.phase[:] = record.phase[:, keep]
-            kept.time[:] = record.time[:, keep]
-            kept.size = spc
-            record = kept
-        if on_cycle is not None:
-            on_cycle(full, bool(settled[0]))
-        done |= ~finite
-        if done.any():
-            cols = np.flatnonzero(done)
-            outs = solver.outputs(record.state[:, cols], record.force[:, cols],
-                                  record.phase[:, cols], record.time[:, cols], with_aoa=False,
-                                  cases=cols)  # fmt: skip
-            mid = outs.twist @ mid_row
-            current = solver.cases
-            metrics = _cycle_metrics(
-                outs,
-                mid,
-                np.arange(cols.size),
-                np.full(cols.size, k - 1),
-                settled[cols],
-                [current[i] for i in cols],
-            )
-            for j, i in enumerate(cols):
-                error = None if finite[i] else f'state diverged in cycle {k - 1}'
-                if failed[i]:
-                    error = spurious_message(current[i], spc)
-                finished.append(
-                    _Finished(
-                        int(active[i]),
-                        metrics[j],
-                        _waveform(outs, mid, j, spc),
-                        k,
-                        bool(settled[i]),
-                        error,
-                    )
+        for j, i in enumerate(cols):
+            error = None
+            if status[i] == DIVERGED:
+                error = f'state diverged in cycle {count[i] - 1}'
+            elif status[i] == FAILED:
+                error = spurious_message(cases[i], spc)
+            finished.append(
+                _Finished(
+                    int(i),
+                    metrics[j],
+                    _waveform(outs, mid, j, spc),
+                    int(count[i]),
+                    bool(settled[i]),
+                    error,
                 )
-            keep = ~done
-            active = active[keep]
-            if active.size:
-                solver.keep(keep)
-                tracker.keep(keep)
-                h = h[keep]
+            )
     return finished
 
 
@@ -804,74 +718,98 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         SolverError: The state became non-finite, or the step guard found a spurious
             oscillation that refinement did not remove (:mod:`flapwing_sim.core.stepguard`).
     """
-    chunks: list[SolverOutputs] = []
-    flags: list[bool] = []
-
-    def on_cycle(outs: SolverOutputs, settled: bool) -> None:
-        chunks.append(outs)
-        flags.append(settled)
-
     level = 0
     while True:
-        (last,) = _simulate_group([params], cycles, on_cycle, with_aoa, level)
-        if not last.spurious:
+        status, count, spc, parts = _single_cycles(params, cycles, with_aoa, level)
+        if status != SPURIOUS:
             break
         # The step guard rejected the run: again from t = 0 with twice the steps per cycle.
-        chunks.clear()
-        flags.clear()
         level += 1
-    if last.error:
-        raise SolverError(last.error)
+    if status == DIVERGED:
+        msg = f'state diverged in cycle {count - 1}'
+        raise SolverError(msg)
+    if status == FAILED:
+        raise SolverError(spurious_message(params, spc))
 
-    def cat(get: Callable[[SolverOutputs], FloatArray]) -> FloatArray:
-        return np.concatenate([get(c) for c in chunks], axis=-1)
+    def cat(i: int) -> NDArray[Any]:
+        return parts[0][i] if len(parts) == 1 else np.concatenate([p[i] for p in parts])
+
+    time_, phase, flap, fields, loads, flags = (cat(i) for i in range(6))
+
+    def cycle_major(x: FloatArray) -> FloatArray:
+        """(rows, ...) -> (S, cycles, ...), contiguous."""
+        return np.ascontiguousarray(np.swapaxes(x.reshape(count, spc, *x.shape[1:]), 0, 1))
 
     # Every cycle as one column: (S, cycles) arrays, metrics for all cycles in one call.
-    steps = steps_per_cycle(params) << level
     by_cycle = SolverOutputs(
-        time=cat(lambda c: c.time),
-        phase=cat(lambda c: c.phase),
-        flap_angle=cat(lambda c: c.flap_angle),
-        flap_rate=cat(lambda c: c.flap_rate),
-        flap_acceleration=cat(lambda c: c.flap_acceleration),
-        twist=np.concatenate([c.twist for c in chunks], axis=1),
+        time=cycle_major(time_),
+        phase=cycle_major(phase),
+        flap_angle=cycle_major(flap[:, 0]),
+        flap_rate=cycle_major(flap[:, 1]),
+        flap_acceleration=cycle_major(flap[:, 2]),
+        twist=cycle_major(fields[:, 0, :]),
         twist_rate=np.empty((0,)),
         twist_acceleration=np.empty((0,)),
         angle_of_attack=np.empty((0,)),
-        loads=WingLoads(*(np.concatenate([c.loads[i] for c in chunks], axis=-1)
-                          for i in range(len(WingLoads._fields)))),
-    )  # fmt: skip
+        loads=WingLoads(*(cycle_major(loads[:, i]) for i in range(len(WingLoads._fields)))),
+    )
     mid = by_cycle.twist @ grid_for(params).mid_row
-    count = len(chunks)
     metrics = _cycle_metrics(
-        by_cycle,
-        mid,
-        np.arange(count),
-        np.arange(count),
-        np.asarray(flags),
-        [params] * count,
+        by_cycle, mid, np.arange(count), np.arange(count), flags.astype(bool), [params] * count
     )
 
-    def series(get: Callable[[SolverOutputs], FloatArray]) -> FloatArray:
-        return np.concatenate([get(c)[:, 0] for c in chunks], axis=0)
+    def series(x: FloatArray) -> FloatArray:
+        return np.ascontiguousarray(x)
 
-    aoa = series(lambda c: c.angle_of_attack) if with_aoa else np.empty((0, 0))
+    aoa = series(fields[:, 3, :]) if with_aoa else np.empty((0, 0))
     return RunResult(
         params=params,
-        steps_per_cycle=steps,
-        time=series(lambda c: c.time),
-        phase=series(lambda c: c.phase),
-        flap_angle=series(lambda c: c.flap_angle),
-        flap_rate=series(lambda c: c.flap_rate),
+        steps_per_cycle=spc,
+        time=series(time_),
+        phase=series(phase),
+        flap_angle=series(flap[:, 0]),
+        flap_rate=series(flap[:, 1]),
         span_stations=grid_for(params).y,
-        twist=series(lambda c: c.twist),
-        twist_rate=series(lambda c: c.twist_rate),
+        twist=series(fields[:, 0, :]),
+        twist_rate=series(fields[:, 1, :]),
         angle_of_attack=aoa,
-        thrust=series(lambda c: c.loads.thrust),
-        thrust_inertial=series(lambda c: c.loads.thrust_inertial),
-        lift=series(lambda c: c.loads.lift),
-        hinge_moment=series(lambda c: c.loads.hinge_moment),
-        power=series(lambda c: c.loads.power),
+        thrust=series(loads[:, 0]),
+        thrust_inertial=series(loads[:, 1]),
+        lift=series(loads[:, 2]),
+        hinge_moment=series(loads[:, 3]),
+        power=series(loads[:, 4]),
         cycles=tuple(metrics),
-        settled=last.settled,
+        settled=bool(flags[-1]),
     )
+
+
+def _single_cycles(
+    params: ModelParams, cycles: int | None, with_aoa: bool, level: int
+) -> tuple[int, int, int, list[tuple[NDArray[Any], ...]]]:
+    """One case in the compiled cycle loop (every cycle recorded with its outputs).
+
+    Returns:
+        ``(status, cycles run, steps per cycle, parts)``: kernel status
+        (:data:`~flapwing_sim.core.kernel.DONE` etc.) and per kernel call the arrays
+        ``(time (R,), phase (R,), flap (R, 3), fields (R, 4, N), loads (R, 5), flags (K,))``.
+    """
+    solver = TorsionSolver([params])
+    spc = steps_per_cycle(params) << level
+    h = np.asarray([[cycle_period(params) / spc]])
+    total = max(int(cycles), 1) if cycles is not None else params.numerics.max_cycles
+    loop = CycleLoop(params, 1, solver.modes, solver.grid.nodes, spc, cycles, level >= MAX_REFINE,
+                     keep_all=True, full=True, with_aoa=with_aoa)  # fmt: skip
+    parts: list[tuple[NDArray[Any], ...]] = []
+    chunk = 64
+    while True:
+        before = int(loop.count[0])
+        limit = max(1, min(chunk, total - before))
+        loop.allocate(limit)
+        solver.advance_cycles(spc, h, loop, limit)
+        ran = int(loop.count[0]) - before
+        r = ran * spc
+        parts.append((loop.rec_time[:r, 0], loop.rec_phase[:r, 0], loop.flap[:r, 0],
+                      loop.fields[:r, 0], loop.loads[:r, 0], loop.flags[:ran, 0]))  # fmt: skip
+        if loop.status[0] != RUNNING:
+            return int(loop.status[0]), int(loop.count[0]), spc, parts
+        chunk *= 2

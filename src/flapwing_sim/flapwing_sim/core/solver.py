@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,12 +50,16 @@ from flapwing_sim.core.kernel import (
     NODE_FIELDS,
     STRIP_FIELDS,
     advance_kernel,
+    cycles_kernel,
     forcing_kernel,
     outputs_kernel,
 )
 from flapwing_sim.core.loads import StripConstants, WingLoads, strip_constants
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.span import SpanGrid, build_span
+
+if TYPE_CHECKING:
+    from flapwing_sim.core.cycleloop import CycleLoop
 from flapwing_sim.errors import ParameterError
 
 __all__ = [
@@ -212,8 +216,11 @@ def _coefficients(
     h1: FloatArray,
     h2: FloatArray,
     count: int,
+    moments: tuple[FloatArray, ...] | None = None,
 ) -> _Coefficients:
-    c1e, c2e, c1v, c2v, e0, e1, e2, v0, v1, v2 = _moments(omega, h)
+    if moments is None:
+        moments = _moments(omega, h)
+    c1e, c2e, c1v, c2v, e0, e1, e2, v0, v1, v2 = moments
     fit = _fit_weights(h1, h2, count)
     e = (e0, e1, e2)
     v = (v0, v1, v2)
@@ -365,6 +372,7 @@ class TorsionSolver:
         self._resolved_h = b''
         self._set_resolved(self._nominal)
         self._cache: dict[tuple[bytes, bytes, bytes, int], FloatArray] = {}
+        self._moments_cache: dict[bytes, tuple[FloatArray, ...]] = {}
         self._chunk_cache: dict[tuple[bytes, bytes, bytes, int], tuple[FloatArray, ...]] = {}
 
     def _set_resolved(self, h: FloatArray) -> None:
@@ -435,10 +443,78 @@ class TorsionSolver:
             return cached
         if len(self._cache) > 12:
             self._cache.clear()
-        co = _coefficients(self._modal_omega, h, h1, h2, count)
+        hkey = key[0]
+        moments = self._moments_cache.get(hkey)
+        if moments is None:
+            # the propagation data depend on h only (one _moments per step size, not per plan)
+            moments = _moments(self._modal_omega, h)
+            self._moments_cache = {hkey: moments}
+        co = _coefficients(self._modal_omega, h, h1, h2, count, moments)
         plan = np.ascontiguousarray(np.stack([co.c1, co.c2, co.d0, co.d1, co.d2], axis=1))
         self._cache[key] = plan
         return plan
+
+    def _chunk_coefficients(self, h: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Coefficients (3, cases, 5, 2 modes) of a chunk of steps h from now, and omega h."""
+        count = self._count
+        self._set_resolved(h)
+        key = (h.tobytes(), self._h1.tobytes(), self._h2.tobytes(), count)
+        cached = self._chunk_cache.get(key)
+        if cached is not None:
+            return cached[0], cached[1]
+        dtheta = np.ascontiguousarray((self._omega * h)[:, 0])
+        coef = np.ascontiguousarray(
+            np.stack([
+                self._plan(h, self._h1, self._h2, count),
+                self._plan(h, h, self._h1, min(count + 1, 3)),
+                self._plan(h, h, h, min(count + 2, 3)),
+            ])
+        )  # fmt: skip
+        self._chunk_cache = {key: (coef, dtheta)}
+        return coef, dtheta
+
+    def advance_cycles(self, spc: int, h: FloatArray, loop: CycleLoop, limit: int) -> None:
+        """Advance every case by up to ``limit`` whole cycles of ``spc`` steps, compiled.
+
+        Each cycle is followed by the settle test and the step guard in the kernel
+        (:func:`flapwing_sim.core.kernel.cycles_kernel`); a case stops when ``loop`` says it
+        is finished. The same steps as :meth:`advance` per cycle (the same numbers).
+        Afterwards the cases may be at different times (each has its own ``time``/``phase``).
+
+        Args:
+            spc: Steps per cycle.
+            h: Step size per case [s], shape (cases, 1).
+            loop: Run control, progress and records (updated in place).
+            limit: Largest number of cycles.
+        """
+        h = np.ascontiguousarray(np.asarray(h, dtype=float).reshape(-1, 1))
+        first, dtheta = self._chunk_coefficients(h)
+        steady = self._plan(h, h, h, 3)
+        steady3 = np.ascontiguousarray(np.stack([steady, steady, steady]))
+        slot = np.full(self.n_cases, self._slot, dtype=np.int64)
+        theta0 = np.array(self.phase, dtype=float)
+        time0 = np.array(self.time, dtype=float)
+        cycles_kernel(
+            limit, spc, loop.ictrl, loop.fctrl, loop.count, loop.streak, loop.prev, loop.status,
+            slot, self._state, self._slots, first, steady3, theta0, time0, dtheta,
+            np.ascontiguousarray(h[:, 0]), self._case_data, self._strip_data, self._node_data,
+            self._modes, self._modal_omega2, self._resolved, loop.sub_rows, loop.basis,
+            loop.band_cos, loop.band_sin, loop.keep_all, loop.full, loop.with_aoa,
+            loop.rec_state, loop.rec_force, loop.rec_phase, loop.rec_time, loop.flap,
+            loop.fields, loop.loads, loop.flags,
+        )  # fmt: skip
+        if np.any(slot != slot[0]):
+            # one newest slot for all cases: rotate each ring (cyclic order kept)
+            for c in range(self.n_cases):
+                self._slots[c] = np.roll(self._slots[c], -int(slot[c]), axis=0)
+            slot[:] = 0
+        self._slot = int(slot[0])
+        if np.any(loop.count > 0):
+            self._count = 3 if spc >= 2 else min(self._count + spc, 3)
+            self._h1 = h
+            self._h2 = h
+        self.phase = theta0
+        self.time = time0
 
     def advance(self, steps: int, h: FloatArray, record: StateRecord | None = None) -> None:
         """Advance every case by ``steps`` steps of its own size.
@@ -453,21 +529,7 @@ class TorsionSolver:
         h = np.ascontiguousarray(np.asarray(h, dtype=float).reshape(-1, 1))
         theta0 = self.phase
         count = self._count
-        self._set_resolved(h)
-        key = (h.tobytes(), self._h1.tobytes(), self._h2.tobytes(), count)
-        cached = self._chunk_cache.get(key)
-        if cached is not None:
-            coef, dtheta = cached
-        else:
-            dtheta = np.ascontiguousarray((self._omega * h)[:, 0])
-            coef = np.ascontiguousarray(
-                np.stack([
-                    self._plan(h, self._h1, self._h2, count),
-                    self._plan(h, h, self._h1, min(count + 1, 3)),
-                    self._plan(h, h, h, min(count + 2, 3)),
-                ])
-            )  # fmt: skip
-            self._chunk_cache = {key: (coef, dtheta)}
+        coef, dtheta = self._chunk_coefficients(h)
         if record is not None:
             r0 = record.size
             k = np.arange(1, steps + 1, dtype=float).reshape(-1, 1)
