@@ -433,7 +433,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'demo: --bench {args.bench}: no such file', file=sys.stderr)
         return 2
     if args.short:
-        args.frequencies, args.dwell_cycles = '3,5', 10
+        # 14 cycles: validate needs >= 5 whole compared cycles per step after settling margins.
+        args.frequencies, args.dwell_cycles = '3,5', 14
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] != 'LOCALHOST':
         print('demo: refusing to run with discovery beyond LOCALHOST', file=sys.stderr)
