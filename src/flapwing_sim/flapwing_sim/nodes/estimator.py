@@ -521,6 +521,13 @@ class EstimatorNode(Node):
             with self._trim.lock:
                 self._trim.error = f'window {self.reports}: {err}'
             return
+        if step is None:
+            # Fewer than two whole cycles without a gap: nothing to identify from. The first
+            # round's waveform trim is no fallback: it has no bench model, and its speed would be
+            # reported as if it were a result.
+            with self._trim.lock:
+                self._trim.error = f'window {self.reports}: fewer than two gap-free cycles'
+            return
         with self._trim.lock:
             last, last_f = self._trim.last_good, self._trim.result_frequency
         close = last is not None and abs(f - last_f) <= RESCAN_FREQUENCY_CHANGE * f
