@@ -78,12 +78,7 @@ from flapwing_sim.core.params import ModelParams, load_params
 from flapwing_sim.core.pipeline import Step, step_data
 from flapwing_sim.core.signals import SignalError
 from flapwing_sim.core.trim import (
-    SCAN_SPEEDS_TABLE1,
-    CachedModel,
-    TrimError,
     TrimResult,
-    model_simulator,
-    trim_waveform,
 )
 from flapwing_sim.errors import ParameterError
 from flapwing_sim.ros_common import (
@@ -247,7 +242,6 @@ class EstimatorNode(Node):
         self.last_status = 'waiting for data'
         self._last_rig_frequency_wall = -math.inf
 
-        self._model: CachedModel = model_simulator(self.model_params)
         self._trim = _TrimState(threading.Lock())
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix='trim')
         self._pending_job: _TrimJob | None = None
@@ -571,41 +565,14 @@ class EstimatorNode(Node):
 
     def _run_trim(self, job: _TrimJob) -> None:
         """Worker thread: one fit; results go to the shared state (never touches rclpy)."""
-        p = self.model_params
-        if job.step is not None:
+        if job.step is not None:  # _queue_trim queues only windows with gap-free cycles
             self._run_identification(job, job.step)
-            return
-        try:
-            res = trim_waveform(
-                job.series,
-                frequency=job.frequency,
-                simulate=self._model,
-                initial_forward_speed=job.initial,
-                torsional_stiffness=p.vehicle.torsional_stiffness,
-                t_origin=job.t_origin,
-                scan_speeds=SCAN_SPEEDS_TABLE1 if job.scan else None,
-            )
-        except (TrimError, SignalError, ValueError) as err:
-            with self._trim.lock:
-                self._trim.error = str(err)
-                self._trim.failed += 1
-                self._trim.last_good = None
-                self._trim.running = False
-            return
-        except Exception as err:  # a worker must never die silently
-            with self._trim.lock:
-                self._trim.error = f'{type(err).__name__}: {err}'
-                self._trim.failed += 1
-                self._trim.last_good = None
-                self._trim.running = False
-            return
+
+    def _trim_failed(self, error: str) -> None:
         with self._trim.lock:
-            self._trim.result = res
-            self._trim.result_window = job.window
-            self._trim.result_frequency = job.frequency
-            self._trim.last_good = res if res.success else None
-            self._trim.error = '' if res.success else res.message
-            self._trim.done += 1
+            self._trim.error = error
+            self._trim.failed += 1
+            self._trim.last_good = None
             self._trim.running = False
 
     def _run_identification(self, job: _TrimJob, step: StepData) -> None:
@@ -615,18 +582,10 @@ class EstimatorNode(Node):
         try:
             ident = identify([step], self.model_params, opts)
         except (IdentifyError, ValueError) as err:
-            with self._trim.lock:
-                self._trim.error = str(err)
-                self._trim.failed += 1
-                self._trim.last_good = None
-                self._trim.running = False
+            self._trim_failed(str(err))
             return
         except Exception as err:  # a worker must never die silently
-            with self._trim.lock:
-                self._trim.error = f'{type(err).__name__}: {err}'
-                self._trim.failed += 1
-                self._trim.last_good = None
-                self._trim.running = False
+            self._trim_failed(f'{type(err).__name__}: {err}')
             return
         u = ident.parameters['flight.forward_speed']
         excluded = (
