@@ -461,6 +461,9 @@ class LiveNode(Node):
     # ------------------------------------------------------------------ discovery
     def _discover(self) -> None:
         """Advertise a channel for every new topic of the graph that matches the selection."""
+        # Also applies queued (un)subscriptions: the wake-up guard condition does so at once,
+        # this bounds the delay to one discovery period should a trigger ever be missed.
+        self._apply_events()
         for name, types in self.get_topic_names_and_types():
             if name in self._topics or name in self._refused or not self._regex.search(name):
                 continue

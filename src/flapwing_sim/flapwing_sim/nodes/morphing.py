@@ -32,8 +32,8 @@ Parameters (``ros2 param describe`` shows units and ranges; :data:`NODE_PARAMS`)
 ``schedule_file`` (required, read at start), ``frequency_source`` (rig|sim), ``max_rate``
 [N m^2/s], ``update_period`` [s], ``min_frequency`` [Hz] (below it the wing is taken as not
 flapping and the stiffness is held), ``frequency_timeout`` [s] (older measurements are ignored:
-hold), ``deadband`` [N m^2] (nothing is sent while the simulator's GJ is this close to the
-schedule's), ``simulator_node``. All but
+hold), ``deadband`` [N m^2] (a move starts only when the simulator's GJ is further than this
+from the schedule's, then runs until it equals it), ``simulator_node``. All but
 ``schedule_file`` and ``simulator_node`` are live-changeable. Invalid values: the node refuses to
 start (exit 2, message naming the parameter and range), or a live change is rejected.
 """
@@ -94,8 +94,9 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
               'A frequency measurement older than this is ignored (the stiffness is held)', 's',
               0.01, 3600.0),
     NodeParam('deadband', 1e-4,
-              'Nothing is sent while the simulator GJ is this close to the scheduled one (keeps '
-              'tachometer noise from reconfiguring the simulator)', 'N m^2', 0.0, 1.0),
+              'A move starts only when the simulator GJ is further than this from the scheduled '
+              'one, and then runs until it equals it (keeps tachometer noise from '
+              'reconfiguring the simulator)', 'N m^2', 0.0, 1.0),
     NodeParam('simulator_node', 'simulator',
               "Simulator whose vehicle.torsional_stiffness is set (relative names resolve in "
               "this node's namespace)", read_only=True),
@@ -149,6 +150,7 @@ class MorphingNode(Node):
         self.sent = 0
         self.rejected = 0
         self._close_since = math.nan  # monotonic time the GJ came within the deadband [s]
+        self._moving = False  # a move towards the schedule is under way (see _update)
         self._logged = math.nan  # last steady GJ logged [N m^2]
         sim = self.config.simulator_node.rstrip('/')
         self._set_client = self.create_client(SetParameters, f'{sim}/set_parameters')
@@ -251,7 +253,14 @@ class MorphingNode(Node):
         # the stiffness ramps at max_rate instead of jumping to the new target.
         elapsed = min(now - self._ack_time, MAX_STEP_PERIODS * self.config.update_period)
         value = rate_limited_step(self.commanded, target, self.config.max_rate, elapsed)
-        close = abs(target - self.commanded) <= self.config.deadband
+        # Hysteresis: a move starts when GJ is more than the deadband from the schedule and
+        # then runs until GJ equals the scheduled value, so it never stops short by up to a
+        # deadband depending on where the last rate-limited step happened to land.
+        if abs(target - self.commanded) > self.config.deadband:
+            self._moving = True
+        close = not self._moving or self.commanded == target
+        if close:
+            self._moving = False
         self._publish(target, not close and value != target)
         near = abs(target - self.commanded) <= max(self.config.deadband, STEADY_NEAR * target)
         self._log_steady(now, target, near)
