@@ -67,7 +67,12 @@ def stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT, timeout: float =
 
 
 def spin_until(executor: Any, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
-    """Spin ``executor`` until ``predicate()`` is true or ``timeout`` seconds pass."""
+    """Spin ``executor`` until ``predicate()`` is true or ``timeout`` seconds pass.
+
+    Always ``spin_once(timeout_sec=0.02)``: rclpy restarts its ready-callback generator whenever
+    spin_once's arguments change, and a restarted generator serves the first ready entity again,
+    so alternating timeouts can starve a node's later subscriptions. Spin through this helper.
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():

@@ -268,17 +268,25 @@ async def _protocol_session(graph: Graph, listener: Listener) -> dict[str, Any]:
                     out['services'].update({s['name']: s for s in j['services']})
         assert target in out['channels'], sorted(out['channels'])
         channel = out['channels'][target]
-        await ws.send(
-            json.dumps(
-                {'op': 'subscribe', 'subscriptions': [{'id': 3, 'channelId': channel['id']}]}
-            )
+        subscribe = json.dumps(
+            {'op': 'subscribe', 'subscriptions': [{'id': 3, 'channelId': channel['id']}]}
         )
+        await ws.send(subscribe)
         # Let the relay's subscription match, then take a 5 s window (and 1 s to drain it).
         t_first = None
         window: tuple[float, float] | None = None
         while True:
             msg = await asyncio.wait_for(ws.recv(), 30.0)  # a loaded machine starts slowly
             now = time.monotonic()
+            if isinstance(msg, str) and 'Unknown channel ID' in msg and t_first is None:
+                # foxglove-sdk race: a channel's advertise can reach the client before the
+                # server's connection knows the channel, and that subscribe is refused with
+                # this status; a client subscribes again, as bench.js does (docs/live.md).
+                out['resubscribed'] = out.get('resubscribed', 0) + 1
+                assert out['resubscribed'] <= 20, msg
+                await asyncio.sleep(0.1)
+                await ws.send(subscribe)
+                continue
             if isinstance(msg, bytes) and msg[0] == 1 and struct.unpack_from('<I', msg, 1)[0] == 3:
                 t_first = t_first or now
                 out['ws'][len(out['ws'])] = msg[13:]

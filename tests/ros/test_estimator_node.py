@@ -223,10 +223,10 @@ def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -
     deadline = time.monotonic() + 60.0
     while time.monotonic() < deadline and not trimmed_report():
         bench.publish(32, est)  # 0.1 s of data: a window every 8 chunks
-        executor.spin_once(timeout_sec=0.01)
+        spin_until(executor, lambda: False, timeout=0.01)
     for _ in range(20):
         bench.publish(32, est)
-        executor.spin_once(timeout_sec=0.01)
+        spin_until(executor, lambda: False, timeout=0.01)
     assert trimmed_report()
     assert pushed() == 3.0
     assert 'settle' in est.push_blocked, bench.reports[-1].status
@@ -236,7 +236,7 @@ def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -
     while time.monotonic() < deadline and pushed() == 3.0:
         cycle_pub.publish(CycleMetrics(settled=True))
         bench.publish(32, est)
-        executor.spin_once(timeout_sec=0.01)
+        spin_until(executor, lambda: False, timeout=0.01)
     # Noise-free data at the model's own U: the 2 % target of issue 6 holds with margin.
     assert pushed() == pytest.approx(4.0, rel=0.02)
     # The service reply is collected at the estimator's next poll (50 ms timer).

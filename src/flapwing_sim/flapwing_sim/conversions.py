@@ -337,7 +337,7 @@ def validation_report_msg(
 
 import struct  # noqa: E402
 
-__all__ += ['flap_state_from_cdr', 'wrench_from_cdr']
+__all__ += ['flap_state_from_cdr', 'twist_frequency_from_cdr', 'wrench_from_cdr']
 
 
 def _cdr_header_end(raw: bytes) -> tuple[str, int, int, int]:
@@ -369,3 +369,14 @@ def flap_state_from_cdr(raw: bytes) -> tuple[int, float, float]:
     endian, sec, nsec, off = _cdr_header_end(raw)
     _angle, _rate, phase, freq = struct.unpack_from(endian + 'dddd', raw, off)
     return sec * NS_PER_S + nsec, phase, freq
+
+
+def twist_frequency_from_cdr(raw: bytes) -> tuple[int, float]:
+    """``(stamp ns, flap_frequency [Hz])`` of a serialized flapwing_msgs/WingTwist.
+
+    Raises:
+        struct.error: Truncated or malformed bytes.
+    """
+    endian, sec, nsec, off = _cdr_header_end(raw)
+    _angle, _rate, freq = struct.unpack_from(endian + 'ddd', raw, off)
+    return sec * NS_PER_S + nsec, freq

@@ -8,6 +8,9 @@ knows the model; it only deals with QoS, parameters and diagnostics plumbing.
   "Time, rates and data integrity"); per-cycle topics are RELIABLE with depth 50.
 * Parameters: :func:`declare_typed` declares one parameter with a descriptor that carries its
   unit and range, so ``ros2 param describe`` shows them.
+* Batched takes: :func:`make_taker` and :func:`draining_subscription` take every message
+  queued behind the one the executor delivered (rclpy's executor costs tens of microseconds
+  per message; a kHz stream on a loaded machine outruns it and KEEP_LAST queues drop samples).
 * Diagnostics: :class:`DiagnosticsPublisher` publishes ``diagnostic_msgs/DiagnosticArray`` on the
   absolute topic ``/diagnostics`` like ``diagnostic_updater`` does (which is not on PyPI).
 """
@@ -34,6 +37,78 @@ from flapwing_sim.errors import ParameterError
 # Depth of the sample-stream queues, in samples. 4 cycles at 64 samples/cycle: enough for a
 # subscriber to ride out a scheduling hiccup of several hundred milliseconds at 10 Hz flapping.
 SAMPLE_QUEUE_DEPTH = 256
+
+
+# Most messages one callback of :func:`draining_subscription` takes after the delivered one: a
+# bound, so that one flooding topic cannot starve the executor's other callbacks and timers.
+DRAIN_LIMIT = 2048
+
+
+def make_taker(sub: Any) -> Callable[[], Any | None] | None:
+    """A function taking the next queued message of ``sub`` (None when empty), if rclpy allows.
+
+    Uses the call rclpy's executor uses (``sub.handle.take_message`` with the subscription's
+    type and raw flag), so the message is what the subscription's callback would get. Returns
+    None if this rclpy lacks it; callers then get one message per callback.
+    """
+    handle = getattr(sub, 'handle', None)
+    if handle is None or not hasattr(handle, 'take_message'):
+        return None
+    msg_type = sub.msg_type
+    raw = bool(getattr(sub, 'raw', False))
+
+    def take() -> Any | None:
+        with handle:
+            info = handle.take_message(msg_type, raw)
+        return None if info is None else info[0]
+
+    return take
+
+
+def draining_subscription(
+    node: Node,
+    msg_type: Any,
+    topic: str,
+    handler: Callable[[Any], None],
+    qos: QoSProfile,
+    *,
+    raw: bool = False,
+    limit: int = DRAIN_LIMIT,
+) -> Any:
+    """A subscription whose callback hands ``handler`` every queued message, not just one.
+
+    The executor wakes once for a backlog and the rest is taken in a loop (a few microseconds a
+    message instead of an executor round trip), so the node keeps up under load instead of
+    losing samples to a full queue. Messages keep their order.
+
+    Args:
+        node: Node that owns the subscription.
+        msg_type: Message class.
+        topic: Topic name (relative names resolve in the node's namespace).
+        handler: Called with each message (bytes when ``raw``).
+        qos: Subscription QoS.
+        raw: Deliver serialized bytes instead of message objects.
+        limit: At most this many extra messages per callback (:data:`DRAIN_LIMIT`).
+
+    Returns:
+        The rclpy subscription.
+    """
+    taker: list[Callable[[], Any | None] | None] = [None]
+
+    def callback(msg: Any) -> None:
+        handler(msg)
+        take = taker[0]
+        if take is None:
+            return
+        for _ in range(limit):
+            more = take()
+            if more is None:
+                return
+            handler(more)
+
+    sub = node.create_subscription(msg_type, topic, callback, qos, raw=raw)
+    taker[0] = make_taker(sub)
+    return sub
 
 
 def sample_qos(depth: int = SAMPLE_QUEUE_DEPTH) -> QoSProfile:

@@ -13,6 +13,7 @@ from flapwing_sim.core.bench import (
     backlash_window,
     biquad_lowpass,
     cycle_harmonics,
+    cycle_peak,
     electrical_power,
     measured_cycle,
     synthesise,
@@ -80,6 +81,21 @@ def test_backlash_takes_the_gap_off_the_downstroke_only() -> None:
     down = np.cos(phase) < -0.3
     assert np.max(np.abs(diff[up])) < 0.05 * gap
     assert np.min(diff[down]) > 0.9 * gap
+
+
+def test_cycle_peak_does_not_depend_on_where_the_samples_fall() -> None:
+    # A sharp peak (like the 8 Hz thrust) centred between two of 64 samples.
+    def cycle(n: int) -> np.ndarray:
+        theta = np.arange(n) * (2 * math.pi / n) - math.pi / 64
+        return np.exp(8.0 * np.cos(theta))
+
+    true_peak = math.exp(8.0)
+    sampled = float(np.max(cycle(64)))
+    assert sampled < 0.995 * true_peak  # the plain sample maximum reads low here (-1.0 %) ...
+    for n in (64, 128, 256):
+        # ... the interpolated one within 0.1 % at any of these grids.
+        assert cycle_peak(cycle(n)) == pytest.approx(true_peak, rel=1e-3), n
+    assert cycle_peak(-cycle(64)) == pytest.approx(true_peak, rel=1e-3)  # magnitude
 
 
 def test_harmonics_round_trip_and_power_model() -> None:

@@ -60,7 +60,7 @@ from flapwing_rig.protocol import (
     Tare,
     encode,
 )
-from flapwing_sim.core.bench import backlash_window, biquad_lowpass
+from flapwing_sim.core.bench import backlash_window, biquad_lowpass, cycle_peak
 
 __all__ = [
     'FaultConfig',
@@ -787,9 +787,10 @@ class VirtualRig:
         key = round(f * 20.0)  # 0.05 Hz bins
         peak = self._peak_thrust_cache.get(key)
         if peak is None:
-            phase = np.linspace(0.0, TWO_PI, 64, endpoint=False)
-            thrust, _, _ = self.load_model.loads(phase, np.full(64, key / 20.0))
-            peak = float(np.max(np.abs(thrust)))
+            # The cycle's peak between samples too (cycle_peak), as the identification takes it.
+            phase = np.linspace(0.0, TWO_PI, 256, endpoint=False)
+            thrust, _, _ = self.load_model.loads(phase, np.full(256, key / 20.0))
+            peak = cycle_peak(thrust)
             self._peak_thrust_cache[key] = peak
         return peak
 

@@ -71,9 +71,9 @@ from flapwing_rig.live_relay import (
     extract_fields,
     header_stamp_s,
 )
-from flapwing_rig.nodes.recorder import _make_taker, subscription_qos
+from flapwing_rig.nodes.recorder import subscription_qos
 from flapwing_rig.tools.echo import message_class
-from flapwing_sim.ros_common import declare_typed, spin_node
+from flapwing_sim.ros_common import declare_typed, make_taker, spin_node
 
 __all__ = ['LiveNode', 'declare_config', 'main']
 
@@ -349,7 +349,7 @@ class LiveNode(Node):
             sub = self._relay.create_subscription(
                 message_class(topic.msgtype), topic.name, _unused_callback, qos, raw=True
             )
-            take = _make_taker(sub)
+            take = make_taker(sub)
             if take is None:  # an rclpy without take_message: one callback per message
                 self._relay.destroy_subscription(sub)
                 sub = self.create_subscription(

@@ -100,6 +100,7 @@ from flapwing_sim.ros_common import (
     DiagnosticsPublisher,
     StatusReport,
     declare_typed,
+    make_taker,
 )
 
 NODE_NAME = 'recorder'
@@ -617,7 +618,7 @@ class Recorder(Node):
         )
         topic.subscription = sub
         self._topics[name] = topic
-        self._takers[name] = _make_taker(sub)
+        self._takers[name] = make_taker(sub)
         log.info(
             f'recording {name} [{msgtype}] ({qos.reliability.name.lower()}, '
             f'{qos.durability.name.lower()}, depth {qos.depth})'
@@ -798,25 +799,6 @@ class Recorder(Node):
             lines.append(f'  {name:<{width}}  not recorded: {reason}')
         log.info('\n'.join(lines))
         return written
-
-
-def _make_taker(sub: Subscription) -> Callable[[], bytes | None] | None:
-    """A function taking the next raw message of ``sub`` (None when empty), if rclpy allows.
-
-    Uses the same call as rclpy's executor (``sub.handle.take_message``); returns None if this
-    rclpy lacks it, and the recorder then takes one message per callback.
-    """
-    handle = getattr(sub, 'handle', None)
-    if handle is None or not hasattr(handle, 'take_message'):
-        return None
-    msg_type = sub.msg_type
-
-    def take() -> bytes | None:
-        with handle:
-            info = handle.take_message(msg_type, True)
-        return None if info is None else info[0]
-
-    return take
 
 
 def main(args: Sequence[str] | None = None) -> int:

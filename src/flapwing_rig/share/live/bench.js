@@ -101,6 +101,13 @@ function onJson(msg) {
   } else if (msg.op === 'serviceCallFailure') {
     const done = pendingCalls.get(msg.callId);
     if (done) { pendingCalls.delete(msg.callId); done(false, msg.message); }
+  } else if (msg.op === 'status' && pageChannel !== null &&
+             String(msg.message).startsWith('Unknown channel ID')) {
+    // The server refused a subscribe that overtook its own advertise (a foxglove-sdk race
+    // when a channel appears while we are connected): ask again shortly.
+    const id = pageChannel;
+    setTimeout(() => ws.send(JSON.stringify(
+      { op: 'subscribe', subscriptions: [{ id: 1, channelId: id }] })), 100);
   } else if (msg.op === 'serverInfo') {
     setConn(`connected to ${msg.name}`);
   }

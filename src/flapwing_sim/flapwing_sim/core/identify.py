@@ -47,6 +47,7 @@ from flapwing_sim.core.bench import (
     BenchSpec,
     backlash_window,
     cycle_harmonics,
+    cycle_peak,
     electrical_power,
     load_cell_response,
     synthesise,
@@ -361,7 +362,7 @@ class WingModel:
                 self._cache[key] = _Wave(
                     thrust=cycle_harmonics(w.thrust, k),
                     window=cycle_harmonics(backlash_window(w.phase), k),
-                    peak=float(np.max(np.abs(w.thrust))),
+                    peak=cycle_peak(w.thrust),
                     lift=cycle_harmonics(w.lift, k),
                     mean_power=float(np.mean(w.power)),
                     settled=bool(res.settled),

@@ -11,9 +11,9 @@ Topics (relative names, so ``__ns`` and remaps work):
   lift on force.z, vehicle totals), ``rig/flap_state`` (flapwing_msgs/FlapState: frequency and
   flap phase) and, optionally, ``sim/twist`` (flapwing_msgs/WingTwist: the frequency when the
   rig's is missing). All with :func:`~flapwing_sim.ros_common.sample_qos` (reliable, depth 2048:
-  1 s at 2 kHz),
-  so every sample of a publisher we keep up with arrives; samples are aligned by their header
-  stamps, never by arrival order.
+  1 s at 2 kHz), taken raw and drained (:func:`~flapwing_sim.ros_common.draining_subscription`:
+  one executor wake-up takes the whole backlog), so every sample of a publisher arrives even on
+  a loaded machine; samples are aligned by their header stamps, never by arrival order.
 * publishes ``estimator/report`` (flapwing_msgs/ValidationReport, reliable depth 50) once per
   window of ``window_cycles`` flapping cycles, and ``/diagnostics``.
 
@@ -90,6 +90,7 @@ from flapwing_sim.ros_common import (
     StatusReport,
     cycle_qos,
     declare_typed,
+    draining_subscription,
     sample_qos,
     spin_node,
 )
@@ -254,12 +255,17 @@ class EstimatorNode(Node):
         # 2 kHz and this process also runs the fits; 2048 samples ride out 1 s of executor
         # stall at 2 kHz (the default depth of 256 lost samples under load: 0.13 s).
         qos = sample_qos(STREAM_QUEUE_DEPTH)
-        self.create_subscription(WrenchStamped, 'sim/wrench', self._on_sim_wrench, qos)
-        # The two 2 kHz streams are taken raw and read with struct (conversions.*_from_cdr).
+        # All four streams are taken raw, read with struct (conversions.*_from_cdr), and
+        # drained: one executor wake-up takes the whole backlog (ros_common.draining_subscription)
+        # so the node keeps every sample of the full demo graph on a loaded 2-core machine.
         self._bad_raw = 0
-        self.create_subscription(WrenchStamped, 'rig/wrench', self._on_rig_wrench, qos, raw=True)
-        self.create_subscription(FlapState, 'rig/flap_state', self._on_flap_state, qos, raw=True)
-        self.create_subscription(WingTwist, 'sim/twist', self._on_twist, qos)
+        for msg_type, topic, handler in (
+            (WrenchStamped, 'sim/wrench', self._on_sim_wrench),
+            (WrenchStamped, 'rig/wrench', self._on_rig_wrench),
+            (FlapState, 'rig/flap_state', self._on_flap_state),
+            (WingTwist, 'sim/twist', self._on_twist),
+        ):
+            draining_subscription(self, msg_type, topic, handler, qos, raw=True)
         # The simulator's settled flag (per cycle): push_trim waits for it.
         self.sim_settled = False
         self.push_blocked = ''
@@ -347,17 +353,13 @@ class EstimatorNode(Node):
         )
 
     # ------------------------------------------------------------------- inputs
-    def _t(self, stamp: Any) -> tuple[int, float]:
-        """Header stamp -> (ns on the ROS clock, s since this node's first stamp)."""
-        ns = conv.time_to_ns(stamp)
-        if self._origin_ns is None:
-            # Seconds relative to one origin keep float stamps exact to far below 1 µs.
-            self._origin_ns = ns
-        return ns, (ns - self._origin_ns) / 1e9
-
-    def _on_sim_wrench(self, msg: WrenchStamped) -> None:
-        _, t = self._t(msg.header.stamp)
-        self.comparator.add_simulated(t, msg.wrench.force.x, msg.wrench.force.z)
+    def _on_sim_wrench(self, data: bytes) -> None:
+        try:
+            ns, fx, fz = conv.wrench_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('sim/wrench', err)
+            return
+        self.comparator.add_simulated(self._t_ns(ns), fx, fz)
         self._stats['sim/wrench'].seen()
 
     def _t_ns(self, ns: int) -> float:
@@ -411,12 +413,17 @@ class EstimatorNode(Node):
             return
         self.sim_settled = bool(msg.settled)
 
-    def _on_twist(self, msg: WingTwist) -> None:
+    def _on_twist(self, data: bytes) -> None:
+        try:
+            _, f = conv.twist_frequency_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('sim/twist', err)
+            return
         self._stats['twist'].seen()
         source = self.config.frequency_source
         rig_fresh = time.monotonic() - self._last_rig_frequency_wall < RIG_FRESH
         if source == 'sim' or (source == 'auto' and not rig_fresh):
-            self.comparator.set_frequency(float(msg.flap_frequency))
+            self.comparator.set_frequency(float(f))
 
     # ------------------------------------------------------------------- windows
     def _on_poll(self) -> None:
