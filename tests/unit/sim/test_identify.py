@@ -26,7 +26,7 @@ import pytest
 from scipy.signal import iirpeak, lfilter
 
 from flapwing_rig.devices.virtual_bench import load_virtual_bench, record_steps
-from flapwing_sim.core.identify import IdentifyError, StepData, identify
+from flapwing_sim.core.identify import IdentifyError, StepData, drop_transient_cycles, identify
 from flapwing_sim.core.params import find_config, load_params
 
 SWEEP = (2.0, 3.5, 5.0, 6.5, 8.0)
@@ -146,3 +146,30 @@ def test_bad_input_is_refused_with_the_parameter_named() -> None:
         identify([StepData(5.0, t, 2 * math.pi * 5 * t, t * 0, t * 0)], _prior())
     with pytest.raises(ValueError, match=r'StepData\.frequency_hz=-1'):
         StepData(-1.0, t, t, t, t)
+
+
+def test_a_transient_cycle_is_left_out_and_counted_steady_ones_are_not() -> None:
+    f, fs, cycles = 8.0, 2000.0, 12
+    t = np.arange(int(cycles * fs / f)) / fs
+    theta = 2 * math.pi * f * t
+    rng = np.random.default_rng(3)
+
+    def step(thrust: np.ndarray, lift: np.ndarray) -> StepData:
+        noise = 0.002 * rng.standard_normal((2, t.size))  # the virtual bench's default [N]
+        return StepData(f, t, theta, thrust + noise[0], lift + noise[1])
+
+    thrust = 0.3 * (1 - np.cos(2 * theta)) + 0.05 * np.cos(4 * theta)
+    lift = -0.8 * np.cos(theta)
+    steady = step(thrust, lift)
+    assert drop_transient_cycles(steady, 16) is steady  # nothing to leave out
+    # The motor stops in the last cycle (the tachometer's phase still runs on): loads fall.
+    last = theta >= 2 * math.pi * (cycles - 1)
+    fading = np.where(last, 1.0 - 0.6 * (theta - 2 * math.pi * (cycles - 1)) / (2 * math.pi), 1)
+    cleaned = drop_transient_cycles(step(thrust * fading, lift * fading), 16)
+    assert cleaned.transient_cycles == 1
+    # (+-1 sample: the sample on the cycle boundary may round to either side)
+    assert abs(cleaned.time_s.size - (t.size - np.count_nonzero(last))) <= 1
+    assert cleaned.time_s[-1] <= (cycles - 1) / f + 1 / fs
+    # A step that is unsteady throughout is kept whole (the residual check judges it).
+    ramp = 1.0 + 0.5 * t / t[-1]
+    assert drop_transient_cycles(step(thrust * ramp**4, lift), 16).transient_cycles == 0

@@ -11,7 +11,10 @@ Method:
    k theta + b_k sin k theta)`` to its thrust and lift over the recorded flap phase theta (k =
    1..K), with standard errors from the residual scatter. For a steady step this is a sufficient
    summary: a linear regression over irregular samples (samples in cycles touched by a gap are
-   simply left out, nothing is interpolated).
+   simply left out, nothing is interpolated). Before that, cycles that break the step's
+   periodicity (a motor starting or stopping inside the step's window: the tachometer's reading
+   lags the motion) are found from their residual against a first fit and left out, counted as
+   ``transient_cycles`` (:func:`drop_transient_cycles`).
 2. The model's settled cycle at each step's frequency is run with a fixed number of steps per
    cycle and a fixed number of cycles (the automatic step count jumps with U and a settle test
    lets the cycle count vary, both of which would make the misfit jump in U and GJ), passed
@@ -66,6 +69,7 @@ __all__ = [
     'StepFit',
     'StepSummary',
     'WingModel',
+    'drop_transient_cycles',
     'identify',
     'phase_correction',
     'summarise_step',
@@ -125,6 +129,7 @@ class StepData:
             phase is re-referenced to it (:func:`phase_correction`).
         excluded_cycles: Cycles already left out by the caller (touched by a gap).
         label: Name used in reports.
+        transient_cycles: Cycles left out as transients (:func:`drop_transient_cycles`).
     """
 
     frequency_hz: float
@@ -136,6 +141,7 @@ class StepData:
     flap_angle_rad: FloatArray | None = None
     excluded_cycles: int = 0
     label: str = ''
+    transient_cycles: int = 0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.frequency_hz) and self.frequency_hz > 0):
@@ -294,6 +300,73 @@ def summarise_step(step: StepData, n_harmonics: int) -> StepSummary:
         mean_power_w=p_mean,
         power_se_w=p_se,
         sample_rate_hz=1.0 / float(np.median(np.diff(t))),
+    )
+
+
+# A cycle whose residual RMS against the step's periodic fit is more than this many times the
+# median cycle's is a transient and left out. Steady cycles scatter by a few percent around the
+# median (noise over 30-1000 samples a cycle); a motor stopping inside the window gives 10-50x.
+TRANSIENT_FACTOR: Final = 4.0
+# ... but at most this fraction of a step's cycles: a step that unsteady is kept whole, and the
+# residual check then judges it.
+TRANSIENT_MAX_FRACTION: Final = 0.25
+
+
+def drop_transient_cycles(step: StepData, n_harmonics: int) -> StepData:
+    """The step without the cycles that break its periodicity (see the module docstring).
+
+    One least-squares fit of the step's periodic model (mean, slope, K harmonics; as
+    :func:`summarise_step`) to thrust and lift; each channel's residual is scaled by its median
+    absolute deviation, and a cycle (``floor(theta / 2 pi)`` of the unwrapped phase) whose RMS
+    exceeds :data:`TRANSIENT_FACTOR` times the median cycle's is left out, unless that would
+    remove more than :data:`TRANSIENT_MAX_FRACTION` of the cycles or leave fewer than two.
+
+    Args:
+        step: The step.
+        n_harmonics: Harmonics K of the periodic fit.
+
+    Returns:
+        ``step`` itself when nothing is left out, else a copy without those samples and with
+        ``transient_cycles`` counting them.
+    """
+    t = np.asarray(step.time_s, dtype=float)
+    theta = step.phase()
+    y = np.vstack([np.asarray(step.thrust_n, dtype=float), np.asarray(step.lift_n, dtype=float)])
+    ok = np.isfinite(t) & np.isfinite(theta) & np.all(np.isfinite(y), axis=0)
+    n_par = 2 + 2 * n_harmonics
+    if np.count_nonzero(ok) < 4 * n_par:
+        return step  # summarise_step reports it
+    t_ok, th_ok, y_ok = t[ok], theta[ok], y[:, ok]
+    x = _design(th_ok, t_ok - 0.5 * (t_ok[0] + t_ok[-1]), n_harmonics)
+    coef, *_ = np.linalg.lstsq(x, y_ok.T, rcond=None)
+    resid = y_ok.T - x @ coef  # (n, 2)
+    scale = np.median(np.abs(resid), axis=0)
+    if not np.all(scale > 0):
+        return step
+    z2 = np.sum((resid / scale) ** 2, axis=1)
+    cyc = np.floor(np.unwrap(th_ok) / TWO_PI).astype(np.int64)
+    ids, inverse, counts = np.unique(cyc, return_inverse=True, return_counts=True)
+    rms = np.sqrt(np.bincount(inverse, weights=z2) / counts)
+    bad = rms > TRANSIENT_FACTOR * float(np.median(rms))
+    n_bad = int(np.count_nonzero(bad))
+    if n_bad == 0 or n_bad > TRANSIENT_MAX_FRACTION * ids.size or ids.size - n_bad < 2:
+        return step
+    drop_ok = bad[inverse]
+    keep = np.ones(t.size, dtype=bool)
+    keep[np.flatnonzero(ok)[drop_ok]] = False
+
+    def cut(a: FloatArray | None) -> FloatArray | None:
+        return None if a is None else np.asarray(a)[keep]
+
+    return replace(
+        step,
+        time_s=t[keep],
+        phase_rad=np.asarray(step.phase_rad)[keep],
+        thrust_n=np.asarray(step.thrust_n)[keep],
+        lift_n=np.asarray(step.lift_n)[keep],
+        power_w=cut(step.power_w),
+        flap_angle_rad=cut(step.flap_angle_rad),
+        transient_cycles=step.transient_cycles + n_bad,
     )
 
 
@@ -481,6 +554,7 @@ class StepFit:
         samples: Samples used.
         excluded_cycles: Cycles left out (gaps).
         settled: The model runs of this step settled.
+        transient_cycles: Cycles left out as transients (:func:`drop_transient_cycles`).
         bench_mean_power_w: Measured mean electrical power [W] (NaN: none).
         model_mean_power_w: Identified model's electrical power [W] (NaN: none).
     """
@@ -497,6 +571,7 @@ class StepFit:
     settled: bool
     bench_mean_power_w: float = math.nan
     model_mean_power_w: float = math.nan
+    transient_cycles: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -563,6 +638,7 @@ class Identification:
                 'residual_fraction': s.residual_fraction,
                 'samples': s.samples,
                 'excluded_cycles': s.excluded_cycles,
+                'transient_cycles': s.transient_cycles,
                 'settled': s.settled,
                 'bench_mean_power_w': _num(s.bench_mean_power_w),
                 'model_mean_power_w': _num(s.model_mean_power_w),
@@ -822,6 +898,7 @@ def identify(
     if k_max < opt.n_harmonics:
         say(f'identify: {k_max} harmonics (the data rate does not carry {opt.n_harmonics})')
         opt = replace(opt, n_harmonics=k_max)
+    steps = [drop_transient_cycles(s, opt.n_harmonics) for s in steps]
     summaries = [summarise_step(s, opt.n_harmonics) for s in steps]
     n_freq = len({round(s.frequency_hz, 2) for s in steps})
     fit_gj = opt.fit_stiffness if opt.fit_stiffness is not None else n_freq >= 3
@@ -1021,6 +1098,7 @@ def _finish(
                 residual_fraction=max(frac),
                 samples=summ.samples,
                 excluded_cycles=s.excluded_cycles,
+                transient_cycles=s.transient_cycles,
                 settled=w.settled,
                 bench_mean_power_w=p_bench,
             )

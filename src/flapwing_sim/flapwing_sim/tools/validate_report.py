@@ -67,14 +67,14 @@ def format_identification(report: dict[str, Any], *, markdown: bool = False) -> 
     lines.append(f'{bar}residual check: {"ok" if check.get("ok") else "FAILED"}: '
                  f'{check.get("note", "")}')  # fmt: skip
     head = ('f [Hz]', 'bench thrust [N]', 'identified [N]', 'diff', 'thrust NRMSE',
-            'lift NRMSE', 'excluded cycles')  # fmt: skip
+            'lift NRMSE', 'excluded cycles (gap/transient)')  # fmt: skip
     rows = []
     for st in ident.get('steps', []):
         b, m = st['bench_mean_thrust'], st['model_mean_thrust']
         diff = f'{100 * (m - b) / b:+.1f} %' if abs(b) >= 0.1 else f'{m - b:+.4f} N'
         rows.append((_fmt(st['frequency_hz'], '.3g'), _fmt(b, '.4f'), _fmt(m, '.4f'), diff,
                      _fmt(st['thrust_nrmse'], '.3f'), _fmt(st['lift_nrmse'], '.3f'),
-                     str(st['excluded_cycles'])))  # fmt: skip
+                     f"{st['excluded_cycles']}/{st.get('transient_cycles', 0)}"))  # fmt: skip
     if markdown:
         lines += ['', '| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
         lines += ['| ' + ' | '.join(r) + ' |' for r in rows]
