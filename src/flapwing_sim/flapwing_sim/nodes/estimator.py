@@ -72,7 +72,7 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 
 from flapwing_sim import conversions as conv
-from flapwing_sim.core.compare import LoadSeries, RingBuffer, WindowComparison, WindowedComparator
+from flapwing_sim.core.compare import RingBuffer, WindowComparison, WindowedComparator
 from flapwing_sim.core.identify import IdentifyError, IdentifyOptions, StepData, identify
 from flapwing_sim.core.params import ModelParams, load_params
 from flapwing_sim.core.pipeline import Step, step_data
@@ -173,9 +173,7 @@ class EstimatorConfig:
 @dataclass(frozen=True, eq=False)
 class _TrimJob:
     window: int
-    series: LoadSeries
     frequency: float
-    t_origin: float
     initial: float
     scan: bool
     step: StepData | None = None
@@ -516,7 +514,6 @@ class EstimatorNode(Node):
         if t.size < 16:
             return
         try:
-            series, origin = self._phase_time(t, v, f, mid - half)
             step = self._step_data(t, v, f)
         except (SignalError, ValueError) as err:  # never let one window stop the node
             with self._trim.lock:
@@ -533,9 +530,7 @@ class EstimatorNode(Node):
             last, last_f = self._trim.last_good, self._trim.result_frequency
         close = last is not None and abs(f - last_f) <= RESCAN_FREQUENCY_CHANGE * f
         initial = last.forward_speed if close and last else self.model_params.flight.forward_speed
-        self._pending_job = _TrimJob(
-            self.reports, series, f, origin, initial, scan=not close, step=step
-        )
+        self._pending_job = _TrimJob(self.reports, f, initial, scan=not close, step=step)
 
     def _step_data(self, t: np.ndarray, v: np.ndarray, f: float) -> StepData | None:
         """The window's bench samples for the joint identification (pipeline.step_data)."""
@@ -544,20 +539,6 @@ class EstimatorNode(Node):
             return None
         step = Step(self.reports, float(t[0]), float(t[-1]), f, 0.0)
         return step_data(step, t, v[:, 0], v[:, 1], tp, np.unwrap(pv[:, 0]), max_gap_periods=4.0)
-
-    def _phase_time(
-        self, t: np.ndarray, v: np.ndarray, f: float, t0: float
-    ) -> tuple[LoadSeries, float]:
-        """Bench loads with the recorded flap phase as time base, θ / (2π f) (no phase drift)."""
-        tp, pv = self._phase.between(t[0] - 0.5 / f, t[-1] + 0.5 / f)
-        if tp.size >= 4 and tp[0] <= t[0] and tp[-1] >= t[-1]:
-            theta = np.interp(t, tp, np.unwrap(pv[:, 0]))
-            tau = theta / (TWO_PI * f)
-            # Strictly increasing against the running maximum (a phase glitch can step back).
-            keep = np.concatenate([[True], tau[1:] > np.maximum.accumulate(tau)[:-1]])
-            if np.count_nonzero(keep) >= 16:
-                return LoadSeries(tau[keep], v[keep, 0], v[keep, 1]), 0.0
-        return LoadSeries(t, v[:, 0], v[:, 1]), t0
 
     def _start_trim(self) -> None:
         job = self._pending_job
