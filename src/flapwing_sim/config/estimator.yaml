@@ -11,6 +11,7 @@
     buffer_samples: 32768         # [samples] ring buffer per stream (> (window_cycles + 2) cycles)
     trim_enabled: true            # fit the forward speed per window in a worker thread
     trim_max_cycles: 10.0         # [cycles] cycles of each window used by the fit
+    trim_duty_cycle: 1.0          # [-] largest share of wall time the fits take (paused between)
     push_trim: false              # set the simulator's flight.forward_speed to each good fit
     simulator_node: simulator     # node whose parameter push_trim sets (relative to this namespace)
     params_file: ''               # model YAML used by the fits ('' = reference vehicle)

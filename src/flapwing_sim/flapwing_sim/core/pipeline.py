@@ -28,6 +28,7 @@ __all__ = [
     'MIN_FREQUENCY',
     'Step',
     'distinct_frequencies',
+    'fit_worker_init',
     'identify_run',
     'segment_steps',
     'step_data',
@@ -255,3 +256,65 @@ def identify_run(
 ) -> Identification:
     """The joint identification over a run's steady steps (see :func:`identify`)."""
     return identify(steps, prior, options, progress=progress)
+
+
+def fit_worker_init(nice: int = 5) -> None:
+    """Initializer of a process that runs fits for a live node (the estimator's fit worker).
+
+    The fits can wait; the rig node and the device bridge on the same PC cannot (their
+    watchdogs trip after 200-500 ms without CPU). A process of its own at a lower priority (nice
+    ``nice``: under contention about a third of a normal process's share) yields to them, and,
+    unlike a thread, never holds the node's GIL.
+    Ctrl-C is for the node, which shuts the worker down itself.
+    """
+    import contextlib
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError):  # not allowed here: run at the node's priority
+        os.nice(nice)
+    # Load the compiled model kernel now (from the on-disk cache), not in the first fit.
+    from flapwing_sim.core import kernel  # noqa: F401
+
+
+@dataclass(frozen=True)
+class WindowFit:
+    """What a live node needs of one window's identification (picklable, for a worker process).
+
+    Attributes:
+        forward_speed: Fitted U [m/s].
+        forward_speed_stderr: Its standard error [m/s].
+        identified: U is identified (see :class:`~flapwing_sim.core.identify.ParameterEstimate`).
+        reason: Why not, when not.
+        reduced_chi2: Reduced chi-square of the fit [-].
+        unsettled: Model runs of the fit that did not settle.
+        model_runs: Model runs used.
+    """
+
+    forward_speed: float
+    forward_speed_stderr: float
+    identified: bool
+    reason: str
+    reduced_chi2: float
+    unsettled: int
+    model_runs: int
+
+
+def fit_window(step: StepData, prior: ModelParams, options: IdentifyOptions) -> WindowFit:
+    """The identification of one window, reduced to a :class:`WindowFit`.
+
+    Raises:
+        IdentifyError: The fit could not be run (see :func:`identify`).
+    """
+    ident = identify([step], prior, options)
+    u = ident.parameters['flight.forward_speed']
+    return WindowFit(
+        forward_speed=float(u.value),
+        forward_speed_stderr=float(u.stderr) if u.stderr is not None else math.nan,
+        identified=bool(u.identified),
+        reason=u.reason or '',
+        reduced_chi2=float(ident.reduced_chi2),
+        unsettled=sum(1 for s in ident.steps if not s.settled),
+        model_runs=int(ident.model_runs),
+    )

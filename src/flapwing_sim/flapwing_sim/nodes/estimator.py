@@ -26,9 +26,11 @@ normalised RMSE, correlation and the mean thrusts are computed. A window whose d
 Trim (``trim_enabled``, default true): after each window the model's forward speed U is
 identified jointly with the bench (delay, load-cell dynamics, gains, offsets, drift, backlash) on
 the window's bench loads (:func:`flapwing_sim.core.identify.identify` through the shared
-pipeline, :func:`flapwing_sim.core.pipeline.step_data`, the same code ``validate`` runs; the
-recorded flap phase is the time base and only the cycles a stamp gap touches are left out).
-Fits take about a second, so they run in one worker thread; callbacks never wait for them.
+pipeline, :func:`flapwing_sim.core.pipeline.step_data` and
+:func:`~flapwing_sim.core.pipeline.fit_window`, the same code ``validate`` runs; the recorded
+flap phase is the time base and only the cycles a stamp gap touches are left out). Fits take
+one to several seconds, so they run in one worker process at a lower priority (nice 5, started
+with the node; ``trim_duty_cycle`` can also pause it between fits); callbacks never wait.
 While a fit runs, newer windows queue only their latest data. Reports carry the latest finished
 fit (``trimmed_forward_speed`` ± ``trimmed_forward_speed_std``, NaN until one is available; the
 status says "not identified" with the reason when the data do not identify U). The first fit,
@@ -50,6 +52,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import math
+import multiprocessing
 import struct
 import sys
 import threading
@@ -73,9 +76,9 @@ from rclpy.task import Future
 
 from flapwing_sim import conversions as conv
 from flapwing_sim.core.compare import RingBuffer, WindowComparison, WindowedComparator
-from flapwing_sim.core.identify import IdentifyError, IdentifyOptions, StepData, identify
+from flapwing_sim.core.identify import IdentifyError, IdentifyOptions, StepData
 from flapwing_sim.core.params import ModelParams, load_params
-from flapwing_sim.core.pipeline import Step, step_data
+from flapwing_sim.core.pipeline import Step, fit_window, fit_worker_init, step_data
 from flapwing_sim.core.signals import SignalError
 from flapwing_sim.core.trim import (
     TrimResult,
@@ -130,6 +133,10 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
               'latest fit, NaN until one is available)'),
     NodeParam('trim_max_cycles', 10.0,
               'Cycles of a window (from its middle) used by the trim fit', 'cycles', 1.0, 1000.0),
+    NodeParam('trim_duty_cycle', 1.0,
+              'Largest fraction of wall time the fits may take (a fit of d seconds is followed '
+              'by a pause of d (1 / duty - 1)); keeps a busy bench PC responsive for the rig',
+              '-', 0.05, 1.0),
     NodeParam('push_trim', False,
               'Send each successful fit to the simulator as its flight.forward_speed parameter'),
     NodeParam('simulator_node', 'simulator',
@@ -158,6 +165,7 @@ class EstimatorConfig:
     buffer_samples: int = 32768
     trim_enabled: bool = True
     trim_max_cycles: float = 10.0
+    trim_duty_cycle: float = 1.0
     push_trim: bool = False
     simulator_node: str = 'simulator'
     params_file: str = ''
@@ -193,6 +201,7 @@ class _TrimState:
     done: int = 0
     failed: int = 0
     pushed_window: int = -1
+    next_start: float = 0.0  # monotonic time the next fit may start (trim_duty_cycle) [s]
 
 
 class _StreamStats:
@@ -242,7 +251,14 @@ class EstimatorNode(Node):
         self._last_rig_frequency_wall = -math.inf
 
         self._trim = _TrimState(threading.Lock())
-        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix='trim')
+        # Fits run in a worker process at nice 5 (pipeline.fit_worker_init), started now so
+        # that its imports are done before the first window. Not a thread: a fit thread shares
+        # the GIL with the executor (the node then lost time on every sample), and a thread at
+        # a lower OS priority holding the GIL stalls the executor as well (tried: under the
+        # demo's load its fits never finished).
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        if self.config.trim_enabled:
+            self._fit_pool()
         self._pending_job: _TrimJob | None = None
         self._push_client: Client | None = None
         self._push_futures: list[Future] = []
@@ -542,64 +558,82 @@ class EstimatorNode(Node):
 
     def _start_trim(self) -> None:
         job = self._pending_job
-        if job is None:
+        if job is None or job.step is None:
             return
         with self._trim.lock:
-            if self._trim.running:
-                return
+            if self._trim.running or time.monotonic() < self._trim.next_start:
+                return  # the job stays pending; a newer window replaces it
             self._trim.running = True
         self._pending_job = None
-        self._pool.submit(self._run_trim, job)
+        scan = (1.5, 2.5, 4.0, 6.5) if job.scan else (job.initial,)
+        opts = IdentifyOptions(fit_stiffness=False, fit_power=False, scan_speeds=scan)
+        t0 = time.monotonic()
+        try:
+            future = self._fit_pool().submit(fit_window, job.step, self.model_params, opts)
+        except (RuntimeError, OSError) as err:  # a broken or shut-down pool: start afresh
+            self._pool = None
+            self._trim_failed(f'fit worker unavailable: {err}', t0)
+            return
+        future.add_done_callback(lambda fut: self._fit_done(job, t0, fut))
 
-    def _run_trim(self, job: _TrimJob) -> None:
-        """Worker thread: one fit; results go to the shared state (never touches rclpy)."""
-        if job.step is not None:  # _queue_trim queues only windows with gap-free cycles
-            self._run_identification(job, job.step)
+    def _fit_pool(self) -> concurrent.futures.ProcessPoolExecutor:
+        """The fit worker process (started, and its initializer run, on first use)."""
+        if self._pool is None:
+            ctx = multiprocessing.get_context('spawn')  # never fork a process with DDS threads
+            self._pool = concurrent.futures.ProcessPoolExecutor(
+                1, mp_context=ctx, initializer=fit_worker_init
+            )
+            self._pool.submit(int)  # start the process now; the initializer runs in it
+        return self._pool
 
-    def _trim_failed(self, error: str) -> None:
+    def _trim_failed(self, error: str, t0: float) -> None:
         with self._trim.lock:
             self._trim.error = error
             self._trim.failed += 1
             self._trim.last_good = None
             self._trim.running = False
+            self._trim.next_start = self._next_start(t0)
 
-    def _run_identification(self, job: _TrimJob, step: StepData) -> None:
-        """Worker thread: the joint identification (wing U + bench) on one window."""
-        scan = (1.5, 2.5, 4.0, 6.5) if job.scan else (job.initial,)
-        opts = IdentifyOptions(fit_stiffness=False, fit_power=False, scan_speeds=scan)
+    def _next_start(self, t0: float) -> float:
+        """When the next fit may start after one that started at ``t0`` (trim_duty_cycle)."""
+        return t0 + (time.monotonic() - t0) / self.config.trim_duty_cycle
+
+    def _fit_done(self, job: _TrimJob, t0: float, future: concurrent.futures.Future) -> None:
+        """A fit finished (the pool's thread): its result goes to the shared state."""
+        step = job.step
+        assert step is not None
         try:
-            ident = identify([step], self.model_params, opts)
+            fit = future.result()
         except (IdentifyError, ValueError) as err:
-            self._trim_failed(str(err))
+            self._trim_failed(str(err), t0)
             return
-        except Exception as err:  # a worker must never die silently
-            self._trim_failed(f'{type(err).__name__}: {err}')
+        except Exception as err:  # a crashed or cancelled worker must not go unnoticed
+            self._trim_failed(f'{type(err).__name__}: {err}', t0)
             return
-        u = ident.parameters['flight.forward_speed']
         excluded = (
             f'; {step.excluded_cycles} cycle(s) excluded (gaps)' if step.excluded_cycles else ''
         )
         res = TrimResult(
-            forward_speed=u.value,
-            forward_speed_stderr=u.stderr,
+            forward_speed=fit.forward_speed,
+            forward_speed_stderr=fit.forward_speed_stderr,
             torsional_stiffness=self.model_params.vehicle.torsional_stiffness,
             torsional_stiffness_stderr=math.nan,
             phase_offset=math.nan,
             phase_offset_stderr=math.nan,
             speed_stiffness_correlation=math.nan,
             fit_stiffness=False,
-            residual_rms=math.sqrt(ident.reduced_chi2),
+            residual_rms=math.sqrt(fit.reduced_chi2),
             channel_rmse={},
             dof=0,
-            unsettled=sum(1 for s in ident.steps if not s.settled),
-            evaluations=ident.model_runs,
-            requests=ident.model_runs,
+            unsettled=fit.unsettled,
+            evaluations=fit.model_runs,
+            requests=fit.model_runs,
             nfev=0,
-            success=u.identified,
+            success=fit.identified,
             message=(
                 'identified (joint wing + bench)'
-                if u.identified
-                else f'not identified: {u.reason}'
+                if fit.identified
+                else f'not identified: {fit.reason}'
             )
             + excluded,
         )
@@ -611,6 +645,7 @@ class EstimatorNode(Node):
             self._trim.error = '' if res.success else res.message
             self._trim.done += 1
             self._trim.running = False
+            self._trim.next_start = self._next_start(t0)
 
     # ------------------------------------------------------------------- push to simulator
     def _collect_pushes(self) -> None:
@@ -728,7 +763,8 @@ class EstimatorNode(Node):
         """Stop the timers, wait for a running fit, release the node's entities."""
         self._timer.cancel()
         self._diagnostics.destroy()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
         super().destroy_node()
 
 
