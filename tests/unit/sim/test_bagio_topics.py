@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -132,18 +131,15 @@ def test_errors_name_the_problem(tmp_path: Path) -> None:
         read_topics(tmp_path / 'missing')
 
 
-def test_reading_is_fast_enough_for_validation(tmp_path: Path) -> None:
-    # 10 s of the validation workload (2 topics at 640 Hz + power): 12 800 + messages. The
-    # 60 s, 3-topic case reads in about 1.3 s here; 2 s for this sixth of it leaves a 9x margin
-    # for slow CI machines while still catching an accidental quadratic path.
+def test_a_validation_sized_bag_reads_whole(tmp_path: Path) -> None:
+    # 10 s of the validation workload (2 topics at 640 Hz + power). How fast it reads is
+    # measured by benchmarks/validate_speed.py (its 'read' lap), not here (rule 4: no timed tests).
     bag = tmp_path / 'big'
     n = int(10 * RATE_HZ)
     write_bag(bag, n)
-    t0 = time.perf_counter()
     data = read_topics(bag, ['/w', '/t', '/p'])
-    elapsed = time.perf_counter() - t0
     assert len(data['/w']) == len(data['/t']) == n
-    assert elapsed < 2.0, elapsed
+    assert np.all(np.diff(data['/w'].stamp_ns) > 0)
 
 
 def test_bag_layer_imports_no_ros() -> None:
