@@ -140,11 +140,16 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     kernel_rate = float('inf')
+    settle_rate = float('inf')
     spc = steps_per_cycle(params)
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         run(params, cycles=k, with_aoa=False)
         fast_rate = min(fast_rate, (time.perf_counter() - t0) / (k / f))
+        # The single case as a user runs it: from rest until settled (issue 13's target).
+        t0 = time.perf_counter()
+        whole = run(params, with_aoa=False)
+        settle_rate = min(settle_rate, (time.perf_counter() - t0) / (whole.cycles_run / f))
         # The kernel alone: every step advanced and its loads evaluated, no cycle metrics.
         t0 = time.perf_counter()
         solver = TorsionSolver([params])
@@ -192,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
             'simulated_s': fast_sim,
             'timed_wall_per_sim_s': fast_rate,
             'real_time_factor': 1.0 / fast_rate,
+            'settle_run_wall_per_sim_s': settle_rate,
+            'settle_run_real_time_factor': 1.0 / settle_rate,
             'mean_thrust': fast.final.mean_thrust,
             'error': fast_err,
         },
@@ -242,6 +249,12 @@ def main(argv: list[str] | None = None) -> int:
         f'timing ({args.repeats} interleaved runs of {k} cycles each, best kept): fast '
         f'{fast_rate * 1e3:.2f} ms per simulated second -> real-time factor '
         f'{1.0 / fast_rate:.0f}x'
+    )
+    print(
+        f'single case from rest until settled ({fr["cycles"]} cycles, best of {args.repeats}): '
+        f'{settle_rate * 1e3:.2f} ms per simulated second -> real-time factor '
+        f'{1.0 / settle_rate:.0f}x (target 3000x; the {k}-cycle runs above pay the solver '
+        f'set-up over fewer cycles)'
     )
     print(
         f'stepping kernel alone (advance + loads of every step, no cycle metrics): '

@@ -22,6 +22,7 @@ cycle k holds the samples at theta = 2 pi (k + i/S), i = 0..S-1.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -429,8 +430,11 @@ class RunResult:
         lift: F_Z [N], (rows,).
         hinge_moment: Hinge moment [N m], (rows,).
         power: Mechanical power [W], (rows,).
-        cycles: Metrics of every completed cycle.
+        cycles: Metrics of every completed cycle (computed at the first access and kept: most
+            callers want the series, and the metrics cost more than the run itself).
         settled: The settle test passed at the last cycle.
+        cycle_count: Number of completed cycles.
+        metrics_source: Computes ``cycles`` (None: no cycles).
     """
 
     params: ModelParams
@@ -448,13 +452,19 @@ class RunResult:
     lift: FloatArray
     hinge_moment: FloatArray
     power: FloatArray
-    cycles: tuple[CycleMetrics, ...] = field(default=())
     settled: bool = False
+    cycle_count: int = 0
+    metrics_source: Callable[[], tuple[CycleMetrics, ...]] | None = field(default=None, repr=False)
+
+    @functools.cached_property
+    def cycles(self) -> tuple[CycleMetrics, ...]:
+        """Metrics of every completed cycle (see the class docstring)."""
+        return self.metrics_source() if self.metrics_source is not None else ()
 
     @property
     def cycles_run(self) -> int:
         """Number of completed cycles."""
-        return len(self.cycles)
+        return self.cycle_count
 
     @property
     def final(self) -> CycleMetrics:
@@ -535,6 +545,23 @@ def _cycle_metrics(
         params=cases,
         settled=settled.tolist(),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _LazyCycles:
+    """Per-cycle metrics of one run, computed when called (picklable, unlike a closure)."""
+
+    outs: SolverOutputs  # (S, cycles) arrays
+    mid: FloatArray  # mid-span twist, (S, cycles)
+    settled: NDArray[np.bool_]  # settle test per cycle, (cycles,)
+    params: ModelParams
+
+    def __call__(self) -> tuple[CycleMetrics, ...]:
+        n = int(self.settled.size)
+        index = np.arange(n)
+        return tuple(
+            _cycle_metrics(self.outs, self.mid, index, index, self.settled, [self.params] * n)
+        )
 
 
 class _Finished(NamedTuple):
@@ -754,9 +781,7 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         loads=WingLoads(*(cycle_major(loads[:, i]) for i in range(len(WingLoads._fields)))),
     )
     mid = by_cycle.twist @ grid_for(params).mid_row
-    metrics = _cycle_metrics(
-        by_cycle, mid, np.arange(count), np.arange(count), flags.astype(bool), [params] * count
-    )
+    metrics = _LazyCycles(by_cycle, mid, flags.astype(bool), params)
 
     def series(x: FloatArray) -> FloatArray:
         return np.ascontiguousarray(x)
@@ -778,8 +803,9 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         lift=series(loads[:, 2]),
         hinge_moment=series(loads[:, 3]),
         power=series(loads[:, 4]),
-        cycles=tuple(metrics),
         settled=bool(flags[-1]),
+        cycle_count=count,
+        metrics_source=metrics,
     )
 
 
