@@ -241,3 +241,144 @@ def test_sending_counts_and_state() -> None:
     assert not sup.trip('command_timeout')  # already stopped: not counted again
     assert sup.trips['command_timeout'] == 1
     assert sup.trip_reason == 'command_timeout'
+
+
+# --- found by the mutation run of this round (scripts/mutation.sh 'flapwing_rig.safety*') ---
+
+
+def _running(sup: MotorSupervisor, seq: int, now: float) -> object:
+    """Arm ``sup`` with a STOP and start a 6 V command (``seq``); returns the command frame."""
+    stop = sup.request(0, 0.0, 0.0, now).frame
+    assert stop is not None
+    sup.sent(stop, seq, now)
+    frame = sup.request(1, 6.0, 5.0, now).frame
+    assert frame is not None
+    sup.sent(frame, seq + 1, now)
+    return frame
+
+
+def test_trips_of_one_reason_add_up_and_any_reason_counts() -> None:
+    sup = MotorSupervisor(LIM)
+    for k in (1, 2):
+        _running(sup, 10 * k, float(k))
+        assert sup.trip('over_force')
+        assert sup.trips['over_force'] == k
+    _running(sup, 30, 3.0)
+    assert sup.trip('activated')  # not in TRIP_REASONS: counted from zero
+    assert sup.trips['activated'] == 1
+    assert not sup.trip('activated')  # not running: not counted again
+    assert sup.trips['activated'] == 1
+
+
+def test_limit_refusals_carry_their_detail() -> None:
+    sup = _armed()
+    d = sup.request(1, 99.0, 1.0, 0.0)
+    _, reason, detail = LIM.validate(1, 99.0, 1.0)
+    assert (d.reason, d.detail) == (reason, detail)
+    assert sup.last_reject == f'{reason}: {detail}'
+    d = sup.request(2, 5.0, 1.0, 0.0, frequency_mode=False)
+    assert (d.reason, d.detail) == ('unsupported_mode', 'the device has no FREQUENCY mode')
+
+
+def test_refreshes_and_device_nacks_are_counted() -> None:
+    from flapwing_rig.protocol import NackReason
+
+    sup = _armed(watchdog_s=1.0)
+    d = sup.request(1, 6.0, 5.0, 0.0)
+    assert d.frame is not None
+    sup.sent(d.frame, 1, 0.0)
+    sup.on_ack(1)
+    for k in (1, 2):
+        assert sup.request(1, 6.0, 5.0, 0.1 * k).action == 'refresh'
+        assert sup.refreshes == k
+    confirmed = sup.command
+    for k, volts in ((1, 7.0), (2, 8.0)):
+        d = sup.request(1, volts, 5.0, 0.5)
+        assert d.frame is not None
+        sup.sent(d.frame, 10 + k, 0.5)
+        sup.resent(d.frame, 20 + k, 0.6)  # a second copy of the same command
+        detail = sup.on_nack(10 + k, NackReason.OUT_OF_RANGE)
+        assert sup.rejected['device_nack'] == k
+        assert sup.last_reject == f'device_nack: {detail}'
+        assert 'OUT_OF_RANGE' in detail
+        assert sup.command is confirmed  # back to the last ACKed command
+        assert not sup.awaiting_ack  # the resent copy went with it
+
+
+def test_an_unrelated_pending_command_survives_a_nack() -> None:
+    from flapwing_rig.protocol import NackReason
+
+    sup = _armed(watchdog_s=1.0)
+    first = sup.request(1, 6.0, 5.0, 0.0).frame
+    assert first is not None
+    sup.sent(first, 1, 0.0)
+    second = sup.request(1, 7.0, 5.0, 0.1).frame
+    assert second is not None
+    sup.sent(second, 2, 0.1)
+    sup.on_nack(1, NackReason.OUT_OF_RANGE)  # the older command is refused ...
+    assert sup.command is second  # ... the newer one stays in force and awaited
+    assert sup.awaiting_ack
+    sup.on_ack(2)
+    assert not sup.awaiting_ack
+
+
+def test_limits_are_strict_inequalities() -> None:
+    sup = _armed(watchdog_s=10.0)
+    d = sup.request(1, 6.0, 5.0, 0.0)
+    assert d.frame is not None
+    sup.sent(d.frame, 1, 0.0)
+    limit = LIM.over_force_n
+    assert sup.on_sample(0, limit, 0.0) in ('', 'device_stopped')  # at the limit: no trip
+    assert sup.on_sample(0, 0.0, limit) in ('', 'device_stopped')
+    assert sup.on_sample(0, limit * 1.0001, 0.0) == 'over_force'
+    assert sup.on_sample(0, 0.0, -limit * 1.0001) == 'over_force'
+    # Exactly at the timeouts: not yet (binary fractions, so the differences are exact).
+    assert sup.check_timeouts(0.5) == ''  # ack_timeout_s 0.5, first send at 0
+    assert sup.check_timeouts(0.5 + 2**-20) == 'no_ack'
+    wd = _armed(watchdog_s=0.25)
+    d = wd.request(1, 6.0, 5.0, 0.0)
+    assert d.frame is not None
+    wd.sent(d.frame, 1, 0.0)
+    wd.on_ack(1)
+    assert wd.check_timeouts(0.25) == ''  # watchdog_timeout_s 0.25
+    assert wd.check_timeouts(0.25 + 2**-20) == 'command_timeout'
+
+
+def test_only_a_rising_latched_bit_trips_a_stopped_rig() -> None:
+    from flapwing_rig.protocol import Status
+
+    sup = _armed()
+    latch = int(Status.WATCHDOG_TRIPPED) if hasattr(Status, 'WATCHDOG_TRIPPED') else None
+    if latch is None:
+        latch = next(int(s) for s in Status if 'WATCHDOG' in s.name)
+    assert sup.on_sample(0, 0.0, 0.0) == ''  # no latch, stopped: nothing
+    assert sup.on_sample(latch, 0.0, 0.0) != ''  # it appears: reported at once
+    assert sup.on_sample(latch, 0.0, 0.0) == ''  # still set, stopped: not again
+    sup.new_link()  # a new link forgets the old bits: the same latch is new again
+    assert sup.on_sample(latch, 0.0, 0.0) != ''
+
+
+def test_retries_are_exactly_ack_retries() -> None:
+    sup = MotorSupervisor(LIM, watchdog_timeout_s=10.0, ack_timeout_s=0.4, ack_retries=2)
+    frame = _running(sup, 0, 0.0)
+    t, sent = 0.0, 0
+    while sent < 5:
+        t += 0.2  # past retry_interval_s (0.4 / 3) each time
+        again = sup.resend_due(t)
+        if again is None:
+            break
+        assert again is frame
+        sup.resent(frame, 10 + sent, t)
+        sent += 1
+    assert sent == 2
+    assert sup.resends == 2
+    assert sup.check_timeouts(0.4 + 2**-20) == 'no_ack'  # counted from the first send
+
+
+def test_a_hello_after_frame_zero_is_judged_by_its_step() -> None:
+    from flapwing_rig.safety import hello_is_restart
+
+    assert not hello_is_restart(0, 1)  # frame 0 then the HELLO as frame 1: continues
+    assert hello_is_restart(0, 0)
+    assert not hello_is_restart(65535, 100)  # wraps modulo 2^16: a step of 101
+    assert hello_is_restart(65535, 65535 - 1)  # a step back: restart
