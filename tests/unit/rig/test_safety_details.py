@@ -348,9 +348,7 @@ def test_only_a_rising_latched_bit_trips_a_stopped_rig() -> None:
     from flapwing_rig.protocol import Status
 
     sup = _armed()
-    latch = int(Status.WATCHDOG_TRIPPED) if hasattr(Status, 'WATCHDOG_TRIPPED') else None
-    if latch is None:
-        latch = next(int(s) for s in Status if 'WATCHDOG' in s.name)
+    latch = int(Status.WATCHDOG_TRIPPED)
     assert sup.on_sample(0, 0.0, 0.0) == ''  # no latch, stopped: nothing
     assert sup.on_sample(latch, 0.0, 0.0) != ''  # it appears: reported at once
     assert sup.on_sample(latch, 0.0, 0.0) == ''  # still set, stopped: not again
@@ -382,3 +380,62 @@ def test_a_hello_after_frame_zero_is_judged_by_its_step() -> None:
     assert hello_is_restart(0, 0)
     assert not hello_is_restart(65535, 100)  # wraps modulo 2^16: a step of 101
     assert hello_is_restart(65535, 65535 - 1)  # a step back: restart
+    assert not hello_is_restart(65300, 20)  # a step of exactly 256 (mod 2^16) continues
+
+
+def test_an_already_latched_bit_of_a_running_rig_names_itself() -> None:
+    from flapwing_rig.protocol import Status
+
+    sup = _armed(watchdog_s=10.0)
+    stall = int(Status.STALL)
+    assert sup.on_sample(stall, 0.0, 0.0) == 'device_stall'  # rising, while stopped
+    d = sup.request(1, 6.0, 5.0, 0.0)
+    assert d.frame is not None
+    sup.sent(d.frame, 1, 0.0)
+    sup.on_ack(1)
+    enabled = int(Status.MOTOR_ENABLED)
+    # Still latched (not rising), running and acknowledged: the stall bit, not the first one.
+    assert sup.on_sample(stall | enabled, 0.0, 0.0) == 'device_stall'
+
+
+def test_an_ack_settles_the_resent_copies_too() -> None:
+    sup = _armed(watchdog_s=10.0)
+    d = sup.request(1, 6.0, 5.0, 0.0)
+    assert d.frame is not None
+    sup.sent(d.frame, 1, 0.0)
+    sup.resent(d.frame, 2, 0.2)
+    sup.on_ack(1)  # the original arrived after all: its copy is settled with it
+    assert not sup.awaiting_ack
+    assert sup.check_timeouts(0.9) == ''
+
+
+def test_a_nacked_first_command_leaves_the_rig_stopped() -> None:
+    from flapwing_rig.protocol import NackReason
+
+    for stopped_before in (False, True):
+        sup = _armed(watchdog_s=10.0)
+        if stopped_before:  # a command, a trip and a new STOP: nothing is confirmed any more
+            _running(sup, 50, 0.0)
+            sup.on_ack(51)
+            assert sup.trip('over_force')
+            assert sup.armed is False
+            stop = sup.request(0, 0.0, 0.0, 0.1).frame
+            assert stop is not None
+            sup.sent(stop, 60, 0.1)
+            assert (sup.armed, sup.trip_reason, sup.disarm_reason) == (True, '', '')
+        d = sup.request(1, 6.0, 5.0, 0.2)
+        assert d.frame is not None
+        sup.sent(d.frame, 70, 0.2)
+        assert sup.trip_reason == ''
+        sup.on_nack(70, NackReason.OUT_OF_RANGE)
+        assert sup.command is None
+        assert not sup.running
+
+
+def test_every_accepted_command_is_counted() -> None:
+    sup = _armed(watchdog_s=10.0)
+    for k, volts in enumerate((5.0, 6.0, 7.0), start=1):
+        d = sup.request(1, volts, 5.0, 0.1 * k)
+        assert d.frame is not None
+        sup.sent(d.frame, k, 0.1 * k)
+        assert sup.accepted == k
