@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -39,7 +39,6 @@ from flapwing_sim.core.groups import (
     GroupConstants,
     GroupValues,
     dimensionless_groups,
-    undefined_groups,
 )
 from flapwing_sim.core.params import ModelParams
 
@@ -297,6 +296,62 @@ def cycle_arrays(
     return out
 
 
+def _build_metrics(
+    val: Callable[[str], float],
+    harm: Callable[[str], tuple[float, ...]],
+    groups: tuple[float, ...],
+    params: ModelParams,
+    *,
+    cycle_index: int,
+    start_time: float,
+    end_time: float,
+    frequency: float,
+    samples: int,
+    settled: bool,
+) -> CycleMetrics:
+    """One :class:`CycleMetrics` from a row's scalar and harmonic accessors and its four groups."""
+    mean_thrust = val('mean_thrust')
+    mean_power = val('mean_power')
+    v = params.vehicle
+    return CycleMetrics(
+        cycle_index=cycle_index,
+        start_time=start_time,
+        end_time=end_time,
+        frequency=frequency,
+        samples=samples,
+        mean_thrust=mean_thrust,
+        mean_thrust_inertial=val('mean_thrust_inertial'),
+        mean_lift=val('mean_lift'),
+        mean_power=mean_power,
+        mean_input_power=(mean_power + v.friction_power) / v.mechanism_efficiency,
+        mean_hinge_moment=val('mean_hinge'),
+        thrust_amplitude=(val('thrust_max') - val('thrust_min')) / 2.0,
+        lift_amplitude=(val('lift_max') - val('lift_min')) / 2.0,
+        power_amplitude=(val('power_max') - val('power_min')) / 2.0,
+        hinge_moment_amplitude=(val('hinge_max') - val('hinge_min')) / 2.0,
+        thrust_harmonics=harm('thrust'),
+        lift_harmonics=harm('lift'),
+        power_harmonics=harm('power'),
+        tip_twist_harmonics=harm('tip'),
+        tip_twist_max=val('tip_max'),
+        tip_twist_min=val('tip_min'),
+        mid_twist_max=val('mid_max'),
+        mid_twist_min=val('mid_min'),
+        tip_twist_amplitude=(val('tip_max') - val('tip_min')) / 2.0,
+        twist_phase=val('twist_phase'),
+        thrust_coefficient=groups[0],
+        propulsive_efficiency=groups[1],
+        reduced_frequency=groups[2],
+        stiffness_parameter=groups[3],
+        undefined_groups=tuple(
+            name
+            for name, value in zip(GroupValues._fields, groups, strict=True)
+            if not math.isfinite(value)
+        ),
+        settled=settled,
+    )
+
+
 def metrics_from_arrays(
     arrays: dict[str, FloatArray],
     index: int,
@@ -332,45 +387,14 @@ def metrics_from_arrays(
     def harm(name: str) -> tuple[float, ...]:
         return tuple(float(v) for v in arrays[f'{name}_harmonics'][index])
 
-    mean_thrust = val('mean_thrust')
-    mean_power = val('mean_power')
     groups: GroupValues = dimensionless_groups(
-        mean_thrust, mean_power, frequency, GroupConstants.for_case(params)
+        val('mean_thrust'), val('mean_power'), frequency, GroupConstants.for_case(params)
     )
-    v = params.vehicle
-    return CycleMetrics(
-        cycle_index=cycle_index,
-        start_time=start_time,
-        end_time=end_time,
-        frequency=frequency,
-        samples=samples,
-        mean_thrust=mean_thrust,
-        mean_thrust_inertial=val('mean_thrust_inertial'),
-        mean_lift=val('mean_lift'),
-        mean_power=mean_power,
-        mean_input_power=(mean_power + v.friction_power) / v.mechanism_efficiency,
-        mean_hinge_moment=val('mean_hinge'),
-        thrust_amplitude=(val('thrust_max') - val('thrust_min')) / 2.0,
-        lift_amplitude=(val('lift_max') - val('lift_min')) / 2.0,
-        power_amplitude=(val('power_max') - val('power_min')) / 2.0,
-        hinge_moment_amplitude=(val('hinge_max') - val('hinge_min')) / 2.0,
-        thrust_harmonics=harm('thrust'),
-        lift_harmonics=harm('lift'),
-        power_harmonics=harm('power'),
-        tip_twist_harmonics=harm('tip'),
-        tip_twist_max=val('tip_max'),
-        tip_twist_min=val('tip_min'),
-        mid_twist_max=val('mid_max'),
-        mid_twist_min=val('mid_min'),
-        tip_twist_amplitude=(val('tip_max') - val('tip_min')) / 2.0,
-        twist_phase=val('twist_phase'),
-        thrust_coefficient=float(groups.thrust_coefficient),
-        propulsive_efficiency=float(groups.propulsive_efficiency),
-        reduced_frequency=float(groups.reduced_frequency),
-        stiffness_parameter=float(groups.stiffness_parameter),
-        undefined_groups=undefined_groups(groups),
-        settled=settled,
-    )
+    return _build_metrics(
+        val, harm, tuple(float(g) for g in groups), params,
+        cycle_index=cycle_index, start_time=start_time, end_time=end_time,
+        frequency=frequency, samples=samples, settled=settled,
+    )  # fmt: skip
 
 
 def metrics_from_columns(
@@ -427,48 +451,17 @@ def metrics_from_columns(
         def harm(name: str, row: dict[str, Any] = row) -> tuple[float, ...]:
             return tuple(row[f'{name}_harmonics'])
 
-        groups = group_rows[j]
-        undefined = tuple(
-            name
-            for name, value in zip(GroupValues._fields, groups, strict=True)
-            if not math.isfinite(value)
-        )
-        frequency = p.kinematics.frequency
-        mean_thrust = val('mean_thrust')
-        mean_power = val('mean_power')
-        v = p.vehicle
         out.append(
-            CycleMetrics(
+            _build_metrics(
+                val,
+                harm,
+                group_rows[j],
+                p,
                 cycle_index=int(cycle_index[j]),
                 start_time=float(start_time[j]),
                 end_time=float(end_time[j]),
-                frequency=frequency,
+                frequency=p.kinematics.frequency,
                 samples=samples,
-                mean_thrust=mean_thrust,
-                mean_thrust_inertial=val('mean_thrust_inertial'),
-                mean_lift=val('mean_lift'),
-                mean_power=mean_power,
-                mean_input_power=(mean_power + v.friction_power) / v.mechanism_efficiency,
-                mean_hinge_moment=val('mean_hinge'),
-                thrust_amplitude=(val('thrust_max') - val('thrust_min')) / 2.0,
-                lift_amplitude=(val('lift_max') - val('lift_min')) / 2.0,
-                power_amplitude=(val('power_max') - val('power_min')) / 2.0,
-                hinge_moment_amplitude=(val('hinge_max') - val('hinge_min')) / 2.0,
-                thrust_harmonics=harm('thrust'),
-                lift_harmonics=harm('lift'),
-                power_harmonics=harm('power'),
-                tip_twist_harmonics=harm('tip'),
-                tip_twist_max=val('tip_max'),
-                tip_twist_min=val('tip_min'),
-                mid_twist_max=val('mid_max'),
-                mid_twist_min=val('mid_min'),
-                tip_twist_amplitude=(val('tip_max') - val('tip_min')) / 2.0,
-                twist_phase=val('twist_phase'),
-                thrust_coefficient=groups[0],
-                propulsive_efficiency=groups[1],
-                reduced_frequency=groups[2],
-                stiffness_parameter=groups[3],
-                undefined_groups=undefined,
                 settled=bool(settled[j]),
             )
         )
