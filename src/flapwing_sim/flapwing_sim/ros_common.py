@@ -74,6 +74,7 @@ def draining_subscription(
     *,
     raw: bool = False,
     limit: int = DRAIN_LIMIT,
+    callback_group: Any = None,
 ) -> Any:
     """A subscription whose callback hands ``handler`` every queued message, not just one.
 
@@ -89,6 +90,7 @@ def draining_subscription(
         qos: Subscription QoS.
         raw: Deliver serialized bytes instead of message objects.
         limit: At most this many extra messages per callback (:data:`DRAIN_LIMIT`).
+        callback_group: rclpy callback group (None: the node's default).
 
     Returns:
         The rclpy subscription.
@@ -106,7 +108,9 @@ def draining_subscription(
                 return
             handler(more)
 
-    sub = node.create_subscription(msg_type, topic, callback, qos, raw=raw)
+    sub = node.create_subscription(
+        msg_type, topic, callback, qos, raw=raw, callback_group=callback_group
+    )
     taker[0] = make_taker(sub)
     return sub
 

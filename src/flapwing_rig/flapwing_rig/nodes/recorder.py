@@ -100,6 +100,7 @@ from flapwing_sim.ros_common import (
     DiagnosticsPublisher,
     StatusReport,
     declare_typed,
+    draining_subscription,
     make_taker,
 )
 
@@ -608,13 +609,17 @@ class Recorder(Node):
             return
         topic = _Topic(name, msgtype)
         qos = subscription_qos(offered, self.config.queue_depth)
-        sub = self.create_subscription(
+        # One executor wake-up takes the whole backlog (one round trip per message is what makes
+        # rclpy slow at kHz rates, module docstring).
+        sub = draining_subscription(
+            self,
             cls,
             name,
             self._make_callback(topic),
             qos,
-            callback_group=self._data_group,
             raw=True,
+            limit=DRAIN_LIMIT,
+            callback_group=self._data_group,
         )
         topic.subscription = sub
         self._topics[name] = topic
@@ -634,25 +639,13 @@ class Recorder(Node):
         name = topic.name
         put = self._writer.put
         now = self._rec_clock.now
-        takers = self._takers
 
         def on_message(data: bytes) -> None:
             if self._paused:
                 self._discarded_paused += 1
                 return
             put(name, now().nanoseconds, data)
-            received = 1
-            take = takers.get(name)
-            if take is not None:
-                # Take what else is queued for this topic now: one executor round trip per
-                # message is what makes rclpy slow at kHz rates (module docstring).
-                for _ in range(DRAIN_LIMIT):
-                    more = take()
-                    if more is None:
-                        break
-                    put(name, now().nanoseconds, more)
-                    received += 1
-            topic.received += received
+            topic.received += 1
 
         return on_message
 
