@@ -151,7 +151,9 @@ def test_lifecycle_transitions_through_the_standard_services(make_rig: Any, prob
 
     from flapwing_rig.nodes.rig import LinkState
 
-    node = make_rig()
+    # Not about the watchdogs (RELAXED below): a starved in-process executor tripped the 0.2 s
+    # device watchdog while the motor was to be running (a fresh-clone CI run, 1 of 4).
+    node = make_rig(**RELAXED)
     get_state = probe.node.create_client(GetState, 'rig/get_state')
     change = probe.node.create_client(ChangeState, 'rig/change_state')
     assert get_state.wait_for_service(timeout_sec=5.0)
