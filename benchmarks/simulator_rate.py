@@ -1,8 +1,11 @@
 """The simulator node at 10 Hz x 64 samples/cycle for 60 s: missed samples, rate, jitter, CPU.
 
-Issue 4's targets: at 10 Hz flapping and 64 samples/cycle (640 Hz on each of sim/twist,
-sim/wrench, sim/power) for 60 s, zero missed samples, mean rate within 0.5 % of nominal, stamp
-jitter p99 under 2 ms and the node's CPU use under 50 % of one core.
+Targets: issue 4 (zero missed samples, mean rate within 0.5 % of nominal, stamp jitter p99
+under 2 ms with one wake-up per sample) and issue 13 (the node's CPU use at most 10 % of one
+core). ``--publish-interval-ms`` sets the node's batching of wake-ups (default: the node's own
+default, 5 ms; 0 = one wake-up per sample, the setting the jitter target is for); with
+batching, a sample may arrive up to one interval late on purpose (its stamp stays exact), so
+the latency check is p99 below interval + one sample period + 2 ms instead.
 
 Two processes: the ``simulator`` (started as ``ros2 run`` starts it, namespace /bench) and this
 script, whose node subscribes the three sample topics raw (the header stamp is read straight
@@ -15,10 +18,11 @@ of ``--duration`` seconds is measured:
 * jitter: latency = receive time - stamp (both on the system clock); p99 of latency - median
   latency ("stamp jitter"), plus p99 of |inter-arrival - period|;
 * CPU: utime + stime of the simulator process over the window (/proc/PID/stat) / wall time;
-* baseline (same run, afterwards, in this process): CPU of the core alone
-  (``WingSimulation.advance`` per sample period) paced at the same rate with absolute
-  deadlines, and back to back; node / paced core is the cost of the ROS side (conversions,
-  three publishes, thread, executor) on top of the model under the same sleep/wake conditions.
+* baseline (same run, afterwards, in this process): CPU of the core alone computing one sample
+  per call (``WingSimulation.advance`` per sample period, the node's path before it computed
+  blocks ahead), paced at the same rate with absolute deadlines, and back to back. The ratio
+  node / paced core below 1 means the whole node (model in blocks, CDR encoding, three raw
+  publishes per sample, thread, executor, DDS) costs less than the per-sample model alone.
   (On this VM a paced loop costs about twice a back-to-back one: timer wake-ups and cold
   caches.)
 * scheduling floor (same run, afterwards): wake-up lateness of a bare Python loop sleeping to
@@ -30,6 +34,7 @@ when none is set)::
 
     python benchmarks/simulator_rate.py                # 60 s
     python benchmarks/simulator_rate.py --duration 10
+    python benchmarks/simulator_rate.py --publish-interval-ms 0   # one wake-up per sample
 """
 
 from __future__ import annotations
@@ -180,6 +185,12 @@ def main() -> int:
     p.add_argument('--warmup', type=float, default=3.0, help='discarded start [s] (3)')
     p.add_argument('--baseline', type=float, default=20.0, help='paced baseline run [s] (20)')
     p.add_argument(
+        '--publish-interval-ms',
+        type=float,
+        default=None,
+        help="the node's publish_interval_ms (default: the node's own default)",
+    )
+    p.add_argument(
         '--realtime-priority',
         type=int,
         default=0,
@@ -230,6 +241,9 @@ def main() -> int:
         '-p', f'kinematics.frequency:={f}', '-p', f'samples_per_cycle:={spc}',
         '-p', f'realtime_priority:={args.realtime_priority}',
     ]  # fmt: skip
+    if args.publish_interval_ms is not None:
+        cmd += ['-p', f'publish_interval_ms:={float(args.publish_interval_ms)}']
+    interval = 'default' if args.publish_interval_ms is None else f'{args.publish_interval_ms:g}'
 
     sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -274,7 +288,7 @@ def main() -> int:
         f'simulator at f = {f:g} Hz x {spc} samples/cycle = {nominal:g} Hz per topic, '
         f'{args.duration:g} s window (after {args.warmup:g} s warm-up), '
         f'ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}, load average {os.getloadavg()[0]:.2f}, '
-        f'realtime_priority {args.realtime_priority}'
+        f'realtime_priority {args.realtime_priority}, publish_interval_ms {interval}'
     )
     head = (f'{"topic":8} {"received":>9} {"expected":>9} {"missed":>7} {"dup":>4} '
             f'{"rate Hz":>9} {"rate err":>9} {"lat p50":>8} {"lat p99":>8} {"lat max":>8} '
@@ -305,12 +319,19 @@ def main() -> int:
     missed = sum(r['missed'] for r in results.values())
     rate_err = max(abs(r['rate_hz'] - nominal) / nominal for r in results.values())
     jitter = max(r['jitter_p99_ms'] for r in results.values())
+    latency = max(r['latency_p99_ms'] for r in results.values())
     checks = {
         'zero missed samples': missed == 0 and counter.overflow == 0,
         'mean rate within 0.5 %': rate_err <= 0.005,
-        'stamp jitter p99 < 2 ms': jitter < 2.0,
-        'node CPU < 50 % of one core': node_cpu < 0.5,
+        'node CPU <= 10 % of one core (issue 13)': node_cpu <= 0.10,
     }
+    if args.publish_interval_ms == 0.0:
+        checks['stamp jitter p99 < 2 ms (issue 4, one wake-up per sample)'] = jitter < 2.0
+    else:
+        # Batched wake-ups delay a sample by up to the interval on purpose (stamps stay exact).
+        wait = 5.0 if args.publish_interval_ms is None else args.publish_interval_ms
+        bound = wait + period_ns / 1e6 + 2.0
+        checks[f'latency p99 < interval + sample period + 2 ms ({bound:.2f} ms)'] = latency < bound
     for name, ok in checks.items():
         print(f'  {"PASS" if ok else "FAIL"}  {name}')
     summary = {

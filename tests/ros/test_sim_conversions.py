@@ -121,3 +121,31 @@ def test_raw_cdr_readers_match_the_message_conversions() -> None:
 
     with pytest.raises(struct.error):
         cv.wrench_from_cdr(serialize_message(w)[:20])
+
+
+@pytest.mark.parametrize('frame', ['', 'a', 'body', 'base_link', 'abcdefgh', 'wing_body_frame'])
+def test_sample_encoder_bytes_are_the_messages(frame: str) -> None:
+    # The simulator publishes SampleEncoder bytes instead of messages: they must deserialise to
+    # exactly what the message builders give (every frame-id length shifts the CDR alignment of
+    # what follows it), and have the size rclpy's serialisation gives.
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    sim = WingSimulation(load_params(overrides={'kinematics.frequency': 8.0}))
+    sim.advance_block(1 / 512, 100)
+    block = sim.advance_block(1 / 512, 5)
+    stamps = [1_797_117_123_221_142_992 + 1_953_125 * i for i in range(3)]
+    encoder = conv.SampleEncoder(frame, block.twist.shape[1])
+    twist, wrench, power = encoder.encode(block, stamps, start=2)  # rows 2, 3, 4
+    samples = block.samples()
+    for i, stamp in enumerate(stamps):
+        s = samples[2 + i]
+        for raw, msg in (
+            (twist[i], conv.wing_twist_msg(s, stamp, frame)),
+            (wrench[i], conv.wrench_msg(s, stamp, frame)),
+            (power[i], conv.power_msg(s, stamp, frame)),
+        ):
+            assert len(raw) == len(serialize_message(msg))
+            back = deserialize_message(raw, type(msg))
+            assert repr(back) == repr(msg)  # repr: NaN fields compare equal as text
+    with pytest.raises(ValueError, match='span nodes'):
+        conv.SampleEncoder(frame, 3).encode(block, stamps)

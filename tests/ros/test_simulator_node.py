@@ -20,6 +20,7 @@ from rosgraph_msgs.msg import Clock
 from flapwing_sim import conversions as conv
 from flapwing_sim.core import WingSimulation, cycle_period, load_params
 from flapwing_sim.errors import ParameterError
+from flapwing_sim.nodes import simulator
 from flapwing_sim.nodes.simulator import SamplePacer, SimulatorNode
 from flapwing_sim.ros_common import cycle_qos, sample_qos
 from support import spin_until
@@ -143,6 +144,34 @@ def test_faster_than_real_time(ros_context: Any, executor: Any) -> None:
     assert np.all(np.abs(np.diff(stamps) - 1e9 / (spc * f)) <= 1.0)
 
 
+@pytest.mark.parametrize('interval_ms', [0.0, 20.0])
+def test_batched_wake_ups_keep_exact_stamps_and_apply_changes_within_lookahead(
+    interval_ms: float, ros_context: Any, executor: Any
+) -> None:
+    # Paced samples are computed a block ahead (LOOKAHEAD_S) and sent in batches at most every
+    # publish_interval_ms: neither may change a stamp, drop a sample, or delay an
+    # operating-point change by more than the lookahead.
+    spc, f = 32, 10.0
+    values = {'kinematics.frequency': f, 'samples_per_cycle': spc,
+              'publish_interval_ms': interval_ms}  # fmt: skip
+    sim, got = start(ros_context, executor, '/batch', values)
+    assert spin_until(executor, lambda: len(got.twist) >= 100, timeout=8.0)
+    with sim._lock:  # the publishing thread holds it while it publishes
+        (result,) = sim.set_parameters([Parameter('kinematics.frequency', value=8.0)])
+        changed_at = sim.pacer.stamp_ns(sim._published_time())
+    assert result.successful
+    assert spin_until(executor, lambda: got.twist[-1].flap_frequency == 8.0, timeout=5.0)
+    stamps = stamps_ns(got.twist)
+    freq = np.asarray([m.flap_frequency for m in got.twist])
+    first_new = int(np.argmax(freq == 8.0))
+    assert set(freq[first_new:]) == {8.0}
+    delay_s = (stamps[first_new] - changed_at) / 1e9
+    assert 0.0 < delay_s <= simulator.LOOKAHEAD_S + 1.0 / (spc * f) + 1e-9
+    # Exact spacing on both sides of the change (1 ns rounding), and nothing missing.
+    assert np.all(np.abs(np.diff(stamps[:first_new]) - 1e9 / (spc * f)) <= 1.0)
+    assert np.all(np.abs(np.diff(stamps[first_new:]) - 1e9 / (spc * 8.0)) <= 1.0)
+
+
 # -------------------------------------------------------------------- contents vs the core
 CONTENT_CASES = [
     {'kinematics.frequency': 8.0, 'flight.forward_speed': 3.0, 'samples_per_cycle': 64},
@@ -198,6 +227,7 @@ START_REJECTIONS = [
     ({'vehicle.planform': 'elliptic'}, r'vehicle\.planform.*tapered'),
     ({'samples_per_cycle': 2}, r'samples_per_cycle.*\[8, 4096\]'),
     ({'real_time_factor': -1.0}, r'real_time_factor.*\[0, 1000\]'),
+    ({'publish_interval_ms': 500.0}, r'publish_interval_ms.*\[0, 100\] ms'),
     ({'kinematics.stroke_up_deg': -40.0}, r'stroke_up_deg.*stroke_down_deg'),
     ({'params_file': '/nonexistent/model.yaml'}, r'params_file.*cannot read'),
 ]

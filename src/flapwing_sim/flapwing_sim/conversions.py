@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import math
 from array import array
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -36,7 +37,7 @@ from geometry_msgs.msg import WrenchStamped
 from numpy.typing import ArrayLike
 from std_msgs.msg import Header
 
-from flapwing_sim.core import CycleMetrics, WingSample
+from flapwing_sim.core import CycleMetrics, SampleBlock, WingSample
 
 __all__ = [
     'NS_PER_S',
@@ -380,3 +381,134 @@ def twist_frequency_from_cdr(raw: bytes) -> tuple[int, float]:
     endian, sec, nsec, off = _cdr_header_end(raw)
     _angle, _rate, freq = struct.unpack_from(endian + 'ddd', raw, off)
     return sec * NS_PER_S + nsec, freq
+
+
+# --------------------------------------------------------------------------------------------
+# Raw CDR writers of the sample streams (the simulator publishes 3 x 640 messages/s: building
+# and serialising message objects costs ~30 us per sample, these arrays ~1 us; rclpy publishes
+# the bytes as they are).
+# --------------------------------------------------------------------------------------------
+
+__all__ += ['SampleEncoder']
+
+# XCDR1 little-endian encapsulation (identifier CDR_LE, options 0): valid on any host, and what
+# rclpy's serialize_message produces on x86/ARM.
+_CDR_LE = b'\x00\x01\x00\x00'
+
+
+def _align(offset: int, size: int) -> int:
+    return (offset + size - 1) & ~(size - 1)
+
+
+class SampleEncoder:
+    """Serialise blocks of model samples to the CDR bytes of the three sample topics.
+
+    One numpy structured array per topic, laid out field by field as CDR (XCDR1, little
+    endian) places them for this ``frame_id`` and span-node count, is filled column by column
+    for a whole block; each row's bytes are then one message, identical to
+    ``rclpy.serialization.serialize_message`` of the message :func:`wing_twist_msg`,
+    :func:`wrench_msg` or :func:`power_msg` builds (tests/ros/test_sim_conversions.py).
+
+    Args:
+        frame_id: Header frame id (ASCII).
+        nodes: Span nodes N of the twist arrays.
+    """
+
+    def __init__(self, frame_id: str, nodes: int) -> None:
+        self.frame_id = frame_id
+        self.nodes = nodes
+        name = frame_id.encode('ascii') + b'\x00'
+        # Offsets below are relative to the end of the 4-byte encapsulation header (CDR aligns
+        # every primitive to its size from there).
+        head = [('sec', '<i4', 0), ('nanosec', '<u4', 4), ('strlen', '<u4', 8),
+                ('frame', f'S{len(name)}', 12)]  # fmt: skip
+        body = _align(12 + len(name), 8)
+        self._name = name
+        self.twist = self._dtype(head, self._twist_fields(body, nodes))
+        self.wrench = self._dtype(
+            head,
+            [(f, '<f8', body + 8 * i) for i, f in enumerate(('fx', 'fy', 'fz', 'tx', 'ty', 'tz'))],
+        )
+        self.power = self._dtype(
+            head, [(f, '<f8', body + 8 * i) for i, f in enumerate(('mech', 'elec', 'volt', 'amp'))]
+        )
+
+    @staticmethod
+    def _twist_fields(body: int, nodes: int) -> list[tuple[str, str | tuple[str, int], int]]:
+        fields: list[tuple[str, str | tuple[str, int], int]] = [
+            (f, '<f8', body + 8 * i) for i, f in enumerate(('angle', 'rate', 'freq', 'phase'))
+        ]
+        pos = body + 32
+        for seq in ('span', 'twist', 'twist_rate', 'aoa'):
+            fields.append((f'n_{seq}', '<u4', pos))
+            pos = _align(pos + 4, 8)
+            fields.append((seq, ('<f8', nodes), pos))
+            pos += 8 * nodes
+        return fields
+
+    @staticmethod
+    def _dtype(head: list[tuple[str, str, int]], fields: list[tuple[str, Any, int]]) -> np.dtype:
+        every = [('enc', 'V4', 0)] + [(f, t, 4 + off) for f, t, off in head + fields]
+        end = max(off + np.dtype(t).itemsize for _f, t, off in every)
+        return np.dtype({
+            'names': [f for f, _t, _o in every],
+            'formats': [t for _f, t, _o in every],
+            'offsets': [o for _f, _t, o in every],
+            'itemsize': end,
+        })  # fmt: skip
+
+    def _rows(self, dtype: np.dtype, stamps_ns: Sequence[int]) -> np.ndarray:
+        rows = np.zeros(len(stamps_ns), dtype=dtype)
+        rows['enc'] = np.frombuffer(_CDR_LE, dtype='V4')[0]
+        sec, nsec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), NS_PER_S)
+        rows['sec'] = sec
+        rows['nanosec'] = nsec
+        rows['strlen'] = len(self._name)
+        rows['frame'] = self._name
+        return rows
+
+    @staticmethod
+    def _split(rows: np.ndarray) -> list[bytes]:
+        raw = rows.tobytes()
+        size = rows.dtype.itemsize
+        return [raw[i : i + size] for i in range(0, len(raw), size)]
+
+    def encode(
+        self, block: SampleBlock, stamps_ns: Sequence[int], start: int = 0
+    ) -> tuple[list[bytes], list[bytes], list[bytes]]:
+        """CDR bytes of ``sim/twist``, ``sim/wrench`` and ``sim/power`` for block rows.
+
+        Args:
+            block: Samples from :meth:`WingSimulation.advance_block`.
+            stamps_ns: Header stamp [ns] of each encoded row, shape (R,).
+            start: First block row encoded (rows ``start`` .. ``start + R - 1``).
+
+        Returns:
+            Three lists of R messages (bytes), oldest first.
+
+        Raises:
+            ValueError: The block has a different number of span nodes than the encoder.
+        """
+        if block.twist.shape[1] != self.nodes:
+            msg = f'block has {block.twist.shape[1]} span nodes, encoder {self.nodes}'
+            raise ValueError(msg)
+        sl = slice(start, start + len(stamps_ns))
+        tw = self._rows(self.twist, stamps_ns)
+        tw['angle'] = block.flap_angle[sl]
+        tw['rate'] = block.flap_rate[sl]
+        tw['freq'] = block.frequency
+        tw['phase'] = block.phase[sl]
+        for seq in ('n_span', 'n_twist', 'n_twist_rate', 'n_aoa'):
+            tw[seq] = self.nodes
+        tw['span'] = block.span_stations
+        tw['twist'] = block.twist[sl]
+        tw['twist_rate'] = block.twist_rate[sl]
+        tw['aoa'] = block.angle_of_attack[sl]
+        wr = self._rows(self.wrench, stamps_ns)
+        wr['fx'] = block.thrust[sl]
+        wr['fz'] = block.lift[sl]
+        wr['tx'] = block.hinge_moment[sl]
+        pw = self._rows(self.power, stamps_ns)
+        pw['mech'] = block.power[sl]
+        pw['elec'] = pw['volt'] = pw['amp'] = math.nan
+        return self._split(tw), self._split(wr), self._split(pw)

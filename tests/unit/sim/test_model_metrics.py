@@ -136,3 +136,33 @@ def test_analyzer_on_irregular_samples():
         assert m.twist_phase_deg == pytest.approx(90.0, abs=1.0)
     # Random sampling changes the quadrature from cycle to cycle by ~1e-3 of the signal, which is
     # the settle tolerance: settling is for regularly sampled streams (see test_model_live).
+
+
+def test_analyzer_add_many_equals_add_row_by_row():
+    # Chunks of any size, including a backward phase jump (restart) and a skipped cycle (no
+    # metrics for it), give exactly the cycles of feeding the rows one at a time.
+    p = ModelParams()
+    theta = np.concatenate([
+        np.linspace(0.0, 2 * np.pi * 3.2, 200, endpoint=False),
+        np.linspace(2 * np.pi * 1.1, 2 * np.pi * 2.9, 60),  # jumps back
+        np.linspace(2 * np.pi * 4.0, 2 * np.pi * 6.5, 150),  # skips cycle 3
+    ])  # fmt: skip
+    zero = 0 * theta
+    cols = [theta / 31.4, theta, np.sin(theta), 0.3 + np.cos(2 * theta), zero, np.sin(theta),
+            1.0 + zero, zero, np.cos(theta), 0.5 * np.cos(theta)]  # fmt: skip
+    one = CycleAnalyzer(p, min_samples=8)
+    expected = []
+    for i, row in enumerate(zip(*cols, strict=True)):
+        m = one.add(*row)
+        if m is not None:
+            expected.append((i, m))
+    assert len(expected) >= 4
+    for chunk in (1, 7, 64, len(theta)):
+        many = CycleAnalyzer(p, min_samples=8)
+        got = []
+        for a in range(0, len(theta), chunk):
+            closed = many.add_many(*(c[a : a + chunk] for c in cols))
+            got += [(a + row, m) for row, m in closed]
+        assert [i for i, _ in got] == [i for i, _ in expected]
+        for (_, a_m), (_, b_m) in zip(got, expected, strict=True):
+            assert a_m.to_dict() == b_m.to_dict()

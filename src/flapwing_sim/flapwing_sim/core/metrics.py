@@ -26,6 +26,7 @@ Conventions (stated in every output that carries them):
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -631,6 +632,35 @@ class CycleAnalyzer:
             return result
         self._rows.append(row)
         return None
+
+    def add_many(self, *columns: FloatArray) -> list[tuple[int, CycleMetrics]]:
+        """Add consecutive samples at once; the same result as :meth:`add` row by row.
+
+        Args:
+            columns: The ten arguments of :meth:`add` as arrays, each of shape (R,).
+
+        Returns:
+            ``(row, metrics)`` for every cycle closed, ``row`` being the sample that closed it.
+        """
+        phase = np.asarray(columns[1], dtype=float)
+        index = np.floor(phase / TWO_PI + 1e-9).astype(np.int64)
+        rows = list(zip(*(np.asarray(c, dtype=float).tolist() for c in columns), strict=True))
+        # Runs of equal cycle index: only the first row of a run can open or close a cycle.
+        starts = [0, *(np.flatnonzero(np.diff(index)) + 1).tolist(), len(rows)]
+        closed: list[tuple[int, CycleMetrics]] = []
+        for a, b in itertools.pairwise(starts):
+            if a == b:
+                continue
+            k = int(index[a])
+            if self._cycle is None or k != self._cycle:
+                if (self._cycle is not None and k == self._cycle + 1
+                        and len(self._rows) >= self.min_samples):  # fmt: skip
+                    closed.append((a, self._close(end_time=rows[a][0])))
+                self._rows = rows[a:b]
+                self._cycle = k
+            else:
+                self._rows.extend(rows[a:b])
+        return closed
 
     def _close(self, end_time: float) -> CycleMetrics:
         data = np.asarray(self._rows, dtype=float).T  # (10, S)

@@ -59,6 +59,7 @@ __all__ = [
     'CaseResult',
     'CycleWaveform',
     'RunResult',
+    'SampleBlock',
     'WingSample',
     'WingSimulation',
     'run',
@@ -129,6 +130,91 @@ class WingSample:
         return float(self.twist[-1])
 
 
+@dataclass(frozen=True, eq=False)
+class SampleBlock:
+    """Consecutive output samples of the live model as arrays (``K`` samples, ``N`` nodes).
+
+    The fields of :class:`WingSample`, one row per sample, plus the cycles completed while
+    they were computed. Loads are vehicle totals (both wings), SI.
+
+    Attributes:
+        time: t [s], shape (K,).
+        phase: Flap phase wrapped to [0, 2 pi) [rad], (K,).
+        cycle_index: floor(theta / 2 pi), (K,) int.
+        frequency: f [Hz] (one value: the block is computed at one operating point).
+        flap_angle, flap_rate, flap_acceleration: gamma [rad], [rad/s], [rad/s^2], (K,).
+        span_stations: y [m], (N,).
+        twist, twist_rate, angle_of_attack: phi [rad], phi_t [rad/s], alpha [rad], (K, N).
+        thrust, thrust_inertial, lift: F_X, its inertial part, F_Z [N], (K,).
+        hinge_moment: [N m], (K,).
+        power: Mechanical power [W], (K,).
+        mid_twist: phi at y = b/4 [rad], (K,).
+        cycles: Metrics of the cycles completed in the block, oldest first.
+        cycle_rows: For each of ``cycles``, the sample in whose interval it completed.
+    """
+
+    time: FloatArray
+    phase: FloatArray
+    cycle_index: NDArray[np.int64]
+    frequency: float
+    flap_angle: FloatArray
+    flap_rate: FloatArray
+    flap_acceleration: FloatArray
+    span_stations: FloatArray
+    twist: FloatArray
+    twist_rate: FloatArray
+    angle_of_attack: FloatArray
+    thrust: FloatArray
+    thrust_inertial: FloatArray
+    lift: FloatArray
+    hinge_moment: FloatArray
+    power: FloatArray
+    mid_twist: FloatArray
+    cycles: tuple[CycleMetrics, ...] = ()
+    cycle_rows: tuple[int, ...] = ()
+
+    def __len__(self) -> int:
+        return int(self.time.shape[0])
+
+    def samples(self) -> list[WingSample]:
+        """The block as :class:`WingSample` objects, oldest first.
+
+        ``completed_cycle`` of a sample is the most recent cycle completed in its interval.
+        """
+        latest: dict[int, CycleMetrics] = dict(zip(self.cycle_rows, self.cycles, strict=True))
+        scalars = zip(self.time.tolist(), self.phase.tolist(), self.cycle_index.tolist(),
+                      self.flap_angle.tolist(), self.flap_rate.tolist(),
+                      self.flap_acceleration.tolist(), self.thrust.tolist(),
+                      self.thrust_inertial.tolist(), self.lift.tolist(),
+                      self.hinge_moment.tolist(), self.power.tolist(), self.mid_twist.tolist(),
+                      strict=True)  # fmt: skip
+        out = []
+        for i, (t, th, k, ga, gr, gc, fx, fi, fz, mh, pw, mt) in enumerate(scalars):
+            out.append(
+                WingSample(
+                    time=t,
+                    phase=th,
+                    cycle_index=k,
+                    frequency=self.frequency,
+                    flap_angle=ga,
+                    flap_rate=gr,
+                    flap_acceleration=gc,
+                    span_stations=self.span_stations,
+                    twist=self.twist[i].copy(),
+                    twist_rate=self.twist_rate[i].copy(),
+                    angle_of_attack=self.angle_of_attack[i].copy(),
+                    thrust=fx,
+                    thrust_inertial=fi,
+                    lift=fz,
+                    hinge_moment=mh,
+                    power=pw,
+                    mid_twist=mt,
+                    completed_cycle=latest.get(i),
+                )
+            )
+        return out
+
+
 class WingSimulation:
     """The model of one vehicle stepped in real time or faster (used by the simulator node).
 
@@ -177,7 +263,7 @@ class WingSimulation:
 
     def sample(self) -> WingSample:
         """Outputs at the current state (does not feed the cycle analyzer)."""
-        return self._to_sample(self._solver.sample(), 0, None)
+        return self.advance_block(0.0, 1).samples()[0]
 
     def advance(self, duration: float) -> WingSample:
         """Advance the model by ``duration`` seconds and return the sample at the end.
@@ -203,7 +289,7 @@ class WingSimulation:
 
         Gives the samples that ``count`` calls of :meth:`advance` would give (to rounding), at
         a fraction of the per-sample cost: one compiled run over all substeps and one
-        compiled output evaluation.
+        compiled output evaluation (:meth:`advance_block`, as sample objects).
 
         Args:
             duration: Model time per interval [s], >= 0.
@@ -217,15 +303,37 @@ class WingSimulation:
             ValueError: Negative or non-finite duration, or count < 1.
             SolverError: The state became non-finite.
         """
+        return self.advance_block(duration, count).samples()
+
+    def advance_block(self, duration: float, count: int) -> SampleBlock:
+        """Advance by ``count`` intervals of ``duration`` seconds; the samples as arrays.
+
+        The same computation as :meth:`advance_many` without one Python object per sample:
+        a publisher that serialises the arrays directly (the simulator node) pays the model
+        cost only. Completed cycles are also queued for :meth:`pop_cycles`.
+
+        Args:
+            duration: Model time per interval [s], >= 0.
+            count: Number of intervals (samples), >= 1.
+
+        Returns:
+            The block of ``count`` samples, oldest first.
+
+        Raises:
+            ValueError: Negative or non-finite duration, or count < 1.
+            SolverError: The state became non-finite.
+        """
         if not (duration >= 0.0 and math.isfinite(duration)):
             msg = f'duration must be finite and >= 0 s, got {duration!r}'
             raise ValueError(msg)
         if count < 1:
             msg = f'count must be >= 1 sample, got {count!r}'
             raise ValueError(msg)
-        if duration == 0.0:
-            return [self.sample()] * count
         solver = self._solver
+        if duration == 0.0:
+            outs = solver.sample()
+            rows = np.zeros(count, dtype=np.intp)
+            return self._block(outs, rows, (), ())
         per = max(1, math.ceil(duration / self.nominal_step - 1e-9))
         steps = per * count
         h = np.full((1, 1), duration / per)
@@ -254,19 +362,49 @@ class WingSimulation:
         columns = (time[:, 0], phase[:, 0], outs.flap_angle[:, 0], loads.thrust[:, 0],
                    loads.thrust_inertial[:, 0], loads.lift[:, 0], loads.power[:, 0],
                    loads.hinge_moment[:, 0], tip, mid)  # fmt: skip
-        rows = zip(*(c.tolist() for c in columns), strict=True)
-        samples: list[WingSample] = []
-        latest: CycleMetrics | None = None
-        add = self.analyzer.add
-        for i, row in enumerate(rows):
-            done = add(*row)
-            if done is not None:
-                latest = done
-                self._completed.append(done)
-            if (i + 1) % per == 0:
-                samples.append(self._to_sample(outs, i, latest))
-                latest = None
-        return samples
+        closed = self.analyzer.add_many(*columns)
+        cycles = [metrics for _row, metrics in closed]
+        cycle_rows = [row // per for row, _metrics in closed]  # the sample holding the end
+        self._completed.extend(cycles)
+        return self._block(outs, np.arange(per - 1, steps, per), tuple(cycles), tuple(cycle_rows))
+
+    def _block(
+        self,
+        outs: SolverOutputs,
+        rows: NDArray[np.intp],
+        cycles: tuple[CycleMetrics, ...],
+        cycle_rows: tuple[int, ...],
+    ) -> SampleBlock:
+        """The sample rows ``rows`` (indices into the substep axis) of ``outs`` as a block."""
+        stepped = outs.time.ndim == 2  # (substeps, cases, ...) or one state (cases, ...)
+
+        def pick(values: FloatArray) -> FloatArray:
+            return np.ascontiguousarray((values if stepped else values[None])[rows, 0])
+
+        twist = pick(outs.twist)
+        theta = pick(outs.phase)
+        loads = outs.loads
+        return SampleBlock(
+            time=pick(outs.time),
+            phase=theta % TWO_PI,
+            cycle_index=np.floor(theta / TWO_PI + 1e-9).astype(np.int64),
+            frequency=self._params.kinematics.frequency,
+            flap_angle=pick(outs.flap_angle),
+            flap_rate=pick(outs.flap_rate),
+            flap_acceleration=pick(outs.flap_acceleration),
+            span_stations=self._solver.grid.y,
+            twist=twist,
+            twist_rate=pick(outs.twist_rate),
+            angle_of_attack=pick(outs.angle_of_attack),
+            thrust=pick(loads.thrust),
+            thrust_inertial=pick(loads.thrust_inertial),
+            lift=pick(loads.lift),
+            hinge_moment=pick(loads.hinge_moment),
+            power=pick(loads.power),
+            mid_twist=twist @ self._mid_row,
+            cycles=cycles,
+            cycle_rows=cycle_rows,
+        )
 
     def pop_cycles(self) -> list[CycleMetrics]:
         """All cycle metrics completed since the last call (oldest first)."""
@@ -328,32 +466,6 @@ class WingSimulation:
         current = self.phase
         delta = (float(phase) - current + math.pi) % TWO_PI - math.pi
         self._solver.set_phase(np.asarray([current + delta]))
-
-    def _to_sample(self, outs: SolverOutputs, row: int, latest: CycleMetrics | None) -> WingSample:
-        idx: tuple[int, ...] = (row, 0) if outs.time.ndim == 2 else (0,)
-        twist = np.array(outs.twist[idx])
-        theta = float(outs.phase[idx])
-        loads = outs.loads
-        return WingSample(
-            time=float(outs.time[idx]),
-            phase=theta % TWO_PI,
-            cycle_index=math.floor(theta / TWO_PI + 1e-9),
-            frequency=self._params.kinematics.frequency,
-            flap_angle=float(outs.flap_angle[idx]),
-            flap_rate=float(outs.flap_rate[idx]),
-            flap_acceleration=float(outs.flap_acceleration[idx]),
-            span_stations=self._solver.grid.y,
-            twist=twist,
-            twist_rate=np.array(outs.twist_rate[idx]),
-            angle_of_attack=np.array(outs.angle_of_attack[idx]),
-            thrust=float(loads.thrust[idx]),
-            thrust_inertial=float(loads.thrust_inertial[idx]),
-            lift=float(loads.lift[idx]),
-            hinge_moment=float(loads.hinge_moment[idx]),
-            power=float(loads.power[idx]),
-            mid_twist=float(twist @ self._mid_row),
-            completed_cycle=latest,
-        )
 
 
 # ------------------------------------------------------------------------------ batch engine

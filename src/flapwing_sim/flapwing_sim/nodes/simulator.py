@@ -28,7 +28,8 @@ Parameters (``ros2 param describe`` shows description, unit and range of each):
   moves to the new operating point with its state kept, so the flap angle stays continuous).
   All other model keys are read-only (they change the grid or the run control: restart).
 * ``samples_per_cycle`` (64), ``real_time_factor`` (1.0; 0 = offline generation, see below),
-  ``frame_id`` ('base_link'), ``follow_rig`` (false), ``follow_phase_time_constant`` (0.5 s),
+  ``frame_id`` ('base_link'), ``publish_interval_ms`` (5 ms, see Timing), ``follow_rig``
+  (false), ``follow_phase_time_constant`` (0.5 s),
   ``follow_frequency_tolerance`` (0.01 Hz): all live-changeable; ``params_file`` and
   ``realtime_priority`` (0 = normal scheduling; 1-99 = SCHED_FIFO for the node's threads, for a
   bench PC under load; needs CAP_SYS_NICE) are read at start only.
@@ -53,17 +54,28 @@ re-anchors the stamps (a jump is not lateness, so it is not caught up).
 Timing (r > 0): a dedicated publishing thread with absolute deadlines on the node clock. At
 each wake-up it publishes ALL samples due up to now, oldest first (a late wake-up catches up,
 never skips, so the rate is exactly ``samples_per_cycle * f * r`` on average), then sleeps
-until the due time of the next sample (at least 1 ms apart, so above 1 kHz of samples per
-clock second it publishes small batches; under ``use_sim_time`` it polls the clock every 1 ms).
-A wake-up counts as an overrun when its oldest due sample was more than one sample period
-(or 1 ms) late, i.e. more than one sample was due; overruns, the worst lateness and the
-achieved rate go to /diagnostics. At most 32 samples per wake-up are published under the lock
-before the callbacks get a turn. Why a thread and not an executor timer: on the 2-core
-development VM a bare 640 Hz executor timer alone cost 18-22 % of a core (rclpy's wait-set
-handling), and its ticks wait behind every other callback; the thread sleeps in
-``Event.wait`` (30-50 us of CPU per wake-up there). The executor keeps the parameter services,
-``rig/flap_state``, diagnostics and offline generation; one lock guards the model between the
-two threads.
+until the due time of the next sample, but at least ``publish_interval_ms`` (default 5 ms) and,
+above 1 kHz of samples per clock second, at least 1 ms: samples falling due in between go out
+together at the next wake-up, each stamped with its own model time, so a sample arrives up to
+one interval late and its stamp is still exact. ``publish_interval_ms`` = 0 wakes once per
+sample (lowest latency; at 640 samples/s it costs about a third more CPU on the development VM,
+where each wake-up of a sleeping thread costs ~50-150 us of CPU). A wake-up counts as an
+overrun when its oldest due sample was later than one sample period, 1 ms and the interval;
+overruns, the worst lateness and the achieved rate go to /diagnostics. At most 32 samples per
+wake-up are published under the lock before the callbacks get a turn.
+
+The samples are computed ahead in blocks of :data:`LOOKAHEAD_S` (50 ms) of model time: one
+kernel call (``WingSimulation.advance_block``) and one serialisation of the whole block straight
+to CDR bytes (``conversions.SampleEncoder``, published raw) instead of a model call and three
+message objects per sample. An operating-point change therefore applies from the first sample
+not yet computed, at most 50 ms of model time after it was set; offline generation and
+``follow_rig`` compute one sample at a time and apply changes at once.
+
+Why a thread and not an executor timer: on the 2-core development VM a bare 640 Hz executor
+timer alone cost 18-22 % of a core (rclpy's wait-set handling), and its ticks wait behind
+every other callback; the thread sleeps in ``Event.wait``. The executor keeps the parameter
+services, ``rig/flap_state``, diagnostics and offline generation; one lock guards the model
+between the two threads.
 
 Offline generation (``real_time_factor`` = 0): nothing is generated until a subscription to
 ``sim/twist``, ``sim/wrench`` or ``sim/power`` is matched (and generation pauses while none is);
@@ -103,6 +115,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -123,10 +136,9 @@ from flapwing_sim.conversions import CycleMetricsMsg, FlapState, Power, WingTwis
 from flapwing_sim.core import (
     PARAM_SPECS,
     SPECS_BY_KEY,
-    CycleMetrics,
     ModelParams,
     ParamSpec,
-    WingSample,
+    SampleBlock,
     WingSimulation,
     cycle_period,
     load_params,
@@ -167,6 +179,14 @@ MIN_TICK_NS = 1_000_000
 # once), so in-process subscribers (one message per executor turn) drain between batches and
 # callbacks wait at most ~10 ms for the lock.
 MAX_BATCH = 32
+# Paced publishing computes the samples of this much model time ahead in one block [s]: one
+# kernel call and one CDR encoding (conversions.SampleEncoder) per block instead of per sample
+# (benchmarks/simulator_rate.py: 33 % of a core before, 13-17 % after at 10 Hz x 64 with one
+# wake-up per sample). An operating-point change applies from the first sample not yet
+# computed: at most this much model time after it was set.
+LOOKAHEAD_S = 0.05
+# Largest block [samples]: bounds the time the model holds the lock at very high sample rates.
+MAX_BLOCK = 256
 # A clock step this much beyond the scheduled wake-up is a clock jump (re-anchor), not lateness.
 JUMP_NS = 5 * NS_PER_S
 # Offline generation: acknowledgement window [samples] (well inside the queue depth) and the
@@ -195,6 +215,10 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               'Model seconds per clock second; 0 = as fast as the subscribers keep up '
               '(offline generation)', 0.0, 1000.0),
     ParamSpec('frame_id', str, 'base_link', '-', 'Body frame of the published messages'),
+    ParamSpec('publish_interval_ms', float, 5.0, 'ms',
+              'Shortest time between two publishing wake-ups (real_time_factor > 0): samples '
+              'falling due in between go out together, each stamped with its own model time. '
+              '0 = one wake-up per sample (lowest latency, most CPU)', 0.0, 100.0),
     ParamSpec('follow_phase_time_constant', float, 0.5, 's',
               'follow_rig: time constant of the phase pull toward the measured flap phase',
               0.01, 60.0),
@@ -224,6 +248,7 @@ class SimulatorConfig:
         samples_per_cycle: Samples per flapping cycle.
         real_time_factor: Model seconds per clock second; 0 = offline generation.
         frame_id: Body frame name.
+        publish_interval_ms: Shortest time between publishing wake-ups [ms].
         follow_rig: Follow ``rig/flap_state``.
         follow_phase_time_constant: Phase-loop time constant [s].
         follow_frequency_tolerance: Frequency dead band [Hz].
@@ -234,6 +259,7 @@ class SimulatorConfig:
     samples_per_cycle: int = 64
     real_time_factor: float = 1.0
     frame_id: str = 'base_link'
+    publish_interval_ms: float = 5.0
     follow_rig: bool = False
     follow_phase_time_constant: float = 0.5
     follow_frequency_tolerance: float = 0.01
@@ -277,10 +303,12 @@ class SamplePacer:
         self.anchor_ns = 0
         self.anchor_model_s = 0.0
         self.rate = 1.0
+        self.epoch = 0  # counts stamp re-anchorings (stamps computed before one are stale)
 
     def start(self, now_ns: int, t_model: float, rate: float) -> None:
         """Anchor model time ``t_model`` at clock time ``now_ns`` for stamps and due times."""
         self.stamp0_ns = now_ns - conv.seconds_to_ns(t_model)
+        self.epoch += 1
         self.rebase(now_ns, t_model, rate)
         self.started = True
 
@@ -314,6 +342,19 @@ class TimingStats:
     max_lateness_ns: int = 0
     clock_jumps: int = 0
     ack_waits: int = 0
+
+
+@dataclass
+class _Ahead:
+    """Samples computed ahead of their due time, and their serialised messages."""
+
+    block: SampleBlock
+    start_time: float  # model time before the first sample of the block [s]
+    next: int = 0  # first row not yet published
+    next_cycle: int = 0  # first of block.cycles not yet published
+    encoded: tuple[list[bytes], list[bytes], list[bytes]] = ([], [], [])
+    encoded_from: int = 0  # block row of encoded[*][0]
+    key: tuple[int, str] = (-1, '')  # (pacer epoch, frame id) the bytes were made for
 
 
 # --------------------------------------------------------------------------------- node
@@ -351,7 +392,8 @@ class SimulatorNode(Node):
         self._rig: conv.FlapStateReading | None = None
         self._rig_sub: Subscription | None = None
         self._window = (0, 0, 0.0)  # (clock ns, samples, model time) at the last diagnostics
-        self._cycles: list[CycleMetrics] = []  # completed, not yet published (_emit)
+        self._ahead: _Ahead | None = None  # computed, not yet published samples
+        self._encoder: conv.SampleEncoder | None = None
 
         qos = sample_qos(SAMPLE_DEPTH)
         self._pub_twist = self.create_publisher(WingTwist, 'sim/twist', qos)
@@ -359,10 +401,6 @@ class SimulatorNode(Node):
         self._pub_power = self.create_publisher(Power, 'sim/power', qos)
         self._pub_cycle = self.create_publisher(CycleMetricsMsg, 'sim/cycle', cycle_qos())
         self._sample_pubs = (self._pub_twist, self._pub_wrench, self._pub_power)
-        # One message object per topic, refilled for every sample (publish serialises it).
-        self._msg_twist = WingTwist()
-        self._msg_wrench = WrenchStamped()
-        self._msg_power = Power()
 
         # Offline generation runs on an executor timer, paced publishing on its own thread.
         self._gen_timer = self.create_timer(
@@ -490,7 +528,9 @@ class SimulatorNode(Node):
             if config.real_time_factor > 0.0:
                 self._gen_timer.cancel()
                 if self.pacer.started:
-                    self.pacer.rebase(self._now_ns(), self.sim.time, config.real_time_factor)
+                    self.pacer.rebase(
+                        self._now_ns(), self._published_time(), config.real_time_factor
+                    )
                 self._last_seen_ns = 0
             else:
                 self._arm(0)
@@ -502,6 +542,14 @@ class SimulatorNode(Node):
         return cycle_period(self.sim.params) / self.config.samples_per_cycle
 
     def _now_ns(self) -> int:
+        """Node clock [ns].
+
+        Without sim time the ROS clock is the system clock, read directly: ``Clock.now()``
+        builds two Python objects, ~20 us per call on a cold cache, twice per wake-up.
+        """
+        clock = self._ros_clock
+        if clock is not None and not clock.ros_time_is_active:
+            return time.time_ns()
         return int(self.get_clock().now().nanoseconds)
 
     def _arm(self, delay_ns: int) -> None:
@@ -564,7 +612,7 @@ class SimulatorNode(Node):
         if not pacer.started:
             if now <= 0:  # use_sim_time before the first /clock message
                 return SIM_POLL_S
-            pacer.start(now, self.sim.time, rate)
+            pacer.start(now, self._published_time(), rate)
         elif self._last_seen_ns and (
             now < self._last_seen_ns - MIN_TICK_NS or now > self._expected_wake_ns + JUMP_NS
         ):
@@ -573,29 +621,28 @@ class SimulatorNode(Node):
                 f'clock jumped by {(now - self._expected_wake_ns) / 1e9:+.3f} s; '
                 're-anchoring stamps'
             )
-            pacer.restamp(now, self.sim.time)
+            pacer.restamp(now, self._published_time())
         self.stats.ticks += 1
-        due = pacer.due_ns(self.sim.time + self._dt)
+        due = pacer.due_ns(self._upcoming_time(0))
         wall_period = self._dt / pacer.rate * 1e9
+        interval = round(self.config.publish_interval_ms * 1e6)
         if due <= now:
             lateness = now - due
             self.stats.max_lateness_ns = max(self.stats.max_lateness_ns, lateness)
-            if lateness > max(wall_period, MIN_TICK_NS):
+            if lateness > max(wall_period, MIN_TICK_NS, interval):
                 self.stats.overruns += 1  # more than one sample (one tick) was due
-        # All samples due now come from one kernel call (WingSimulation.advance_many).
-        t_model = self.sim.time
         published = 0
         while due <= now and published < MAX_BATCH:
             published += 1
-            due = pacer.due_ns(t_model + (published + 1) * self._dt)
+            due = pacer.due_ns(self._upcoming_time(published))
         if published:
             self._publish_samples(published)
-            due = pacer.due_ns(self.sim.time + self._dt)
+            due = pacer.due_ns(self._upcoming_time(0))
         now = self._now_ns()
         if published == MAX_BATCH:
             delay = 0  # still behind: yield the lock, then continue catching up
         else:
-            delay = max(due - now, MIN_TICK_NS if wall_period < MIN_TICK_NS else 0)
+            delay = max(due - now, interval, MIN_TICK_NS if wall_period < MIN_TICK_NS else 0)
         self._last_seen_ns = now
         self._expected_wake_ns = now + delay
         if self._ros_clock is not None and self._ros_clock.ros_time_is_active:
@@ -632,7 +679,7 @@ class SimulatorNode(Node):
             if now <= 0:
                 self._arm(WAIT_FOR_MATCH_NS)
                 return
-            self.pacer.start(now, self.sim.time, 1.0)
+            self.pacer.start(now, self._published_time(), 1.0)
         self.stats.ticks += 1
         self._publish_sample()
         self._unacked += 1
@@ -642,39 +689,85 @@ class SimulatorNode(Node):
         return any(pub.get_subscription_count() > 0 for pub in self._sample_pubs)
 
     def _publish_sample(self) -> None:
-        """Advance the model by one sample period and publish the sample (and closed cycles)."""
+        """Publish the next sample (and the cycles it closes)."""
         self._publish_samples(1)
 
+    def _published_time(self) -> float:
+        """Model time of the last published sample [s] (the model itself may be ahead)."""
+        ahead = self._ahead
+        if ahead is None:
+            return self.sim.time
+        return float(ahead.block.time[ahead.next - 1]) if ahead.next else ahead.start_time
+
+    def _upcoming_time(self, k: int) -> float:
+        """Model time of the k-th sample from now (k = 0: the next one to publish) [s]."""
+        ahead = self._ahead
+        left = 0
+        if ahead is not None:
+            left = len(ahead.block) - ahead.next
+            if k < left:
+                return float(ahead.block.time[ahead.next + k])
+        return self.sim.time + (k - left + 1) * self._dt
+
     def _publish_samples(self, count: int) -> None:
-        """Advance by ``count`` sample periods in one kernel call and publish each sample.
+        """Publish the next ``count`` samples, computing blocks of them as needed."""
+        while count > 0:
+            ahead = self._ahead
+            if ahead is None or ahead.next >= len(ahead.block):
+                ahead = self._ahead = self._compute(count)
+            take = min(count, len(ahead.block) - ahead.next)
+            self._emit(ahead, take)
+            count -= take
 
-        While following the rig the phase is nudged before every sample, so then the samples
-        are computed one at a time.
+    def _compute(self, count: int) -> _Ahead:
+        """Advance the model by the next block of samples (one kernel call).
+
+        Paced, the block reaches :data:`LOOKAHEAD_S` ahead; offline and while following the rig
+        it holds only the samples asked for (following nudges the phase before every sample).
         """
+        size = count
         if self.config.follow_rig:
-            for _ in range(count):
-                self._nudge_phase()
-                self._emit(self.sim.advance(self._dt))
-            return
-        for sample in self.sim.advance_many(self._dt, count):
-            self._emit(sample)
+            self._nudge_phase()
+            size = 1
+        elif self.config.real_time_factor > 0.0:
+            size = max(count, min(MAX_BLOCK, int(LOOKAHEAD_S / self._dt)))
+        start = self.sim.time
+        block = self.sim.advance_block(self._dt, size)
+        self.sim.pop_cycles()  # the block carries its cycles
+        return _Ahead(block, start)
 
-    def _emit(self, sample: WingSample) -> None:
-        stamp = self.pacer.stamp_ns(sample.time)
+    def _emit(self, ahead: _Ahead, take: int) -> None:
+        """Publish ``take`` rows of a block: three sample messages each, then its cycles."""
         frame = self.config.frame_id
-        self._pub_twist.publish(conv.wing_twist_msg(sample, stamp, frame, self._msg_twist))
-        self._pub_wrench.publish(conv.wrench_msg(sample, stamp, frame, self._msg_wrench))
-        self._pub_power.publish(conv.power_msg(sample, stamp, frame, self._msg_power))
-        self.stats.samples += 1
-        if sample.completed_cycle is not None:
-            # A batch of samples has fed the analyzer up to its last sample: publish only the
-            # cycles that ended by this sample, the others with the sample that closes them.
-            self._cycles.extend(self.sim.pop_cycles())
-            while self._cycles and self._cycles[0].end_time <= sample.time + 1e-9:
-                metrics = self._cycles.pop(0)
+        key = (self.pacer.epoch, frame)
+        block = ahead.block
+        if ahead.key != key or ahead.next < ahead.encoded_from:
+            encoder = self._encoder
+            if (
+                encoder is None
+                or encoder.frame_id != frame
+                or encoder.nodes != block.twist.shape[1]
+            ):
+                encoder = self._encoder = conv.SampleEncoder(frame, block.twist.shape[1])
+            stamps = [self.pacer.stamp_ns(t) for t in block.time[ahead.next :].tolist()]
+            ahead.encoded = encoder.encode(block, stamps, ahead.next)
+            ahead.encoded_from, ahead.key = ahead.next, key
+        twist, wrench, power = ahead.encoded
+        for row in range(ahead.next, ahead.next + take):
+            i = row - ahead.encoded_from
+            self._pub_twist.publish(twist[i])
+            self._pub_wrench.publish(wrench[i])
+            self._pub_power.publish(power[i])
+            self.stats.samples += 1
+            while (
+                ahead.next_cycle < len(block.cycles) and block.cycle_rows[ahead.next_cycle] <= row
+            ):
+                metrics = block.cycles[ahead.next_cycle]
+                ahead.next_cycle += 1
                 end = self.pacer.stamp_ns(metrics.end_time)
                 self._pub_cycle.publish(conv.cycle_metrics_msg(metrics, end, frame))
                 self.stats.cycles += 1
+        ahead.next += take
 
     # -------------------------------------------------------------------- follow_rig
     def _subscribe_rig(self) -> None:
@@ -718,7 +811,7 @@ class SimulatorNode(Node):
         f = self.sim.params.kinematics.frequency
         if rig is None or f <= 0.0:
             return
-        now_s = self.pacer.stamp_ns(self.sim.time) / 1e9
+        now_s = self.pacer.stamp_ns(self._published_time()) / 1e9
         age = now_s - rig.stamp_s
         if not (-FOLLOW_TIMEOUT_S <= age <= FOLLOW_TIMEOUT_S):
             return
@@ -739,12 +832,13 @@ class SimulatorNode(Node):
     def _timing_report(self, rep: StatusReport) -> StatusReport:
         now = self._now_ns()
         then, samples, model_then = self._window
-        self._window = (now, self.stats.samples, self.sim.time)
+        model_now = self._published_time()
+        self._window = (now, self.stats.samples, model_now)
         rate = self.config.real_time_factor
         nominal = self.config.samples_per_cycle / cycle_period(self.sim.params) * rate
         elapsed = (now - then) / 1e9 if then else 0.0
         achieved = (self.stats.samples - samples) / elapsed if elapsed > 0 else math.nan
-        rtf = (self.sim.time - model_then) / elapsed if elapsed > 0 else math.nan
+        rtf = (model_now - model_then) / elapsed if elapsed > 0 else math.nan
         rep.add('rate_achieved_hz', achieved)
         rep.add('rate_nominal_hz', nominal if rate > 0 else math.nan)
         rep.add('real_time_factor_requested', rate)
@@ -775,7 +869,7 @@ class SimulatorNode(Node):
         rep.add('frequency_hz', p.kinematics.frequency)
         rep.add('forward_speed_m_s', p.flight.forward_speed)
         rep.add('torsional_stiffness_n_m2', p.vehicle.torsional_stiffness)
-        rep.add('model_time_s', self.sim.time)
+        rep.add('model_time_s', self._published_time())
         rep.add('settled', settled)
         rep.add('follow_rig', self.config.follow_rig)
         rep.level = ERROR if self.error is not None else OK
