@@ -68,8 +68,8 @@ The samples are computed ahead in blocks of :data:`LOOKAHEAD_S` (50 ms) of model
 kernel call (``WingSimulation.advance_block``) and one serialisation of the whole block straight
 to CDR bytes (``conversions.SampleEncoder``, published raw) instead of a model call and three
 message objects per sample. An operating-point change therefore applies from the first sample
-not yet computed, at most 50 ms of model time after it was set; offline generation and
-``follow_rig`` compute one sample at a time and apply changes at once.
+not yet computed, at most 50 ms of model time after it was set; offline generation computes
+one sample at a time and applies changes at once (``follow_rig``: see below).
 
 Why a thread and not an executor timer: on the 2-core development VM a bare 640 Hz executor
 timer alone cost 18-22 % of a core (rclpy's wait-set handling), and its ticks wait behind
@@ -105,7 +105,10 @@ pulled toward the measured ``flap_phase`` (extrapolated to the sample's stamp at
 frequency) by a first-order loop with time constant ``follow_phase_time_constant``, at most
 10 % of the phase advance per sample, so the flap angle never jumps. Errors below 0.01 rad are
 left alone, and measurements older than 1 s are ignored (the model keeps its last frequency).
-Meant for ``real_time_factor`` = 1, where stamps and the rig's clock agree.
+While the error is outside that dead band the samples are computed one at a time (a nudge
+before each); inside it, in blocks as when not following (within one 50 ms block a frequency
+within the 0.01 Hz tolerance drifts the phase by at most 3e-3 rad). Meant for
+``real_time_factor`` = 1, where stamps and the rig's clock agree.
 """
 
 from __future__ import annotations
@@ -722,14 +725,16 @@ class SimulatorNode(Node):
     def _compute(self, count: int) -> _Ahead:
         """Advance the model by the next block of samples (one kernel call).
 
-        Paced, the block reaches :data:`LOOKAHEAD_S` ahead; offline and while following the rig
-        it holds only the samples asked for (following nudges the phase before every sample).
+        Paced, the block reaches :data:`LOOKAHEAD_S` ahead. Offline it holds only the samples
+        asked for. While following the rig, a sample whose phase had to be nudged is a block
+        of its own (the nudge acts before every sample while the error is outside the dead
+        band); inside the dead band, where a nudge would do nothing, blocks are paced ones.
         """
         size = count
-        if self.config.follow_rig:
-            self._nudge_phase()
+        paced = self.config.real_time_factor > 0.0
+        if self.config.follow_rig and not self._nudge_phase():
             size = 1
-        elif self.config.real_time_factor > 0.0:
+        elif paced:
             size = max(count, min(MAX_BLOCK, int(LOOKAHEAD_S / self._dt)))
         start = self.sim.time
         block = self.sim.advance_block(self._dt, size)
@@ -805,24 +810,30 @@ class SimulatorNode(Node):
                 self.sim.set_operating_point(frequency=frequency)
                 self._dt = self._sample_period()
 
-    def _nudge_phase(self) -> None:
-        """Pull the model phase toward the measured one (first-order loop, bounded steps)."""
+    def _nudge_phase(self) -> bool:
+        """Pull the model phase toward the measured one (first-order loop, bounded steps).
+
+        Returns:
+            False when the phase was nudged (the error is outside the dead band), True when
+            there is nothing to correct (inside the dead band, or no recent measurement).
+        """
         rig = self._rig
         f = self.sim.params.kinematics.frequency
         if rig is None or f <= 0.0:
-            return
+            return True
         now_s = self.pacer.stamp_ns(self._published_time()) / 1e9
         age = now_s - rig.stamp_s
         if not (-FOLLOW_TIMEOUT_S <= age <= FOLLOW_TIMEOUT_S):
-            return
+            return True
         predicted = rig.phase + TWO_PI * rig.frequency * age
         phase = self.sim.phase
         error = (predicted - phase + math.pi) % TWO_PI - math.pi
         if abs(error) < FOLLOW_DEADBAND:
-            return
+            return True
         limit = FOLLOW_MAX_NUDGE * TWO_PI * f * self._dt
         step = error * min(1.0, self._dt / self.config.follow_phase_time_constant)
         self.sim.set_phase(phase + max(-limit, min(limit, step)))
+        return False
 
     # ------------------------------------------------------------------- diagnostics
     def _diag_timing(self, rep: StatusReport) -> StatusReport:
