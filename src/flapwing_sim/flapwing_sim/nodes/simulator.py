@@ -58,9 +58,9 @@ until the due time of the next sample, but at least ``publish_interval_ms`` (def
 above 1 kHz of samples per clock second, at least 1 ms: samples falling due in between go out
 together at the next wake-up, each stamped with its own model time, so a sample arrives up to
 one interval late and its stamp is still exact. ``publish_interval_ms`` = 0 wakes once per
-sample (lowest latency; at 640 samples/s it costs about a third more CPU on the development VM,
-where each wake-up of a sleeping thread costs ~50-150 us of CPU). A wake-up counts as an
-overrun when its oldest due sample was later than one sample period, 1 ms and the interval;
+sample (lowest latency; at 640 samples/s it costs 10-30 % more CPU on the development VM, where
+each wake-up of a sleeping thread costs ~50-150 us of CPU). A wake-up counts as an overrun when
+its oldest due sample was later than the interval plus one sample period (or 1 ms);
 overruns, the worst lateness and the achieved rate go to /diagnostics. At most 32 samples per
 wake-up are published under the lock before the callbacks get a turn.
 
@@ -632,8 +632,9 @@ class SimulatorNode(Node):
         if due <= now:
             lateness = now - due
             self.stats.max_lateness_ns = max(self.stats.max_lateness_ns, lateness)
-            if lateness > max(wall_period, MIN_TICK_NS, interval):
-                self.stats.overruns += 1  # more than one sample (one tick) was due
+            # Beyond the planned batching delay, more than one sample (one tick) was due.
+            if lateness > interval + max(wall_period, MIN_TICK_NS):
+                self.stats.overruns += 1
         published = 0
         while due <= now and published < MAX_BATCH:
             published += 1
