@@ -366,10 +366,17 @@ static void print_stats(uint32_t diag) {
     fflush(stdout);
 }
 
+static void sleep_s(double s) {
+    struct timespec ts = {(time_t)s, (long)((s - (double)(time_t)s) * 1e9)};
+    nanosleep(&ts, NULL);
+}
+
 static void usage(void) {
     fprintf(stderr,
             "usage: flapwing_simavr --elf FILE --link PATH --phys-fd FD [--batch N] [--lead N]\n"
             "                       [--sample-rate HZ] [--diag-addr ADDR] [--stats-period-s S]\n"
+            "                       [--max-catch-up R]   (after a late batch, catch up at most\n"
+            "                       R x real time; default 1.5)\n"
             "                       [--free-run]   (no real-time pacing: for benchmarks)\n"
             "Runs the firmware ELF on an emulated ATmega2560 at 16 MHz in real time; see the\n"
             "header of firmware/harness/harness.c and firmware/README.md.\n");
@@ -381,12 +388,14 @@ int main(int argc, char **argv) {
     uint32_t diag = 0;
     double stats_period = 1.0;
     int realtime = 1;
+    double max_catch_up = 1.5;
     static struct option opts[] = {
         {"elf", required_argument, 0, 'e'},        {"link", required_argument, 0, 'l'},
         {"phys-fd", required_argument, 0, 'p'},    {"batch", required_argument, 0, 'b'},
         {"lead", required_argument, 0, 'L'},       {"sample-rate", required_argument, 0, 'r'},
         {"diag-addr", required_argument, 0, 'd'},  {"stats-period-s", required_argument, 0, 's'},
         {"free-run", no_argument, 0, 'f'},         {"help", no_argument, 0, 'h'},
+        {"max-catch-up", required_argument, 0, 'm'},
         {0, 0, 0, 0}};
     int c;
     while ((c = getopt_long(argc, argv, "", opts, NULL)) != -1) {
@@ -400,14 +409,16 @@ int main(int argc, char **argv) {
         case 'd': diag = (uint32_t)strtoul(optarg, NULL, 0); break;
         case 's': stats_period = atof(optarg); break;
         case 'f': realtime = 0; break;
+        case 'm': max_catch_up = atof(optarg); break;
         case 'h': usage(); return 0;
         default: usage(); return 2;
         }
     }
     if (!elf || phys_fd < 0 || batch < 1 || batch > MAX_BATCH || lead < 1 || rate < 1 ||
-        rate > 10000) {
+        rate > 10000 || !(max_catch_up >= 1.0 && max_catch_up <= 100.0)) {
         fprintf(stderr, "flapwing_simavr: --elf and --phys-fd are required; --batch in [1, %d], "
-                        "--lead >= 1, --sample-rate in [1, 10000]\n", MAX_BATCH);
+                        "--lead >= 1, --sample-rate in [1, 10000], --max-catch-up in [1, 100]\n",
+                MAX_BATCH);
         usage();
         return 2;
     }
@@ -474,6 +485,12 @@ int main(int argc, char **argv) {
     double next_stats = stats_period;
     uint64_t late_batches = 0;
     double max_late = 0.0;
+    /* Catching up after a late batch runs at most max_catch_up x real time: the device's
+     * watchdog counts device time, and at a catch-up rate r a host gap of G wall seconds reaches
+     * the firmware as r G device seconds (at the free-run rate of ~4.6x, the host's 50 ms
+     * heartbeats arrived 230 ms apart and tripped the 200 ms watchdog of a healthy host). */
+    const double min_batch_wall = (double)batch * slot_s / max_catch_up;
+    double released = t0; /* wall time batch k started emulating */
     printf("{\"event\": \"ready\", \"sample_rate_hz\": %d, \"batch\": %d, \"lead\": %d}\n", rate,
            batch, lead);
     fflush(stdout);
@@ -557,17 +574,21 @@ int main(int argc, char **argv) {
         if (!realtime) {
             /* --free-run (benchmarks): as fast as the host allows */
         } else if (now < due) {
-            struct timespec ts = {(time_t)(due - now), (long)((due - now - (double)(time_t)(due - now)) * 1e9)};
-            nanosleep(&ts, NULL);
-        } else if (now - due > 0.004) {
-            late_batches++;
-            if (now - due > max_late) max_late = now - due;
+            sleep_s(due - now);
+        } else {
+            if (now - due > 0.004) {
+                late_batches++;
+                if (now - due > max_late) max_late = now - due;
+            }
             if (now - due > 1.0) { /* far behind (suspended?): re-anchor, say so */
                 printf("{\"event\": \"late\", \"t_s\": %.6f, \"late_s\": %.3f}\n", sim_s(), now - due);
                 fflush(stdout);
                 t0 += now - due;
+            } else if (now < released + min_batch_wall) {
+                sleep_s(released + min_batch_wall - now); /* catching up, at a bounded rate */
             }
         }
+        released = wall_s();
     }
     print_stats(diag);
     printf("{\"event\": \"exit\", \"t_s\": %.6f, \"wall_s\": %.6f, \"late_batches\": %llu, "
