@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import binascii
 import math
+import re
 import struct
 import time
 
@@ -39,6 +40,7 @@ from flapwing_rig.protocol import (
     crc16_ccitt,
     decode_all,
     encode,
+    frame_size,
 )
 
 # ---------------------------------------------------------------------------- strategies
@@ -347,6 +349,126 @@ def test_encode_rejects_out_of_range_fields_naming_them(frame: Frame, field: str
         encode(frame)
 
 
+# Every integer field of every frame with its wire type (protocol.py's _pack methods; the
+# ranges are the struct codes' ranges), and one valid value set per frame. The messages are
+# checked word for word: they are what a user reads when a value does not fit the wire.
+VALID_FIELDS: dict[type, dict[str, object]] = {
+    Hello: {'protocol_version': 1, 'firmware': (1, 0, 0), 'device_id': 1, 'sample_rate_hz': 2000,
+                'watchdog_ms': 200, 'load_full_scale_counts': 1, 'tach_pulses_per_rev': 1,
+                'capabilities': Capability(0), 'model': 'x'},
+    Sample: {'device_time_us': 0, 'load_x_counts': 0, 'load_z_counts': 0, 'flap_counts': 0,
+                 'tach_count': 0, 'tach_period_us': 0, 'motor_voltage_mv': 0,
+                 'motor_current_ma': 0, 'status': Status(0)},
+    Ack: {'acked_type': 0x81, 'acked_seq': 1},
+    Nack: {'nacked_type': 0x81, 'nacked_seq': 1, 'reason': NackReason.BUSY},
+    MotorCommand: {'mode': MotorMode.VOLTAGE, 'value': 1.0, 'ramp_rate': 1.0},
+    Tare: {'samples': 1},
+    Heartbeat: {'token': 0},
+}  # fmt: skip
+RANGES = {'B': (0, 0xFF), 'H': (0, 0xFFFF), 'I': (0, 0xFFFFFFFF), 'h': (-0x8000, 0x7FFF),
+          'i': (-0x80000000, 0x7FFFFFFF)}  # fmt: skip
+INT_FIELDS = [
+    (Hello, 'protocol_version', 'B'), (Hello, 'device_id', 'I'), (Hello, 'sample_rate_hz', 'H'),
+    (Hello, 'watchdog_ms', 'H'), (Hello, 'load_full_scale_counts', 'I'),
+    (Hello, 'tach_pulses_per_rev', 'B'), (Hello, 'capabilities', 'B'),
+    (Sample, 'device_time_us', 'I'), (Sample, 'load_x_counts', 'i'),
+    (Sample, 'load_z_counts', 'i'), (Sample, 'flap_counts', 'h'), (Sample, 'tach_count', 'H'),
+    (Sample, 'tach_period_us', 'I'), (Sample, 'motor_voltage_mv', 'h'),
+    (Sample, 'motor_current_ma', 'h'), (Sample, 'status', 'H'),
+    (Ack, 'acked_type', 'B'), (Ack, 'acked_seq', 'H'),
+    (Nack, 'nacked_type', 'B'), (Nack, 'nacked_seq', 'H'),
+    (Tare, 'samples', 'H'), (Heartbeat, 'token', 'I'),
+]  # fmt: skip
+
+
+def _frame(cls: type, **changes: object) -> Frame:
+    return cls(**{**VALID_FIELDS[cls], **changes})  # type: ignore[no-any-return]
+
+
+def _exact(text: str) -> str:
+    return '^' + re.escape(text) + '$'
+
+
+@pytest.mark.parametrize(('cls', 'field', 'code'), INT_FIELDS)
+def test_integer_fields_take_their_whole_range_and_nothing_beyond(
+    cls: type, field: str, code: str
+) -> None:
+    lo, hi = RANGES[code]
+    edges = [hi] if cls is Tare else [lo, hi]  # Tare.samples = 0 has its own rule (below)
+    for value in edges:
+        frame = _frame(cls, **{field: value})
+        (back,), _ = decode_all(encode(frame))
+        assert back == frame
+        assert int(getattr(back, field)) == value
+    # Enum and flag fields are converted with int() first (an IntFlag is an int), so a bool
+    # passes as 0/1 there; plain integer fields refuse it.
+    converted = field in {'capabilities', 'status', 'acked_type', 'nacked_type'}
+    for value in (lo - 1, hi + 1) if converted else (lo - 1, hi + 1, True):
+        bad = _frame(cls, **{field: value})
+        text = f'{cls.__name__}.{field}={value!r} is not an integer in [{lo}, {hi}]'
+        with pytest.raises(ProtocolError, match=_exact(text)):
+            encode(bad)
+
+
+@pytest.mark.parametrize('position', [0, 1, 2])
+def test_firmware_version_parts_are_bytes(position: int) -> None:
+    for value in (0, 255):
+        version = tuple(value if i == position else 1 for i in range(3))
+        (back,), _ = decode_all(encode(_frame(Hello, firmware=version)))
+        assert back.firmware == version  # type: ignore[union-attr]
+    version = tuple(256 if i == position else 1 for i in range(3))
+    with pytest.raises(
+        ProtocolError, match=_exact('Hello.firmware=256 is not an integer in [0, 255]')
+    ):
+        encode(_frame(Hello, firmware=version))
+
+
+@pytest.mark.parametrize('field', ['value', 'ramp_rate'])
+def test_float_fields_are_finite_float32(field: str) -> None:
+    top = 3.4028234663852886e38  # largest float32
+    for value in (top, -top, 0, 1.5):
+        (back,), _ = decode_all(encode(_frame(MotorCommand, **{field: value})))
+        assert getattr(back, field) == value
+    for value in (math.nan, math.inf, -math.inf, 3.5e38, -3.5e38, '1.0', None):
+        text = f'MotorCommand.{field}={value!r} is not a finite float32 value'
+        with pytest.raises(ProtocolError, match=_exact(text)):
+            encode(_frame(MotorCommand, **{field: value}))
+
+
+@pytest.mark.parametrize(
+    ('frame', 'text'),
+    [
+        (_frame(Hello, firmware=(1, 0)), 'Hello.firmware=(1, 0) must be (major, minor, patch)'),
+        (_frame(Hello, firmware=(1, 0, 0, 0)),
+         'Hello.firmware=(1, 0, 0, 0) must be (major, minor, patch)'),
+        (_frame(Hello, model='x' * 17),
+         f"Hello.model={'x' * 17!r} must be ASCII, at most 16 characters, without NUL"),
+        (_frame(Hello, model='a\x00b'),
+         "Hello.model='a\\x00b' must be ASCII, at most 16 characters, without NUL"),
+        (_frame(Hello, model='wing\u00e9'),
+         "Hello.model='wing\u00e9' must be ASCII, at most 16 characters, without NUL"),
+        (_frame(Nack, reason=0), 'Nack.reason=0 is not a NackReason [1, 2, 3, 4, 5]'),
+        (_frame(Nack, reason=6), 'Nack.reason=6 is not a NackReason [1, 2, 3, 4, 5]'),
+        (_frame(Nack, reason=256), 'Nack.reason=256 is not an integer in [0, 255]'),
+        (_frame(MotorCommand, mode=3), 'MotorCommand.mode=3 is not a MotorMode [0, 1, 2]'),
+        (_frame(MotorCommand, mode=-1), 'MotorCommand.mode=-1 is not an integer in [0, 255]'),
+        (_frame(Tare, samples=0), 'Tare.samples=0 is not in [1, 65535]'),
+        (_frame(Sample, seq=65536), 'Sample.seq=65536 is not an integer in [0, 65535]'),
+        (_frame(Ack, seq=-1), 'Ack.seq=-1 is not an integer in [0, 65535]'),
+        (_frame(Heartbeat, seq=True), 'Heartbeat.seq=True is not an integer in [0, 65535]'),
+    ],
+)  # fmt: skip
+def test_encoder_errors_say_which_field_and_what_fits(frame: Frame, text: str) -> None:
+    with pytest.raises(ProtocolError, match=_exact(text)):
+        encode(frame)
+
+
+@pytest.mark.parametrize('model', ['', 'x' * 16, 'flapwing-avr'])
+def test_hello_model_up_to_16_ascii_characters_round_trips(model: str) -> None:
+    (back,), _ = decode_all(encode(_frame(Hello, model=model)))
+    assert back.model == model  # type: ignore[union-attr]
+
+
 # ---------------------------------------------------------------------------- 100,000 streams
 def _mutated_streams(rng: np.random.Generator, n: int) -> list[tuple[bytes, int, int]]:
     """Make n streams: random bytes, or valid frames with bit flips / cuts / insertions / drops.
@@ -415,3 +537,81 @@ def test_100k_random_and_mutated_streams_never_raise_and_are_accounted() -> None
     elapsed = time.perf_counter() - t0
     print(f'100k streams in {elapsed:.1f} s: {totals}')
     assert totals['damaged_sync'] > n_streams // 2  # the mutations really exercised rejection
+
+
+# ------------------------------------------------------------------- exact decoder accounting
+def _raw(ftype: int, payload: bytes, seq: int = 0) -> bytes:
+    """A CRC-valid frame of any type and payload (header layout: rig-protocol.md section 2)."""
+    body = struct.pack('<BBHH', PROTOCOL_VERSION, ftype, seq, len(payload)) + payload
+    return SYNC + body + struct.pack('<H', crc16_ccitt(body))
+
+
+def test_encode_puts_the_given_seq_in_the_header() -> None:
+    (back,), _ = decode_all(encode(Heartbeat(7, seq=9), seq=5))
+    assert back.seq == 5
+    (back,), _ = decode_all(encode(Heartbeat(7, seq=9)))
+    assert back.seq == 9
+
+
+@pytest.mark.parametrize('frame_type', list(FrameType))
+def test_frame_size_is_the_encoded_length(frame_type: FrameType) -> None:
+    frame = next(f for f in _one_of_each() if frame_type == f.TYPE)
+    assert frame_size(frame_type) == len(encode(frame))
+
+
+def _one_of_each() -> list[Frame]:
+    return [_frame(cls) for cls in VALID_FIELDS] + [GetVersion()]
+
+
+def test_every_rejected_candidate_is_counted_once_and_its_bytes_skipped() -> None:
+    # Two of each kind of bad candidate between good frames, all in one feed: every good frame
+    # comes out of that feed (the scan goes on after each reject), each reason counts exactly
+    # 2, and the bytes split exactly into accepted and skipped.
+    good = [encode(sample(seq=i)) for i in range(6)]
+    unknown = _raw(0x7E, b'\x01\x02\x03', seq=50)
+    bad_payload = _raw(int(FrameType.TARE), struct.pack('<H', 0), seq=51)  # samples = 0
+
+    def hello_with(model: bytes) -> bytes:  # a CRC-valid HELLO whose model field holds model
+        payload = Hello.STRUCT.pack(1, 1, 0, 0, 1, 2000, 200, 1, 1, 0, model)
+        return _raw(int(FrameType.HELLO), payload, seq=52)
+
+    bad_model, e9_model = hello_with(b'a\x00b'), hello_with(b'wing\xe9')
+    bad_crc = bytearray(good[2])
+    bad_crc[-1] ^= 0x01
+    cut = good[3][: len(good[3]) // 2]  # cut short by the next frame's sync: truncated
+    stream = b''.join([
+        good[0], unknown, good[1], bad_payload, unknown, bad_payload, bytes(bad_crc),
+        bytes(bad_crc), cut, good[3], cut, good[4], bad_model, e9_model, good[5],
+    ])  # fmt: skip
+    decoder = StreamDecoder()
+    frames = decoder.feed(stream)
+    assert [f.seq for f in frames] == [0, 1, 3, 4, 5]
+    stats = decoder.stats
+    assert (stats.unknown_type, stats.bad_crc, stats.truncated) == (2, 2, 2)
+    assert (stats.bad_version, stats.bad_length) == (0, 0)
+    assert stats.bad_payload == 4  # two Tare(0), one NUL and one non-ASCII model
+    accepted = sum(len(good[i]) for i in (0, 1, 3, 4, 5))
+    assert stats.bytes_accepted == accepted
+    assert stats.bytes_skipped == len(stream) - accepted
+    assert stats.bytes_pending == 0
+
+
+def test_sequence_gaps_and_lost_frames_are_summed() -> None:
+    # 0, then 30000: one gap, 29999 lost. Then 30001 (in order), then 62770 = 30001 + 1 +
+    # 32768: a jump of half the sequence space or more is a restart/reorder, not lost frames.
+    decoder = StreamDecoder()
+    for seq in (0, 30000, 30001):
+        decoder.feed(encode(Heartbeat(1), seq=seq))
+    assert (decoder.stats.seq_gaps, decoder.stats.frames_lost) == (1, 29999)
+    decoder.feed(encode(Heartbeat(1), seq=(30002 + 32768) % 65536))
+    assert (decoder.stats.seq_gaps, decoder.stats.frames_lost) == (2, 29999)
+    decoder.feed(encode(Heartbeat(1), seq=(30002 + 32768 + 1 + 100) % 65536))  # 100 lost
+    assert (decoder.stats.seq_gaps, decoder.stats.frames_lost) == (3, 30099)
+
+
+def test_reset_adds_the_pending_bytes_to_the_skipped_ones() -> None:
+    decoder = StreamDecoder()
+    decoder.feed(b'\x00\x01\x02' + encode(sample(seq=0))[:10])  # 3 skipped, 10 pending
+    assert (decoder.stats.bytes_skipped, decoder.stats.bytes_pending) == (3, 10)
+    decoder.reset()
+    assert (decoder.stats.bytes_skipped, decoder.stats.bytes_pending) == (13, 0)
