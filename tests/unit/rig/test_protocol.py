@@ -615,3 +615,75 @@ def test_reset_adds_the_pending_bytes_to_the_skipped_ones() -> None:
     assert (decoder.stats.bytes_skipped, decoder.stats.bytes_pending) == (3, 10)
     decoder.reset()
     assert (decoder.stats.bytes_skipped, decoder.stats.bytes_pending) == (13, 0)
+
+
+def _header(ftype: int, length: int, version: int = PROTOCOL_VERSION, seq: int = 0) -> bytes:
+    return SYNC + struct.pack('<BBHH', version, ftype, seq, length)
+
+
+@pytest.mark.parametrize(
+    ('candidate', 'reason'),
+    [
+        (_header(int(FrameType.SAMPLE), 32, version=PROTOCOL_VERSION + 1), 'bad_version'),
+        (_header(int(FrameType.SAMPLE), 5), 'bad_length'),  # SAMPLE's payload is not 5 bytes
+        (_header(0x7E, MAX_PAYLOAD + 1), 'bad_length'),
+        (SYNC + bytes([PROTOCOL_VERSION, int(FrameType.SAMPLE)]) + SYNC[:1], 'truncated'),
+    ],
+)
+def test_a_bad_header_is_classified_by_itself_not_by_the_next_frame(
+    candidate: bytes, reason: str
+) -> None:
+    # A bad header followed by good frames: the next frame's sync lies beyond the header, so
+    # the candidate is bad_version/bad_length, not truncated; a sync inside the header (last
+    # case: the header is cut short by the next frame) makes it truncated.
+    good = [encode(sample(seq=i)) for i in range(2)]
+    if reason == 'truncated':
+        stream = candidate[:-1] + good[0] + good[1]
+    else:
+        stream = candidate + good[0] + good[1]
+    decoder = StreamDecoder()
+    assert [f.seq for f in decoder.feed(stream)] == [0, 1]
+    counts = {r.value: getattr(decoder.stats, r.value) for r in RejectReason}
+    assert counts == {r.value: int(r.value == reason) for r in RejectReason}
+
+
+def test_partial_headers_are_judged_as_soon_as_the_bytes_allow() -> None:
+    # Three bytes (sync + version) already show a wrong version; a complete 8-byte header
+    # already shows a wrong length; neither waits for more bytes.
+    decoder = StreamDecoder()
+    decoder.feed(SYNC + bytes([PROTOCOL_VERSION + 1]))
+    assert decoder.stats.bad_version == 1
+    decoder = StreamDecoder()
+    decoder.feed(_header(int(FrameType.SAMPLE), 5))
+    assert decoder.stats.bad_length == 1
+    # A header of a good frame with its payload still to come waits, and at the end of the
+    # stream counts once as truncated.
+    decoder = StreamDecoder()
+    decoder.feed(encode(sample(seq=0))[:20])
+    assert decoder.stats.truncated == 0
+    decoder.flush()
+    assert decoder.stats.truncated == 1
+
+
+def test_unknown_type_with_the_largest_payload_is_skipped_whole() -> None:
+    stream = _raw(0x7E, bytes(range(MAX_PAYLOAD))) + encode(sample(seq=0))
+    frames, stats = decode_all(stream)
+    assert [type(f) for f in frames] == [Sample]
+    assert (stats.unknown_type, stats.bad_length) == (1, 0)
+
+
+@pytest.mark.parametrize('model', ['BOX', 'X', 'a b'])
+def test_hello_model_keeps_its_last_characters(model: str) -> None:
+    (back,), _ = decode_all(encode(_frame(Hello, model=model)))
+    assert back.model == model  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize('cut', [2, 7])
+def test_a_header_cut_by_the_next_sync_at_either_end_of_the_header_is_truncated(cut: int) -> None:
+    # The next frame's sync right after this one's (a doubled sync), or in the header's last
+    # two bytes: the candidate was cut short, whatever its first bytes say.
+    good = encode(sample(seq=0))
+    stream = encode(sample(seq=9))[:cut] + good
+    frames, stats = decode_all(stream)
+    assert [f.seq for f in frames] == [0]
+    assert (stats.truncated, stats.bad_version, stats.bad_length) == (1, 0, 0)
