@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -24,11 +25,15 @@ KNOWN = {
 KEYS = ('vehicle.cg_fraction', 'vehicle.torsional_stiffness', 'kinematics.frequency',
         'flight.forward_speed')  # fmt: skip
 VALUES = ([0.0, 0.02, 0.15, 0.5, 1.0], [0.0635, 0.16, 2.5], [1.0, 5.0, 8.0], [0.0, 4.0, 8.0])
-# Largest relative deviation from the 4x-finer step accepted for a settled case: mean thrust
-# and mean power relative to max(|mean|, amplitude), tip-twist amplitude relative to itself.
-# A spurious cycle is off by 30x-3000x this; ordinary discretisation error at 32 steps is
-# up to 4 % in the tip-twist amplitude of hovering wings (measured on this grid).
-GRID_TOLERANCE = 0.05
+# Largest relative deviation from the 4x-finer step accepted for a settled case (issue 13's
+# target): mean thrust and mean power relative to max(|mean|, amplitude), tip-twist amplitude
+# relative to itself. A spurious cycle is off by 30x-3000x this; without the step check the
+# discretisation error at the automatic step reached 3.9 % on this grid (21 of 97 cases > 1 %).
+GRID_TOLERANCE = 0.01
+# The reference settles much tighter than the default 1e-3: with the default it stopped on some
+# stiff wings while a mode at ~70 flap harmonics was still ringing (the settle fingerprint sees
+# harmonics 0-6 only) and was itself 3.9 % off.
+REFERENCE_NUMERICS = {'numerics.settle_tolerance': 1e-5, 'numerics.max_cycles': 200}
 
 
 def _deviation(a, b) -> float:
@@ -82,13 +87,20 @@ def test_grid_automatic_step_against_four_times_finer():
     combos = list(itertools.product(*VALUES))
     cases = [base.with_values(dict(zip(KEYS, c, strict=True))) for c in combos]
     coarse = run_batch(cases)
-    fine = run_batch(
-        [c.params.with_values({'numerics.steps_per_cycle': 4 * c.steps_per_cycle}) for c in coarse]
-    )
+    fine = run_batch([
+        c.params.with_values({'numerics.steps_per_cycle': 4 * c.steps_per_cycle,
+                              **REFERENCE_NUMERICS})
+        for c in coarse
+    ])  # fmt: skip
     compared = 0
     worst = (0.0, None)
     for combo, a, b in zip(combos, coarse, fine, strict=True):
-        assert a.error is None, (combo, a.error)
+        # A case may fail loudly (no settled state exists at x_cg = 0 on a stiff wing, whose
+        # torsion modes lose their aerodynamic damping), never silently.
+        assert a.error is None or not a.settled, (combo, a.error)
+        if a.error is not None:
+            assert 'steps_per_cycle' in a.error, a.error  # names the parameter to raise
+            assert combo[0] == 0.0, (combo, a.error)
         if not (a.settled and b.settled):
             continue
         compared += 1
@@ -98,3 +110,53 @@ def test_grid_automatic_step_against_four_times_finer():
     assert worst[0] <= GRID_TOLERANCE, f'worst deviation {worst[0]:.3g} at {worst[1]}'
     # every forward-c.g. case (<= 0.15) of the grid is covered, none silently wrong
     assert any(combo[0] == 0.0 for combo, a in zip(combos, coarse, strict=True) if a.settled)
+
+
+# A stiff hovering wing whose error at the automatic 32 steps is 1.4 % of its tip-twist
+# amplitude (0.64 % at 64, 0.06 % at 128): the doubled step alone sees 0.80 %, so the 4x
+# continuation decides, and the case runs at 64 steps.
+STIFF_HOVER = {'vehicle.cg_fraction': 0.5, 'vehicle.torsional_stiffness': 2.5,
+               'kinematics.frequency': 5.0, 'flight.forward_speed': 0.0}  # fmt: skip
+
+
+def test_step_check_refines_a_settled_cycle_off_by_more_than_the_tolerance():
+    p = ModelParams().with_values(STIFF_HOVER)
+    assert steps_per_cycle(p) == 32
+    r = run(p, with_aoa=False)
+    assert r.settled
+    assert r.steps_per_cycle == 64
+    (b,) = run_batch([p])
+    assert (b.steps_per_cycle, b.cycles_run) == (r.steps_per_cycle, r.cycles_run)
+    assert b.metrics.tip_twist_amplitude == r.final.tip_twist_amplitude
+    # a fixed number of cycles is a request for those steps: no check, no refinement
+    assert run(p, cycles=6, with_aoa=False).steps_per_cycle == 32
+
+
+def test_default_case_passes_the_step_check_at_32_steps():
+    r = run(ModelParams(), with_aoa=False)
+    assert r.settled
+    assert r.steps_per_cycle == 32
+
+
+def test_step_check_failure_at_the_last_level_is_an_error(monkeypatch):
+    monkeypatch.setattr('flapwing_sim.core.simulation.MAX_REFINE', 0)
+    p = ModelParams().with_values(STIFF_HOVER)
+    with pytest.raises(SolverError, match=r'not converged.*vehicle\.torsional_stiffness=2\.5'):
+        run(p, with_aoa=False)
+    (b,) = run_batch([p])
+    assert not b.settled
+    assert not b.metrics.settled
+    assert b.error is not None
+    assert 'step not converged' in b.error
+
+
+def test_step_deviation_is_the_largest_relative_change_and_inf_for_nan():
+    (a,) = run_batch([ModelParams()], cycles=4)
+    thrust = dataclasses.replace(a.metrics, mean_thrust=a.metrics.mean_thrust + 0.02)
+    scale = max(abs(a.metrics.mean_thrust), a.metrics.thrust_amplitude)
+    assert stepguard.step_deviation(thrust, a.metrics) == pytest.approx(0.02 / scale, rel=1e-12)
+    tip = dataclasses.replace(a.metrics, tip_twist_amplitude=1.5 * a.metrics.tip_twist_amplitude)
+    assert stepguard.step_deviation(tip, a.metrics) == pytest.approx(0.5, rel=1e-12)
+    nan = dataclasses.replace(a.metrics, mean_power=math.nan)
+    assert stepguard.step_deviation(nan, a.metrics) == math.inf
+    assert stepguard.step_deviation(a.metrics, a.metrics) == 0.0

@@ -22,6 +22,7 @@ cycle k holds the samples at theta = 2 pi (k + i/S), i = 0..S-1.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -32,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flapwing_sim.core.cycleloop import CycleLoop
-from flapwing_sim.core.kernel import DIVERGED, FAILED, RUNNING, SPURIOUS
+from flapwing_sim.core.kernel import DIVERGED, DONE, FAILED, RUNNING, SPURIOUS
 from flapwing_sim.core.loads import WingLoads
 from flapwing_sim.core.metrics import (
     CycleAnalyzer,
@@ -50,8 +51,12 @@ from flapwing_sim.core.solver import (
     steps_per_cycle,
 )
 from flapwing_sim.core.stepguard import (
+    CHECK_MAX_CYCLES,
     MAX_REFINE,
+    STEP_TOLERANCE,
     spurious_message,
+    step_deviation,
+    unconverged_message,
 )
 from flapwing_sim.errors import ParameterError, SolverError
 
@@ -683,7 +688,7 @@ class _Finished(NamedTuple):
     cycles: int
     settled: bool
     error: str | None
-    spurious: bool = False
+    refine: bool = False  # the step guard or the step check asks for twice the steps
 
 
 def _simulate_group(
@@ -699,8 +704,10 @@ def _simulate_group(
     single run of the same case.
 
     ``level`` runs at ``2**level`` times the automatic steps per cycle. The step guard
-    (:mod:`flapwing_sim.core.stepguard`) checks every cycle of every case; a case it flags
-    finishes at once with ``spurious=True`` and no metrics, for the caller to refine.
+    (:mod:`flapwing_sim.core.stepguard`) checks every cycle of every case, and every settled
+    case passes the step check (:func:`_step_check`); a case that fails either
+    finishes at once with ``refine=True`` and no metrics, for the caller to run again with
+    twice the steps.
     """
     solver = TorsionSolver(cases)
     first = cases[0]
@@ -714,42 +721,101 @@ def _simulate_group(
     solver.advance_cycles(spc, h, loop, total)
     status = loop.status
     count = loop.count
-    settled = loop.flags[0]
+    settled = loop.flags[0].copy()
     finished = [
         _Finished(int(i), None, None, int(count[i]), False, None, True)
         for i in np.flatnonzero(status == SPURIOUS)
     ]
     cols = np.flatnonzero(status != SPURIOUS)
-    if cols.size:
-        outs = solver.outputs(loop.rec_state[:, cols], loop.rec_force[:, cols],
-                              loop.rec_phase[:, cols], loop.rec_time[:, cols], with_aoa=False,
-                              cases=cols)  # fmt: skip
-        mid = outs.twist @ solver.grid.mid_row
-        metrics = _cycle_metrics(
-            outs,
-            mid,
-            np.arange(cols.size),
-            count[cols] - 1,
-            settled[cols],
-            [cases[i] for i in cols],
-        )
-        for j, i in enumerate(cols):
-            error = None
-            if status[i] == DIVERGED:
-                error = f'state diverged in cycle {count[i] - 1}'
-            elif status[i] == FAILED:
-                error = spurious_message(cases[i], spc)
-            finished.append(
-                _Finished(
-                    int(i),
-                    metrics[j],
-                    _waveform(outs, mid, j, spc),
-                    int(count[i]),
-                    bool(settled[i]),
-                    error,
-                )
+    if not cols.size:
+        return finished
+    outs = solver.outputs(loop.rec_state[:, cols], loop.rec_force[:, cols],
+                          loop.rec_phase[:, cols], loop.rec_time[:, cols], with_aoa=False,
+                          cases=cols)  # fmt: skip
+    mid = outs.twist @ solver.grid.mid_row
+    metrics = _cycle_metrics(
+        outs, mid, np.arange(cols.size), count[cols] - 1, settled[cols], [cases[i] for i in cols]
+    )
+    # settled runs (not fixed-cycle ones) must pass the step check (stepguard)
+    checked = [
+        j for j, i in enumerate(cols) if cycles is None and status[i] == DONE and settled[i]
+    ]
+    deviation = _step_check(solver, spc, h, cols[checked], [metrics[j] for j in checked])
+    for j, i in enumerate(cols):
+        error = None
+        dev = deviation.get(int(i), 0.0)
+        if dev > STEP_TOLERANCE and level < MAX_REFINE:
+            finished.append(_Finished(int(i), None, None, int(count[i]), False, None, True))
+            continue
+        if dev > STEP_TOLERANCE:
+            error = unconverged_message(cases[i], spc, dev)
+            settled[i] = False
+        elif status[i] == DIVERGED:
+            error = f'state diverged in cycle {count[i] - 1}'
+        elif status[i] == FAILED:
+            error = spurious_message(cases[i], spc)
+        m = metrics[j]
+        finished.append(
+            _Finished(
+                int(i),
+                m if settled[i] == m.settled else dataclasses.replace(m, settled=False),
+                _waveform(outs, mid, j, spc),
+                int(count[i]),
+                bool(settled[i]),
+                error,
             )
+        )
     return finished
+
+
+def _step_check(
+    solver: TorsionSolver,
+    spc: int,
+    h: FloatArray,
+    cases: NDArray[np.intp],
+    settled: Sequence[CycleMetrics],
+) -> dict[int, float]:
+    """Estimated deviation of settled cycles from a 4x finer step (:mod:`.stepguard`).
+
+    ``solver`` holds every case at the end of its run (``spc`` steps of ``h`` [s], (C, 1));
+    ``cases`` are the indices to check and ``settled`` their settled cycles' metrics. Each
+    continues with twice the steps until settled again; a deviation between half and all of
+    :data:`~flapwing_sim.core.stepguard.STEP_TOLERANCE` is decided by a further continuation
+    with four times the steps. The other cases do not move.
+
+    Returns:
+        ``{case index: stepguard.step_deviation}`` against the finest continuation run (inf
+        when a continuation diverged, was flagged by the step guard or did not settle).
+    """
+    result: dict[int, float] = {}
+    reference = dict(zip(cases.tolist(), settled, strict=True))
+    params = solver.cases
+    pending = cases
+    for factor in (2, 4):
+        if not pending.size:
+            break
+        loop = CycleLoop(params[0], solver.n_cases, solver.modes, solver.grid.nodes,
+                         factor * spc, None, False, keep_all=False, full=False,
+                         with_aoa=False)  # fmt: skip
+        loop.status[:] = DONE
+        loop.status[pending] = RUNNING
+        loop.allocate(CHECK_MAX_CYCLES)
+        solver.advance_cycles(factor * spc, h / factor, loop, CHECK_MAX_CYCLES)
+        outs = solver.outputs(loop.rec_state[:, pending], loop.rec_force[:, pending],
+                              loop.rec_phase[:, pending], loop.rec_time[:, pending],
+                              with_aoa=False, cases=pending)  # fmt: skip
+        mid = outs.twist @ solver.grid.mid_row
+        finer = _cycle_metrics(outs, mid, np.arange(pending.size), loop.count[pending] - 1,
+                               loop.flags[0, pending], [params[i] for i in pending])  # fmt: skip
+        undecided = []
+        for i, b in zip(pending.tolist(), finer, strict=True):
+            ok = loop.status[i] == DONE and bool(loop.flags[0, i])
+            dev = step_deviation(reference[i], b) if ok else math.inf
+            result[i] = dev
+            if 0.5 * STEP_TOLERANCE < dev <= STEP_TOLERANCE:
+                undecided.append(i)
+        pending = np.asarray(undecided, dtype=np.intp)
+    return result
 
 
 def _expand_cases(
@@ -805,7 +871,8 @@ def run_batch(
     count = 0
     pending = list(range(len(params)))
     level = 0
-    # Cases the step guard flags run again with twice the steps (stepguard.MAX_REFINE times).
+    # Cases the step guard or the step check flags run again with twice the steps
+    # (stepguard.MAX_REFINE times).
     while pending:
         groups: dict[tuple[object, ...], list[int]] = {}
         for i in pending:
@@ -821,7 +888,7 @@ def run_batch(
             spc = steps_per_cycle(members[0]) << level
             for f in _simulate_group(members, cycles, level=level):
                 idx = indices[f.local]
-                if f.spurious or f.metrics is None or f.waveform is None:
+                if f.refine or f.metrics is None or f.waveform is None:
                     pending.append(idx)
                     continue
                 results[idx] = CaseResult(
@@ -854,21 +921,42 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         Series and per-cycle metrics.
 
     Raises:
-        SolverError: The state became non-finite, or the step guard found a spurious
-            oscillation that refinement did not remove (:mod:`flapwing_sim.core.stepguard`).
+        SolverError: The state became non-finite, the step guard found a spurious
+            oscillation that refinement did not remove, or the settled cycle still fails the
+            step check at the last refinement (:mod:`flapwing_sim.core.stepguard`).
     """
     level = 0
     while True:
-        status, count, spc, parts = _single_cycles(params, cycles, with_aoa, level)
-        if status != SPURIOUS:
-            break
-        # The step guard rejected the run: again from t = 0 with twice the steps per cycle.
+        status, count, spc, parts, solver, h = _single_cycles(params, cycles, with_aoa, level)
+        if status == SPURIOUS:
+            # The step guard rejected the run: again from t = 0 with twice the steps per cycle.
+            level += 1
+            continue
+        if status == DIVERGED:
+            msg = f'state diverged in cycle {count - 1}'
+            raise SolverError(msg)
+        if status == FAILED:
+            raise SolverError(spurious_message(params, spc))
+        result = _assemble(params, spc, count, parts, with_aoa)
+        if cycles is not None or not result.settled:
+            return result
+        dev = _step_check(solver, spc, h, np.zeros(1, dtype=np.intp), [result.final])[0]
+        if dev <= STEP_TOLERANCE:
+            return result
+        if level >= MAX_REFINE:
+            raise SolverError(unconverged_message(params, spc, dev))
+        # The step check rejected the settled cycle: again with twice the steps.
         level += 1
-    if status == DIVERGED:
-        msg = f'state diverged in cycle {count - 1}'
-        raise SolverError(msg)
-    if status == FAILED:
-        raise SolverError(spurious_message(params, spc))
+
+
+def _assemble(
+    params: ModelParams,
+    spc: int,
+    count: int,
+    parts: list[tuple[NDArray[Any], ...]],
+    with_aoa: bool,
+) -> RunResult:
+    """The :class:`RunResult` of one case from the arrays of its kernel calls."""
 
     def cat(i: int) -> NDArray[Any]:
         return parts[0][i] if len(parts) == 1 else np.concatenate([p[i] for p in parts])
@@ -923,13 +1011,14 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
 
 def _single_cycles(
     params: ModelParams, cycles: int | None, with_aoa: bool, level: int
-) -> tuple[int, int, int, list[tuple[NDArray[Any], ...]]]:
+) -> tuple[int, int, int, list[tuple[NDArray[Any], ...]], TorsionSolver, FloatArray]:
     """One case in the compiled cycle loop (every cycle recorded with its outputs).
 
     Returns:
-        ``(status, cycles run, steps per cycle, parts)``: kernel status
-        (:data:`~flapwing_sim.core.kernel.DONE` etc.) and per kernel call the arrays
-        ``(time (R,), phase (R,), flap (R, 3), fields (R, 4, N), loads (R, 5), flags (K,))``.
+        ``(status, cycles run, steps per cycle, parts, solver, h)``: kernel status
+        (:data:`~flapwing_sim.core.kernel.DONE` etc.), per kernel call the arrays
+        ``(time (R,), phase (R,), flap (R, 3), fields (R, 4, N), loads (R, 5), flags (K,))``,
+        and the solver at the end of the run with its step h [s], (1, 1).
     """
     solver = TorsionSolver([params])
     spc = steps_per_cycle(params) << level
@@ -949,5 +1038,5 @@ def _single_cycles(
         parts.append((loop.rec_time[:r, 0], loop.rec_phase[:r, 0], loop.flap[:r, 0],
                       loop.fields[:r, 0], loop.loads[:r, 0], loop.flags[:ran, 0]))  # fmt: skip
         if loop.status[0] != RUNNING:
-            return int(loop.status[0]), int(loop.count[0]), spc, parts
+            return int(loop.status[0]), int(loop.count[0]), spc, parts, solver, h
         chunk *= 2

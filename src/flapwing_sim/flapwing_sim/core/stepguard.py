@@ -15,13 +15,27 @@ The guard evaluates that fraction for every case after every cycle and marks a c
 runner (:mod:`flapwing_sim.core.simulation`) then runs the case again with twice the steps per
 cycle, up to :data:`MAX_REFINE` doublings, and otherwise stops with an error naming the
 parameters; a spurious cycle is never returned as settled.
+
+A settled case also passes the *step check* (issue 13: no settled result more than 1 % from
+a 4x finer step): the run continues from its settled state with twice the steps per cycle
+until it settles again (the scheme's force history allows a change of step) and
+:func:`step_deviation` compares the two settled cycles. Measured on the tests' grid, the
+deviation from a 4x finer step was 1.0-2.0x this doubled-step one (the step count switches
+modes between exact and backward-Euler propagation, so the error is not yet asymptotic at 32
+steps), so: at most half of :data:`STEP_TOLERANCE` passes; more than all of it fails; in
+between, a further continuation with four times the steps decides. A case that fails runs
+again from t = 0 with twice the steps (same ladder, same :data:`MAX_REFINE`); at the last level
+it is returned unsettled with :func:`unconverged_message` as its error.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
+from flapwing_sim.core.metrics import CycleMetrics
 from flapwing_sim.core.params import ModelParams
 
 __all__ = [
@@ -29,8 +43,11 @@ __all__ = [
     'FINAL_FRACTION',
     'FIRST_CYCLE',
     'MAX_REFINE',
+    'STEP_TOLERANCE',
     'high_band_fraction',
     'spurious_message',
+    'step_deviation',
+    'unconverged_message',
 ]
 
 FloatArray = NDArray[np.float64]
@@ -46,6 +63,13 @@ FINAL_FRACTION = 1e-2
 FIRST_CYCLE = 1
 # Largest number of step doublings (8x the automatic step count).
 MAX_REFINE = 3
+# Largest deviation of a settled cycle from the 4x finer step (step_deviation; issue 13's
+# target). The reference vehicle's own deviation at 32 steps is 0.97 % of its tip-twist
+# amplitude (0.99 % against 512 steps), so the default numerics sit just inside it.
+STEP_TOLERANCE = 0.01
+# Cycles a continuation of the step check may take to settle again: it starts on the settled
+# cycle, so it normally needs settle_cycles + 1; one that has not settled after them fails.
+CHECK_MAX_CYCLES = 40
 # Tip-twist amplitude [rad] below which the fraction is not meaningful (regularises 0/0).
 _AMPLITUDE_FLOOR = 1e-6
 
@@ -68,8 +92,7 @@ def high_band_fraction(tip_twist: FloatArray) -> FloatArray:
     return np.asarray(np.where(np.isfinite(frac), frac, 1.0))
 
 
-def spurious_message(params: ModelParams, steps: int) -> str:
-    """Error text for a case whose step cannot be made right by refinement."""
+def _case_values(params: ModelParams) -> str:
     keys = (
         'vehicle.cg_fraction',
         'vehicle.torsional_stiffness',
@@ -79,9 +102,37 @@ def spurious_message(params: ModelParams, steps: int) -> str:
         'flight.air_density',
         'numerics.steps_per_cycle',
     )
-    values = ', '.join(f'{k}={params.get(k)!r}' for k in keys)
+    return ', '.join(f'{k}={params.get(k)!r}' for k in keys)
+
+
+def spurious_message(params: ModelParams, steps: int) -> str:
+    """Error text for a case whose step cannot be made right by refinement."""
     return (
         f'spurious step-scale oscillation persists at {steps} steps per cycle '
         f'({2**MAX_REFINE}x the automatic count); raise numerics.steps_per_cycle (8 to '
-        f'1000000) for this case: {values}'
+        f'1000000) for this case: {_case_values(params)}'
+    )
+
+
+def step_deviation(a: CycleMetrics, b: CycleMetrics) -> float:
+    """Largest relative difference between two cycles of one case (the step check's measure).
+
+    Mean thrust and mean power relative to ``max(|mean|, amplitude)`` of ``b``, tip-twist
+    amplitude relative to itself (floored at 1e-9 rad); NaN metrics give inf.
+    """
+    terms = (
+        abs(a.mean_thrust - b.mean_thrust) / max(abs(b.mean_thrust), b.thrust_amplitude, 1e-300),
+        abs(a.mean_power - b.mean_power) / max(abs(b.mean_power), b.power_amplitude, 1e-300),
+        abs(a.tip_twist_amplitude - b.tip_twist_amplitude) / max(b.tip_twist_amplitude, 1e-9),
+    )
+    return max(terms) if all(math.isfinite(t) for t in terms) else math.inf
+
+
+def unconverged_message(params: ModelParams, steps: int, deviation: float) -> str:
+    """Error text for a settled case whose step check fails at the last level."""
+    return (
+        f'step not converged: the settled cycle at {steps} steps per cycle '
+        f'({2**MAX_REFINE}x the automatic count) changes by {deviation:.3g} (relative) with '
+        f'a finer step, more than {STEP_TOLERANCE:g}; raise numerics.steps_per_cycle (8 to '
+        f'1000000) for this case: {_case_values(params)}'
     )
