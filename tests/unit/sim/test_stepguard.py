@@ -160,3 +160,18 @@ def test_step_deviation_is_the_largest_relative_change_and_inf_for_nan():
     nan = dataclasses.replace(a.metrics, mean_power=math.nan)
     assert stepguard.step_deviation(nan, a.metrics) == math.inf
     assert stepguard.step_deviation(a.metrics, a.metrics) == 0.0
+
+
+def test_cycle_without_a_settled_counterpart_at_a_finer_step_is_not_settled():
+    # x_cg = 0 on a stiff wing: 32 steps settle in 5 cycles only through the numerical damping
+    # of backward-Euler modes (the cycle is 47 % off); with twice the steps the undamped torsion
+    # modes ring on and the step guard flags the continuation. Reported: not settled.
+    p = ModelParams().with_values({
+        'vehicle.cg_fraction': 0.0, 'vehicle.torsional_stiffness': 2.5,
+        'kinematics.frequency': 5.0, 'flight.forward_speed': 4.0, 'numerics.max_cycles': 100,
+    })  # fmt: skip
+    r = run(p, with_aoa=False)
+    assert (r.settled, r.final.settled, r.steps_per_cycle) == (False, False, 32)
+    (b,) = run_batch([p])
+    assert (b.settled, b.metrics.settled, b.error) == (False, False, None)
+    assert b.cycles_run == r.cycles_run

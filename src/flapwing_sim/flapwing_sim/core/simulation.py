@@ -747,7 +747,9 @@ def _simulate_group(
         if dev > STEP_TOLERANCE and level < MAX_REFINE:
             finished.append(_Finished(int(i), None, None, int(count[i]), False, None, True))
             continue
-        if dev > STEP_TOLERANCE:
+        if math.isnan(dev):
+            settled[i] = False
+        elif dev > STEP_TOLERANCE:
             error = unconverged_message(cases[i], spc, dev)
             settled[i] = False
         elif status[i] == DIVERGED:
@@ -784,8 +786,11 @@ def _step_check(
     with four times the steps. The other cases do not move.
 
     Returns:
-        ``{case index: stepguard.step_deviation}`` against the finest continuation run (inf
-        when a continuation diverged, was flagged by the step guard or did not settle).
+        ``{case index: stepguard.step_deviation}`` against the finest continuation run; NaN
+        when a continuation did not settle within ``CHECK_MAX_CYCLES`` (or diverged, or the
+        step guard flagged it): the finer step has no settled cycle near this one, so the case
+        is reported not settled rather than refined (soft wings at high frequency, whose
+        coarse-step cycle is a product of the backward-Euler damping).
     """
     result: dict[int, float] = {}
     reference = dict(zip(cases.tolist(), settled, strict=True))
@@ -810,7 +815,7 @@ def _step_check(
         undecided = []
         for i, b in zip(pending.tolist(), finer, strict=True):
             ok = loop.status[i] == DONE and bool(loop.flags[0, i])
-            dev = step_deviation(reference[i], b) if ok else math.inf
+            dev = step_deviation(reference[i], b) if ok else math.nan
             result[i] = dev
             if 0.5 * STEP_TOLERANCE < dev <= STEP_TOLERANCE:
                 undecided.append(i)
@@ -943,6 +948,10 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         dev = _step_check(solver, spc, h, np.zeros(1, dtype=np.intp), [result.final])[0]
         if dev <= STEP_TOLERANCE:
             return result
+        if math.isnan(dev):  # no settled cycle with a finer step: not settled
+            *rest, flags = parts[-1]
+            parts[-1] = (*rest, np.concatenate([flags[:-1], [False]]))
+            return _assemble(params, spc, count, parts, with_aoa)
         if level >= MAX_REFINE:
             raise SolverError(unconverged_message(params, spc, dev))
         # The step check rejected the settled cycle: again with twice the steps.

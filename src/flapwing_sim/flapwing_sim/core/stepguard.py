@@ -25,7 +25,9 @@ modes between exact and backward-Euler propagation, so the error is not yet asym
 steps), so: at most half of :data:`STEP_TOLERANCE` passes; more than all of it fails; in
 between, a further continuation with four times the steps decides. A case that fails runs
 again from t = 0 with twice the steps (same ladder, same :data:`MAX_REFINE`); at the last level
-it is returned unsettled with :func:`unconverged_message` as its error.
+it is returned unsettled with :func:`unconverged_message` as its error. A case whose
+continuation does not settle within :data:`CHECK_MAX_CYCLES` is returned not settled: with a
+finer step there is no settled cycle near the one found.
 """
 
 from __future__ import annotations
@@ -68,7 +70,8 @@ MAX_REFINE = 3
 # amplitude (0.99 % against 512 steps), so the default numerics sit just inside it.
 STEP_TOLERANCE = 0.01
 # Cycles a continuation of the step check may take to settle again: it starts on the settled
-# cycle, so it normally needs settle_cycles + 1; one that has not settled after them fails.
+# cycle, so it normally needs settle_cycles + 1; a case whose continuation has not settled
+# after them is reported not settled.
 CHECK_MAX_CYCLES = 40
 # Tip-twist amplitude [rad] below which the fraction is not meaningful (regularises 0/0).
 _AMPLITUDE_FLOOR = 1e-6
