@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 
@@ -150,16 +149,28 @@ def test_step_check_failure_at_the_last_level_is_an_error(monkeypatch):
     assert 'step not converged' in b.error
 
 
-def test_step_deviation_is_the_largest_relative_change_and_inf_for_nan():
+def test_check_quantities_match_the_cycle_metrics():
     (a,) = run_batch([ModelParams()], cycles=4)
-    thrust = dataclasses.replace(a.metrics, mean_thrust=a.metrics.mean_thrust + 0.02)
-    scale = max(abs(a.metrics.mean_thrust), a.metrics.thrust_amplitude)
-    assert stepguard.step_deviation(thrust, a.metrics) == pytest.approx(0.02 / scale, rel=1e-12)
-    tip = dataclasses.replace(a.metrics, tip_twist_amplitude=1.5 * a.metrics.tip_twist_amplitude)
-    assert stepguard.step_deviation(tip, a.metrics) == pytest.approx(0.5, rel=1e-12)
-    nan = dataclasses.replace(a.metrics, mean_power=math.nan)
-    assert stepguard.step_deviation(nan, a.metrics) == math.inf
-    assert stepguard.step_deviation(a.metrics, a.metrics) == 0.0
+    w, m = a.waveform, a.metrics
+    q = stepguard.check_quantities(w.thrust[:, None], w.power[:, None], w.tip_twist[:, None])
+    expected = [m.mean_thrust, m.thrust_amplitude, m.mean_power, m.power_amplitude,
+                m.tip_twist_amplitude]  # fmt: skip
+    assert q[0] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+
+
+def test_step_deviation_is_the_largest_relative_change_and_inf_for_nan():
+    b = np.array([[-1.9, 0.5, 2.0, 3.0, 0.2]])
+    assert stepguard.step_deviation(b, b)[0] == 0.0
+    thrust = b + np.array([[0.019, 0, 0, 0, 0]])
+    assert stepguard.step_deviation(thrust, b)[0] == pytest.approx(0.01, rel=1e-12)  # of |mean|
+    power = b + np.array([[0, 0, 0.06, 0, 0]])
+    assert stepguard.step_deviation(power, b)[0] == pytest.approx(0.02, rel=1e-12)  # of amplitude
+    tip = b * np.array([[1, 1, 1, 1, 1.5]])
+    assert stepguard.step_deviation(tip, b)[0] == pytest.approx(0.5, rel=1e-12)
+    both = b + np.array([[0.019, 0, 0.06, 0, 0]])
+    assert stepguard.step_deviation(both, b)[0] == pytest.approx(0.02, rel=1e-12)  # the largest
+    nan = b + np.array([[0, 0, math.nan, 0, 0]])
+    assert stepguard.step_deviation(nan, b)[0] == math.inf
 
 
 def test_cycle_without_a_settled_counterpart_at_a_finer_step_is_not_settled():

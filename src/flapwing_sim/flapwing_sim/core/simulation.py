@@ -54,6 +54,7 @@ from flapwing_sim.core.stepguard import (
     CHECK_MAX_CYCLES,
     MAX_REFINE,
     STEP_TOLERANCE,
+    check_quantities,
     spurious_message,
     step_deviation,
     unconverged_message,
@@ -740,7 +741,11 @@ def _simulate_group(
     checked = [
         j for j, i in enumerate(cols) if cycles is None and status[i] == DONE and settled[i]
     ]
-    deviation = _step_check(solver, spc, h, cols[checked], [metrics[j] for j in checked])
+    deviation = _step_check(
+        solver, spc, h, cols[checked],
+        check_quantities(outs.loads.thrust[:, checked], outs.loads.power[:, checked],
+                         outs.twist[:, checked, -1]),
+    )  # fmt: skip
     for j, i in enumerate(cols):
         error = None
         dev = deviation.get(int(i), 0.0)
@@ -775,15 +780,16 @@ def _step_check(
     spc: int,
     h: FloatArray,
     cases: NDArray[np.intp],
-    settled: Sequence[CycleMetrics],
+    settled: FloatArray,
 ) -> dict[int, float]:
     """Estimated deviation of settled cycles from a 4x finer step (:mod:`.stepguard`).
 
     ``solver`` holds every case at the end of its run (``spc`` steps of ``h`` [s], (C, 1));
-    ``cases`` are the indices to check and ``settled`` their settled cycles' metrics. Each
-    continues with twice the steps until settled again; a deviation between half and all of
-    :data:`~flapwing_sim.core.stepguard.STEP_TOLERANCE` is decided by a further continuation
-    with four times the steps. The other cases do not move.
+    ``cases`` are the indices to check and ``settled`` the
+    :func:`~flapwing_sim.core.stepguard.check_quantities` of their settled cycles, (k, 5).
+    Each continues with twice the steps until settled again; a deviation between half and all
+    of :data:`~flapwing_sim.core.stepguard.STEP_TOLERANCE` is decided by a further
+    continuation with four times the steps. The other cases do not move.
 
     Returns:
         ``{case index: stepguard.step_deviation}`` against the finest continuation run; NaN
@@ -809,17 +815,12 @@ def _step_check(
         outs = solver.outputs(loop.rec_state[:, pending], loop.rec_force[:, pending],
                               loop.rec_phase[:, pending], loop.rec_time[:, pending],
                               with_aoa=False, cases=pending)  # fmt: skip
-        mid = outs.twist @ solver.grid.mid_row
-        finer = _cycle_metrics(outs, mid, np.arange(pending.size), loop.count[pending] - 1,
-                               loop.flags[0, pending], [params[i] for i in pending])  # fmt: skip
-        undecided = []
-        for i, b in zip(pending.tolist(), finer, strict=True):
-            ok = loop.status[i] == DONE and bool(loop.flags[0, i])
-            dev = step_deviation(reference[i], b) if ok else math.nan
-            result[i] = dev
-            if 0.5 * STEP_TOLERANCE < dev <= STEP_TOLERANCE:
-                undecided.append(i)
-        pending = np.asarray(undecided, dtype=np.intp)
+        finer = check_quantities(outs.loads.thrust, outs.loads.power, outs.twist[:, :, -1])
+        ok = (loop.status[pending] == DONE) & loop.flags[0, pending]
+        ref = np.stack([reference[i] for i in pending.tolist()])
+        dev = np.where(ok, step_deviation(ref, finer), np.nan)
+        result.update(zip(pending.tolist(), dev.tolist(), strict=True))
+        pending = pending[(dev > 0.5 * STEP_TOLERANCE) & (dev <= STEP_TOLERANCE)]
     return result
 
 
@@ -945,7 +946,10 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
         result = _assemble(params, spc, count, parts, with_aoa)
         if cycles is not None or not result.settled:
             return result
-        dev = _step_check(solver, spc, h, np.zeros(1, dtype=np.intp), [result.final])[0]
+        last = result.cycle_rows(-1)
+        quantities = check_quantities(result.thrust[last, None], result.power[last, None],
+                                      result.twist[last, -1:])  # fmt: skip
+        dev = _step_check(solver, spc, h, np.zeros(1, dtype=np.intp), quantities)[0]
         if dev <= STEP_TOLERANCE:
             return result
         if math.isnan(dev):  # no settled cycle with a finer step: not settled

@@ -32,12 +32,10 @@ finer step there is no settled cycle near the one found.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 
-from flapwing_sim.core.metrics import CycleMetrics
+from flapwing_sim.core.metrics import _interp_extremes
 from flapwing_sim.core.params import ModelParams
 
 __all__ = [
@@ -46,6 +44,7 @@ __all__ = [
     'FIRST_CYCLE',
     'MAX_REFINE',
     'STEP_TOLERANCE',
+    'check_quantities',
     'high_band_fraction',
     'spurious_message',
     'step_deviation',
@@ -117,18 +116,48 @@ def spurious_message(params: ModelParams, steps: int) -> str:
     )
 
 
-def step_deviation(a: CycleMetrics, b: CycleMetrics) -> float:
-    """Largest relative difference between two cycles of one case (the step check's measure).
+def check_quantities(thrust: FloatArray, power: FloatArray, tip_twist: FloatArray) -> FloatArray:
+    """What the step check compares, per case, from uniformly sampled cycles.
 
-    Mean thrust and mean power relative to ``max(|mean|, amplitude)`` of ``b``, tip-twist
-    amplitude relative to itself (floored at 1e-9 rad); NaN metrics give inf.
+    Args:
+        thrust: F_X over one cycle at S equal phase steps [N], shape (S, cases).
+        power: P at the same samples [W], (S, cases).
+        tip_twist: Tip twist at the same samples [rad], (S, cases).
+
+    Returns:
+        ``[mean thrust, thrust amplitude, mean power, power amplitude, tip-twist amplitude]``
+        per case, shape (cases, 5); amplitudes are (max - min) / 2 of the trigonometric
+        interpolant, as in :class:`~flapwing_sim.core.metrics.CycleMetrics`.
     """
-    terms = (
-        abs(a.mean_thrust - b.mean_thrust) / max(abs(b.mean_thrust), b.thrust_amplitude, 1e-300),
-        abs(a.mean_power - b.mean_power) / max(abs(b.mean_power), b.power_amplitude, 1e-300),
-        abs(a.tip_twist_amplitude - b.tip_twist_amplitude) / max(b.tip_twist_amplitude, 1e-9),
-    )
-    return max(terms) if all(math.isfinite(t) for t in terms) else math.inf
+    stack = np.stack([thrust.T, power.T, tip_twist.T], axis=1)  # (cases, 3, S)
+    s = stack.shape[-1]
+    spec = np.fft.rfft(stack, axis=-1) / s
+    hi, lo = _interp_extremes(spec, s)
+    hi = np.maximum(hi, stack.max(axis=-1))
+    lo = np.minimum(lo, stack.min(axis=-1))
+    amp = 0.5 * (hi - lo)
+    mean = spec[..., 0].real
+    return np.stack([mean[:, 0], amp[:, 0], mean[:, 1], amp[:, 1], amp[:, 2]], axis=1)
+
+
+def step_deviation(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Largest relative difference between two cycles of each case (the step check's measure).
+
+    Args:
+        a: :func:`check_quantities` of the cycles to judge, shape (cases, 5).
+        b: Those of the finer-step cycles, (cases, 5).
+
+    Returns:
+        Per case (cases,): the largest of |mean thrust change| / max(|mean|, amplitude),
+        the same for power (both of ``b``), and the relative tip-twist amplitude change
+        (amplitude floored at 1e-9 rad); inf where any of them is not finite.
+    """
+    tiny = 1e-300
+    d_thrust = np.abs(a[:, 0] - b[:, 0]) / np.maximum(np.maximum(np.abs(b[:, 0]), b[:, 1]), tiny)
+    d_power = np.abs(a[:, 2] - b[:, 2]) / np.maximum(np.maximum(np.abs(b[:, 2]), b[:, 3]), tiny)
+    d_tip = np.abs(a[:, 4] - b[:, 4]) / np.maximum(b[:, 4], 1e-9)
+    dev = np.maximum(np.maximum(d_thrust, d_power), d_tip)
+    return np.asarray(np.where(np.isfinite(dev), dev, np.inf))
 
 
 def unconverged_message(params: ModelParams, steps: int, deviation: float) -> str:
