@@ -18,6 +18,7 @@ succeeded and the report was written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -40,6 +41,9 @@ REPO = Path(__file__).resolve().parents[1]
 PRIOR_FORWARD_SPEED = 4.0
 STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
 REACHED_LINE = re.compile(r'stiffness steady: GJ = ([\d.eE+-]+) N m\^2 at f = ([\d.]+) Hz')
+# --mcu: niceness of the emulated chip and of the rig node (see graph()).
+MCU_NICE = -10
+MCU_RIG_NICE = -5
 LIVE_PORTS = (8765, 8766)  # the live node's defaults: Foxglove WebSocket, bench page (HTTP)
 
 
@@ -265,6 +269,10 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
     ]
     if args.mcu:  # the firmware's real ELF in simavr, with the same bench physics around it
         at = next(i for i, spec in enumerate(specs) if spec.name == 'virtual_rig')
+        # The emulated chip stands in for a microcontroller with a core of its own; here it
+        # shares 2 cores with the graph, so it runs at a higher priority (nice -10), and so does
+        # the rig node that feeds its watchdog (nice -5): at equal priority the emulator fell
+        # to 0.78x real time and the rig's heartbeats stalled past the 200 ms device watchdog.
         specs[at] = ProcessSpec(
             name='emulated_mcu',
             package='flapwing_rig',
@@ -272,7 +280,10 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             args=('--link', str(tty), *rig_source, '--seed', '7'),
             ready=re.escape(str(tty)),
             is_node=False,
+            nice=MCU_NICE,
         )
+        rig = next(i for i, spec in enumerate(specs) if spec.name == 'rig')
+        specs[rig] = dataclasses.replace(specs[rig], nice=MCU_RIG_NICE)
     return specs
 
 

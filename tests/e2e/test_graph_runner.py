@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 from pathlib import Path
 
 import pytest
@@ -62,3 +63,20 @@ def test_dead_process_stops_the_graph() -> None:
     # The survivors were stopped with SIGINT and exited cleanly (status 0), not killed.
     assert codes == {'owner': 0, 'other': 0, 'dies': 1}
     assert '[dies]  echo: no message on /fw_graph/c' in log.getvalue()  # padded to [owner]
+
+
+def test_nice_sets_the_niceness_of_the_process() -> None:
+    runner = GraphRunner([_echo('low', '/fw_graph/n', nice=7), _echo('plain', '/fw_graph/p')],
+                         log=None)  # fmt: skip
+    runner.start()
+    try:
+        pids = runner.pids()
+        # /proc/PID/stat: field 19 is the nice value (after the parenthesised command name)
+        nice = {n: int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[16])
+                for n, pid in pids.items()}  # fmt: skip
+    finally:
+        runner.stop()
+    assert nice == {
+        'low': 7 + os.getpriority(os.PRIO_PROCESS, 0),
+        'plain': os.getpriority(os.PRIO_PROCESS, 0),
+    }

@@ -21,6 +21,8 @@ Graph files are YAML::
         stop_first: true                  # optional: stopped before everything else
         required: true                    # default: the graph stops if it exits
         ends_graph: false                 # a programme whose clean exit ends the run
+        nice: 0                           # optional niceness change (-20..19; < 0 needs
+                                          # CAP_SYS_NICE: without it the process runs at 0)
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ class ProcessSpec:
     required: bool = True
     ends_graph: bool = False
     is_node: bool = True
+    nice: int = 0
 
 
 def resolve_executable(package: str, executable: str) -> Path:
@@ -205,6 +208,10 @@ class GraphRunner:
 
     def _start_one(self, spec: ProcessSpec) -> None:
         cmd = command_line(spec, self._namespace, self._base_dir)
+        if spec.nice:
+            # coreutils nice: the niceness is set before exec, so every thread inherits it; a
+            # refused negative value is reported by nice on stderr and the command still runs.
+            cmd = ['nice', '-n', str(max(-20, min(19, int(spec.nice)))), *cmd]
         proc = subprocess.Popen(
             cmd,
             env=self._env,
@@ -213,6 +220,7 @@ class GraphRunner:
             stderr=subprocess.STDOUT,
             start_new_session=True,  # Ctrl-C in the terminal reaches the runner only
         )
+
         run = _Running(spec, proc)
         pattern = re.compile(spec.ready) if spec.ready else None
         if pattern is None:
@@ -289,6 +297,11 @@ class GraphRunner:
                 return list(run.lines)
         msg = f'no process named {name!r}'
         raise KeyError(msg)
+
+    def pids(self) -> dict[str, int]:
+        """Process id of every started process by name."""
+        with self._lock:
+            return {r.spec.name: r.proc.pid for r in self._running}
 
     def returncodes(self) -> dict[str, int | None]:
         """Exit status of every started process (``None`` while running)."""

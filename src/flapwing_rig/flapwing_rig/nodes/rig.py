@@ -172,6 +172,10 @@ class RigNode(LifecycleNode):
         self._last_rx = -math.inf
         self._samples_this_link = 0
         self._heartbeats = 0
+        # Longest interval between two heartbeats written [s] (diagnostics): the host side of a
+        # device-watchdog trip (a stalled executor or a starved process shows up here).
+        self._heartbeat_last: float | None = None
+        self.heartbeat_max_gap_s = 0.0
         self._tare: _TareJob | None = None
         self._closing = False
         self._reject_log = RejectLogThrottle(1.0)
@@ -400,12 +404,24 @@ class RigNode(LifecycleNode):
     # ------------------------------------------------------------------ device I/O
     def _on_heartbeat(self) -> None:
         if self.link is not LinkState.UP or self.device is None:
+            self._heartbeat_last = None  # a link gap is not a stall
             return
         self._heartbeats = (self._heartbeats + 1) & 0xFFFFFFFF
         try:
             self.device.send(Heartbeat(self._heartbeats))
         except DeviceError as err:
             self._lost(f'heartbeat: {err}')
+            return
+        now = time.monotonic()
+        last, self._heartbeat_last = self._heartbeat_last, now
+        if last is not None and now - last > self.heartbeat_max_gap_s:
+            self.heartbeat_max_gap_s = now - last
+            wd = self.hello.watchdog_ms / 1000.0 if self.hello is not None else 0.0
+            if wd > 0.0 and now - last > 0.5 * wd:
+                self.get_logger().warning(
+                    f'heartbeat {1e3 * (now - last):.0f} ms after the previous one (device '
+                    f'watchdog {1e3 * wd:.0f} ms): this process or its executor was stalled'
+                )
 
     def _send_stop(self) -> None:
         if self.link is not LinkState.UP or self.device is None:
@@ -889,6 +905,7 @@ class RigNode(LifecycleNode):
         rep.add('clock_resyncs_early', self.clock_map.resyncs_early)
         rep.add('frames_discarded', st.frames_discarded)
         rep.add('heartbeats_sent', self._heartbeats)
+        rep.add('heartbeat_max_gap_s', self.heartbeat_max_gap_s)
         worse = (
             dec.frames_lost > prev.get('lost', 0)
             or dec.rejected > prev.get('rejected', 0)

@@ -43,6 +43,9 @@ from typing import Any
 __all__ = ['StepResult', 'build_parser', 'main', 'parse_frequencies']
 
 STOP, FREQUENCY = 0, 2  # flapwing_msgs/MotorCommand constants
+# Arming STOPs at the start and the time they are spread over [s] (see main).
+ARMING_STOPS = 5
+ARMING_S = 0.5
 
 
 @dataclass
@@ -299,8 +302,13 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
         print(f'freq_sweep: {n} steps on {topic}: {", ".join(f"{f:g}" for f in freqs)} Hz')
         # The rig starts disarmed, and is disarmed by every stop it did not command (watchdog,
         # trips, reconnects): a STOP command arms it (docs/rig-node.md, MotorCommand.msg).
-        send(STOP)
-        spin_for(0.05, refresh=False)
+        # Sent ARMING_STOPS times over ARMING_S: our publisher sees the rig's subscription
+        # before the rig's side has matched our publisher, and a sample sent in between is lost
+        # (seen on a loaded machine: the whole first step rejected as disarmed). STOP is
+        # idempotent, so the repeats cost nothing.
+        for _ in range(ARMING_STOPS):
+            send(STOP)
+            spin_for(ARMING_S / ARMING_STOPS, refresh=False)
         for i, f in enumerate(freqs, start=1):
             tag = f'step {i}/{n} f={f:.2f} Hz'
             if results and not results[-1].ok:
