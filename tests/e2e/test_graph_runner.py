@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -65,18 +66,23 @@ def test_dead_process_stops_the_graph() -> None:
     assert '[dies]  echo: no message on /fw_graph/c' in log.getvalue()  # padded to [owner]
 
 
+def _nice_of(pid: int) -> int:
+    # /proc/PID/stat: field 19 is the nice value (after the parenthesised command name)
+    return int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[16])
+
+
 def test_nice_sets_the_niceness_of_the_process() -> None:
+    base = os.getpriority(os.PRIO_PROCESS, 0)
     runner = GraphRunner([_echo('low', '/fw_graph/n', nice=7), _echo('plain', '/fw_graph/p')],
                          log=None)  # fmt: skip
     runner.start()
     try:
         pids = runner.pids()
-        # /proc/PID/stat: field 19 is the nice value (after the parenthesised command name)
-        nice = {n: int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[16])
-                for n, pid in pids.items()}  # fmt: skip
+        # `nice` sets the value before it execs the executable: wait for that moment
+        deadline = time.monotonic() + 10.0
+        while _nice_of(pids['low']) != base + 7 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        nice = {name: _nice_of(pid) for name, pid in pids.items()}
     finally:
         runner.stop()
-    assert nice == {
-        'low': 7 + os.getpriority(os.PRIO_PROCESS, 0),
-        'plain': os.getpriority(os.PRIO_PROCESS, 0),
-    }
+    assert nice == {'low': base + 7, 'plain': base}

@@ -73,6 +73,30 @@ def test_set_phase_follows_a_measured_phase():
     assert np.isfinite(sim.advance(DT).thrust)
 
 
+def test_phase_skew_advances_the_phase_smoothly_without_a_restart():
+    plain, skewed = WingSimulation(P), WingSimulation(P)
+    plain.advance_block(DT, 100)
+    skewed.advance_block(DT, 100)
+    skew = 0.1 * 2 * math.pi * F * DT  # the simulator's largest pull per sample
+    a = plain.advance_block(DT, 20)
+    b = skewed.advance_block(DT, 20, phase_skew=skew)
+    # The phase gains exactly the skew per sample; time and the flap rates are unchanged.
+    gained = (b.phase - a.phase + math.pi) % (2 * math.pi) - math.pi
+    assert np.allclose(gained, skew * np.arange(1, 21), atol=1e-12)
+    assert np.array_equal(a.time, b.time)
+    assert skewed.params.kinematics.frequency == F
+    # Smooth: the loads move by a small fraction of their range, sample by sample (a jump of
+    # the phase with set_phase restarts the force history instead).
+    dthrust = np.abs(np.diff(b.thrust) - np.diff(a.thrust))
+    assert dthrust.max() < 0.05 * np.ptp(a.thrust)
+    zero = WingSimulation(P)
+    zero.advance_block(DT, 100)
+    c = zero.advance_block(DT, 20, phase_skew=0.0)
+    assert np.array_equal(c.thrust, a.thrust)  # 0: the same arithmetic as no skew
+    with pytest.raises(ValueError, match='phase_skew'):
+        zero.advance_block(DT, 2, phase_skew=math.nan)
+
+
 def test_live_cycles_match_run_and_resettle_after_a_change():
     sim = WingSimulation(P)
     done = []

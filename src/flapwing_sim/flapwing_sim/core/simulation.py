@@ -311,7 +311,9 @@ class WingSimulation:
         """
         return self.advance_block(duration, count).samples()
 
-    def advance_block(self, duration: float, count: int) -> SampleBlock:
+    def advance_block(
+        self, duration: float, count: int, phase_skew: float = 0.0
+    ) -> SampleBlock:
         """Advance by ``count`` intervals of ``duration`` seconds; the samples as arrays.
 
         The same computation as :meth:`advance_many` without one Python object per sample:
@@ -321,6 +323,9 @@ class WingSimulation:
         Args:
             duration: Model time per interval [s], >= 0.
             count: Number of intervals (samples), >= 1.
+            phase_skew: Extra flap phase per interval [rad] (0: none): the phase advances by
+                2 pi f duration + phase_skew per sample while the flap rates keep f, e.g. to
+                pull the model toward a measured phase smoothly (:meth:`set_phase` jumps).
 
         Returns:
             The block of ``count`` samples, oldest first.
@@ -335,6 +340,9 @@ class WingSimulation:
         if count < 1:
             msg = f'count must be >= 1 sample, got {count!r}'
             raise ValueError(msg)
+        if not math.isfinite(phase_skew):
+            msg = f'phase_skew must be finite, got {phase_skew!r}'
+            raise ValueError(msg)
         solver = self._solver
         if duration == 0.0:
             outs = solver.sample()
@@ -348,7 +356,7 @@ class WingSimulation:
             record = StateRecord(steps, 1, solver.modes)
             self._records = {steps: record}
         record.clear()
-        solver.advance(steps, h, record)
+        solver.advance(steps, h, record, phase_skew / per)
         if not solver.finite()[0]:
             msg = f'model state diverged at t = {self.time:.6g} s'
             raise SolverError(msg)

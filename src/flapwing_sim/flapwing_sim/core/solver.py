@@ -516,13 +516,22 @@ class TorsionSolver:
         self.phase = theta0
         self.time = time0
 
-    def advance(self, steps: int, h: FloatArray, record: StateRecord | None = None) -> None:
+    def advance(
+        self,
+        steps: int,
+        h: FloatArray,
+        record: StateRecord | None = None,
+        phase_skew: float = 0.0,
+    ) -> None:
         """Advance every case by ``steps`` steps of its own size.
 
         Args:
             steps: Number of steps (>= 0).
             h: Step size per case [s], shape (cases, 1) (or (cases,)).
             record: If given, the state before each step is appended to it.
+            phase_skew: Extra flap phase per step [rad]: the phase advances by omega h +
+                phase_skew while the flap rates keep omega (a measured phase followed without
+                jumps, and without restarting the force history as :meth:`set_phase` does).
         """
         if steps <= 0:
             return
@@ -530,6 +539,8 @@ class TorsionSolver:
         theta0 = self.phase
         count = self._count
         coef, dtheta = self._chunk_coefficients(h)
+        if phase_skew:
+            dtheta = dtheta + phase_skew
         if record is not None:
             r0 = record.size
             k = np.arange(1, steps + 1, dtype=float).reshape(-1, 1)

@@ -101,14 +101,16 @@ best-effort reader matches both reliable and best-effort rig publishers.
 
 follow_rig: the model frequency is set to ``FlapState.frequency`` whenever it differs by more
 than ``follow_frequency_tolerance`` (an operating-point change: settled restarts); the phase is
-pulled toward the measured ``flap_phase`` (extrapolated to the sample's stamp at the measured
-frequency) by a first-order loop with time constant ``follow_phase_time_constant``, at most
-10 % of the phase advance per sample, so the flap angle never jumps. Errors below 0.01 rad are
-left alone, and measurements older than 1 s are ignored (the model keeps its last frequency).
-While the error is outside that dead band the samples are computed one at a time (a nudge
-before each); inside it, in blocks as when not following (within one 50 ms block a frequency
-within the 0.01 Hz tolerance drifts the phase by at most 3e-3 rad). Meant for
-``real_time_factor`` = 1, where stamps and the rig's clock agree.
+pulled toward the measured ``flap_phase`` (extrapolated to the stamp of the last sample
+published at the measured frequency) by a first-order loop with time constant
+``follow_phase_time_constant``: each computed block advances its phase by an extra amount per
+sample, at most 10 % of the phase advance per sample (so the flap angle never jumps) and at
+most the error over the block, while the flap rates keep the model frequency. Errors below
+0.01 rad are left alone, and measurements older than 1 s are ignored (the model keeps its last
+frequency). Blocks are as long as when not following (50 ms of model time; within one, a
+frequency within the 0.01 Hz tolerance drifts the phase by at most 3e-3 rad), and the force
+history of the scheme runs on (a phase jump would restart it). Meant for ``real_time_factor``
+= 1, where stamps and the rig's clock agree.
 """
 
 from __future__ import annotations
@@ -727,18 +729,15 @@ class SimulatorNode(Node):
         """Advance the model by the next block of samples (one kernel call).
 
         Paced, the block reaches :data:`LOOKAHEAD_S` ahead. Offline it holds only the samples
-        asked for. While following the rig, a sample whose phase had to be nudged is a block
-        of its own (the nudge acts before every sample while the error is outside the dead
-        band); inside the dead band, where a nudge would do nothing, blocks are paced ones.
+        asked for. While following the rig, the block's phase advances by the pull toward
+        the measured phase (:meth:`_phase_skew`) on top of 2 pi f dt per sample.
         """
         size = count
-        paced = self.config.real_time_factor > 0.0
-        if self.config.follow_rig and not self._nudge_phase():
-            size = 1
-        elif paced:
+        if self.config.real_time_factor > 0.0:
             size = max(count, min(MAX_BLOCK, int(LOOKAHEAD_S / self._dt)))
+        skew = self._phase_skew(size) if self.config.follow_rig else 0.0
         start = self.sim.time
-        block = self.sim.advance_block(self._dt, size)
+        block = self.sim.advance_block(self._dt, size, phase_skew=skew)
         self.sim.pop_cycles()  # the block carries its cycles
         return _Ahead(block, start)
 
@@ -811,30 +810,29 @@ class SimulatorNode(Node):
                 self.sim.set_operating_point(frequency=frequency)
                 self._dt = self._sample_period()
 
-    def _nudge_phase(self) -> bool:
-        """Pull the model phase toward the measured one (first-order loop, bounded steps).
+    def _phase_skew(self, samples: int) -> float:
+        """Extra phase per sample [rad] pulling the model toward the measured flap phase.
 
-        Returns:
-            False when the phase was nudged (the error is outside the dead band), True when
-            there is nothing to correct (inside the dead band, or no recent measurement).
+        A first-order loop (time constant ``follow_phase_time_constant``) on the error at the
+        start of a block of ``samples``, never more than the error over the block and never
+        more than :data:`FOLLOW_MAX_NUDGE` of the phase advance per sample, so the flap angle
+        never jumps; 0 inside the :data:`FOLLOW_DEADBAND` or without a recent measurement.
         """
         rig = self._rig
         f = self.sim.params.kinematics.frequency
         if rig is None or f <= 0.0:
-            return True
+            return 0.0
         now_s = self.pacer.stamp_ns(self._published_time()) / 1e9
         age = now_s - rig.stamp_s
         if not (-FOLLOW_TIMEOUT_S <= age <= FOLLOW_TIMEOUT_S):
-            return True
+            return 0.0
         predicted = rig.phase + TWO_PI * rig.frequency * age
-        phase = self.sim.phase
-        error = (predicted - phase + math.pi) % TWO_PI - math.pi
+        error = (predicted - self.sim.phase + math.pi) % TWO_PI - math.pi
         if abs(error) < FOLLOW_DEADBAND:
-            return True
+            return 0.0
         limit = FOLLOW_MAX_NUDGE * TWO_PI * f * self._dt
-        step = error * min(1.0, self._dt / self.config.follow_phase_time_constant)
-        self.sim.set_phase(phase + max(-limit, min(limit, step)))
-        return False
+        step = error * min(1.0 / samples, self._dt / self.config.follow_phase_time_constant)
+        return max(-limit, min(limit, step))
 
     # ------------------------------------------------------------------- diagnostics
     def _diag_timing(self, rep: StatusReport) -> StatusReport:
