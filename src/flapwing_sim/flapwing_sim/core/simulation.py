@@ -311,9 +311,7 @@ class WingSimulation:
         """
         return self.advance_block(duration, count).samples()
 
-    def advance_block(
-        self, duration: float, count: int, phase_skew: float = 0.0
-    ) -> SampleBlock:
+    def advance_block(self, duration: float, count: int, phase_skew: float = 0.0) -> SampleBlock:
         """Advance by ``count`` intervals of ``duration`` seconds; the samples as arrays.
 
         The same computation as :meth:`advance_many` without one Python object per sample:
