@@ -451,8 +451,13 @@ class CycleTracker:
 
     A cycle is *settled* when the previous cycle exists and, compared with it, the mean frequency
     changed by at most ``settle_rel_tol`` (relative), the mean thrust by at most
-    ``settle_abs_tol_n + settle_rel_tol * |mean thrust|``, the frequency is positive and no sample
-    of the cycle had the device's RAMPING flag.
+    ``settle_abs_tol_n + settle_rel_tol * |mean thrust| + 2 * thrust amplitude / samples``, the
+    frequency is positive and no sample of the cycle had the device's RAMPING flag. The last
+    term is the resolution of a cycle cut at tachometer pulses: a boundary known to one sample
+    moves the cycle mean by up to (x - mean) / samples, and a motor whose speed wobbles by one
+    sample per cycle moves it so every cycle. It matters where the inertial thrust amplitude
+    dwarfs the mean: at 8 Hz on the bench vehicle, 7 N amplitude over 250 samples is 28 mN
+    against a mean near 0 (seen on the emulated chip, whose speed loop wobbles by a sample).
 
     Args:
         settle_rel_tol: Relative tolerance of the settling test [-].
@@ -546,7 +551,8 @@ class CycleTracker:
             and not self._ramping
             and f > 0.0
             and abs(f - prev.frequency_hz) <= self._rel * f
-            and abs(thrust - prev.mean_thrust_n) <= self._abs + self._rel * abs(thrust)
+            and abs(thrust - prev.mean_thrust_n)
+            <= self._abs + self._rel * abs(thrust) + (self._max_x - self._min_x) / n
         )
         result = CycleResult(
             cycle_index=self._index,

@@ -220,6 +220,28 @@ def test_cycle_means_amplitudes_and_settling() -> None:
     assert [r.settled for r in results] == [False, False, True, True]
 
 
+def test_cycles_cut_to_one_sample_settle_where_the_amplitude_dwarfs_the_mean() -> None:
+    # 8 Hz at 2 kHz on the bench vehicle: thrust ~0 N mean, 7 N inertial amplitude. A speed
+    # loop that wobbles by one sample gives cycles of 249-251 samples, whose means move by up to
+    # 7 N / 250 = 28 mN: the one-sample term of the tolerance lets them settle ...
+    tracker = CycleTracker(settle_rel_tol=0.02, settle_abs_tol_n=0.005)
+    period = 250.0
+    t, k, out = 0, 0, []
+    for lengths in [250, 249, 251, 250, 251, 249, 250]:
+        for j in range(lengths):
+            x = 0.01 + 7.0 * math.sin(2 * math.pi * (k / period) + 0.3)
+            r = tracker.update(t, j == 0, x, 0.0, 8.0, 1.0, 3.0, False)
+            t, k = t + 500_000, k + 1
+            if r is not None:
+                out.append(r)
+    assert max(abs(r.mean_thrust_n - 0.01) for r in out) > 0.005  # the cut moves the means
+    assert all(r.settled for r in out[1:])
+    # ... while a change of the mean larger than that one-sample resolution is not settled.
+    jumped = _run_cycles(CycleTracker(settle_rel_tol=0.02, settle_abs_tol_n=0.005),
+                         [0.3, 0.3, 0.3 + 0.005 + 0.006 + 2 * 0.5 / 100 + 0.001, 0.3])  # fmt: skip
+    assert [r.settled for r in jumped] == [False, True, False]
+
+
 def test_a_ramping_set_point_is_never_settled() -> None:
     results = _run_cycles(CycleTracker(), [0.3] * 4, ramping=True)
     assert not any(r.settled for r in results)

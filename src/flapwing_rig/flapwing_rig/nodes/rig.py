@@ -94,6 +94,8 @@ from flapwing_sim.ros_common import (
 __all__ = ['LinkState', 'RigNode', 'RigNodeConfig', 'main']
 
 _NS: Final = 1_000_000_000
+# Frames taken from the device per step of a poll (the time budget is checked between steps).
+POLL_CHUNK: Final = 16
 _SATURATION: Final = int(Status.SATURATION_X | Status.SATURATION_Z)
 _TARED: Final = int(Status.TARED)
 _RAMPING: Final = int(Status.RAMPING)
@@ -181,6 +183,7 @@ class RigNode(LifecycleNode):
         self._reject_log = RejectLogThrottle(1.0)
         self._last_device_seq = -1
         self._max_frames = 64
+        self._poll_budget_s = 0.01
         self._reconnect_thread: threading.Thread | None = None
         self._reconnect_stop = threading.Event()
         self._reconnect_result: Hello | None = None
@@ -384,6 +387,9 @@ class RigNode(LifecycleNode):
         self.link = LinkState.UP
         # 4x the nominal frames per poll: a backlog drains at 4x real time.
         self._max_frames = max(64, round(4 * hello.sample_rate_hz / self.config.poll_rate_hz))
+        # ... and at most one poll period (a quarter of the heartbeat period if shorter).
+        self._poll_budget_s = min(1.0 / self.config.poll_rate_hz,
+                                  0.25 * self.config.heartbeat_period_s)  # fmt: skip
         self.clock_map.reset()
         self.flap.reset()
         self.cycles.reset()
@@ -450,21 +456,35 @@ class RigNode(LifecycleNode):
         device = self.device
         if self.link is not LinkState.UP or device is None:
             return
-        try:
-            # Bounded: after a stall the backlog is worked off over several polls, so the
-            # heartbeat timer (same executor) keeps its period. Heartbeats deliberately stay on
-            # the executor: a hung executor must stop feeding the device's watchdog.
-            # The first batch of a link is drained whole: the clock offset comes from its newest
-            # sample and the arrival of the newest bytes, which only match when nothing is left
-            # behind (a partial first batch would make every later batch look early).
-            frames = device.poll(self._max_frames if self.clock_map.synced else None)
-        except DeviceLostError as err:
-            self._lost(str(err))
-            return
-        if frames:
+        # Bounded in frames and in time: after a stall the backlog is worked off over several
+        # polls, so the heartbeat timer (same executor) keeps its period. Heartbeats
+        # deliberately stay on the executor: a hung executor must stop feeding the device's
+        # watchdog. The time bound matters on a loaded machine, where publishing a frame's
+        # messages to several subscribers took ~1 ms: 80 frames in one poll held the
+        # heartbeat 240-280 ms (seen with the emulated chip beside the whole demo graph).
+        # The first batch of a link is drained whole: the clock offset comes from its newest
+        # sample and the arrival of the newest bytes, which only match when nothing is left
+        # behind (a partial first batch would make every later batch look early).
+        deadline = now + self._poll_budget_s
+        taken = 0
+        while True:
+            limit = min(POLL_CHUNK, self._max_frames - taken) if self.clock_map.synced else None
+            try:
+                frames = device.poll(limit)
+            except DeviceLostError as err:
+                self._lost(str(err))
+                return
+            if not frames:
+                break
+            taken += len(frames)
             self._last_rx = now
             self._process(device, frames)
-        elif now - self._last_rx > self.config.link_timeout_s:
+            if self.link is not LinkState.UP or self.device is not device:
+                return
+            if (limit is None or len(frames) < limit or taken >= self._max_frames
+                    or time.monotonic() >= deadline):  # fmt: skip
+                break
+        if not taken and now - self._last_rx > self.config.link_timeout_s:
             self._lost(f'no data for {self.config.link_timeout_s:g} s')
             return
         reason = self.supervisor.check_timeouts(now)
