@@ -317,6 +317,27 @@ def test_a_gap_excludes_cycles_not_the_step(
     )
 
 
+def test_overlay_without_data_in_its_window_is_skipped_not_a_crash(
+    tmp_path: Path, model: CachedModel, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Seen on a --mcu demo bag: no bench samples where the overlay is drawn (SignalError)."""
+    import dataclasses
+
+    from flapwing_sim.tools.validate_report import _overlay
+
+    bag = tmp_path / 'steady'
+    write_bag(bag, model, [(4.0, 8.0)])
+    val = validate_bag(bag, options=ValidationOptions())
+    res = val.figure_step(ValidationOptions().figure_frequency)
+    assert res is not None
+    assert res.measured is not None
+    start = res.step.start
+    cut = dataclasses.replace(res, measured=res.measured.between(start - 1.0, start + 0.05))
+    assert _overlay(val, cut, ValidationOptions(), tmp_path) == []
+    assert 'no overlay figure' in capsys.readouterr().err
+    assert set(_overlay(val, res, ValidationOptions(), tmp_path)) == {'lift', 'thrust'}
+
+
 def test_segment_steps_finds_dwells_between_ramps() -> None:
     rng = np.random.default_rng(1)
     t = np.arange(0.0, 15.0, 1.0 / 200.0)

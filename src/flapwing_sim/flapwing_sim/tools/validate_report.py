@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from flapwing_sim.core.signals import SignalError
 from flapwing_sim.tools.validate import StepResult, Validation, ValidationOptions
 
 __all__ = ['format_identification', 'format_steps_table', 'render_markdown', 'write_outputs']
@@ -228,12 +230,17 @@ def _overlay(val: Validation, res: StepResult, options: ValidationOptions, out: 
     assert res.measured is not None
     assert res.simulated is not None
     step, shift = res.step, res.comparison.time_shift
-    span = min(options.plot_cycles, step.cycles) / step.frequency
-    mid = 0.5 * (step.start + step.end)
-    t0 = max(step.start, mid - 0.5 * span)
+    # Inside the compared window: cycles a gap touched are left out of it, and may hold no data.
+    lo, hi = res.comparison.window_start, res.comparison.window_end
+    span = min(options.plot_cycles / step.frequency, hi - lo)
+    t0 = max(lo, 0.5 * (lo + hi) - 0.5 * span)
     t1 = t0 + span
-    sim = res.simulated.between(t0, t1)
-    meas = res.measured.between(t0 + shift, t1 + shift)
+    try:
+        sim = res.simulated.between(t0, t1)
+        meas = res.measured.between(t0 + shift, t1 + shift)
+    except SignalError as err:
+        print(f'validate: no overlay figure for {step.frequency:.3g} Hz: {err}', file=sys.stderr)
+        return []
     written = []
     for key, label in (('lift', 'Lift $F_Z$ [N]'), ('thrust', 'Thrust $F_X$ [N]')):
         fig, ax = plt.subplots(figsize=(7.0, 3.6), dpi=110)
