@@ -136,6 +136,11 @@ def test_an_effect_the_models_lack_is_flagged_not_absorbed_into_the_speed() -> N
     assert not u.identified
     assert 'residual check failed' in (u.reason or '')
     assert res.value('flight.forward_speed') is None
+    # Nothing from that joint fit is marked identified, the bench terms included.
+    joint = [res.parameters[k] for k in (*res.fitted_keys, 'bench.group_delay_s')]
+    assert len(joint) > 3
+    assert not any(e.identified for e in joint)
+    assert all('residual check failed' in (e.reason or '') for e in joint)
 
 
 def test_bad_input_is_refused_with_the_parameter_named() -> None:

@@ -1142,16 +1142,19 @@ def _finish(
                 f'the data do not constrain it: standard error {se[i]:.3g} {spec.unit} > '
                 f'{need:.3g} {spec.unit} required'
             )
-        if i < len(prob.wing_keys):
-            if unsettled:
-                reasons.append(f'model runs did not settle at f = {unsettled} Hz')
-            if not residual_ok:
-                reasons.append('residual check failed: ' + note)
+        if i < len(prob.wing_keys) and unsettled:
+            reasons.append(f'model runs did not settle at f = {unsettled} Hz')
+        # Every parameter of the joint fit, bench terms included: when the models do not
+        # explain the data, none of its numbers is supported (seen on an emulated-chip bag:
+        # backlash 0.379 +- 0.012 against a true 0.3, with the wing terms rejected).
+        if not residual_ok:
+            reasons.append('residual check failed: ' + note)
         params[key] = ParameterEstimate(
             key, float(p[i]), float(se[i]), not reasons, False,
             '; '.join(reasons) if reasons else None, spec.unit,
         )  # fmt: skip
-    _group_delay(prob, p, np.asarray(cov, dtype=float), params)
+    _group_delay(prob, p, np.asarray(cov, dtype=float), params,
+                 None if residual_ok else 'residual check failed: ' + note)  # fmt: skip
     if GJ_KEY not in prob.wing_keys:
         params[GJ_KEY] = ParameterEstimate(
             GJ_KEY, g, math.nan, False, True, None, _SPECS[GJ_KEY].unit
@@ -1193,7 +1196,11 @@ GROUP_DELAY_KEY: Final = 'bench.group_delay_s'
 
 
 def _group_delay(
-    prob: _Problem, p: FloatArray, cov: FloatArray, params: dict[str, ParameterEstimate]
+    prob: _Problem,
+    p: FloatArray,
+    cov: FloatArray,
+    params: dict[str, ParameterEstimate],
+    failed: str | None = None,
 ) -> None:
     """Derived: the bench's total lag at low frequency, delay + zeta / (pi f_n) [s].
 
@@ -1215,6 +1222,8 @@ def _group_delay(
     reason = (
         None if ok else f'the data do not constrain it: standard error {se:.3g} s > {need:g} s'
     )
+    if failed is not None:  # the fit as a whole is not supported (residual check)
+        ok, reason = False, failed if reason is None else f'{reason}; {failed}'
     params[GROUP_DELAY_KEY] = ParameterEstimate(GROUP_DELAY_KEY, value, se, ok, False, reason, 's')
 
 
