@@ -258,7 +258,10 @@ static void on_spdr_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *
 
 static void no_sleep(avr_t *a, avr_cycle_count_t how_long) {
     (void)a;
-    (void)how_long; /* pacing is done per batch against the wall clock */
+    /* Pacing is done per batch against the wall clock. simavr skips the sleep's cycles in the
+     * same avr_run call as the SLEEP instruction, right after this hook: count them here (the
+     * state before a call does not tell, so counting by it reported the chip ~100 % busy). */
+    sleep_cycles += how_long;
 }
 
 static void on_signal(int sig) {
@@ -527,10 +530,7 @@ int main(int argc, char **argv) {
                 avr_raise_irq(tach_irq, 0);
             }
             while (avr->cycle < end) {
-                int was_sleeping = avr->state == cpu_Sleeping;
-                avr_cycle_count_t c0 = avr->cycle;
                 int st = avr_run(avr);
-                if (was_sleeping) sleep_cycles += avr->cycle - c0;
                 if (st == cpu_Done || st == cpu_Crashed) {
                     fprintf(stderr, "flapwing_simavr: the firmware stopped (state %d) at %.6f s\n",
                             st, sim_s());
