@@ -85,6 +85,74 @@ def test_outputs_kernel_equals_the_strip_functions():
     np.testing.assert_allclose(g, tau[0] @ grid.modes_in.T, rtol=1e-10, atol=1e-12)
 
 
+def _plan(omega: np.ndarray, h: float, h1: float, h2: float, count: int) -> np.ndarray:
+    from flapwing_sim.core.solver import ETD_LIMIT
+
+    cases = omega.shape[0]
+    out = np.empty((cases, 5, 2 * omega.shape[1]))
+    steps = [np.full(cases, v) for v in (h, h1, h2)]
+    kernel.plan_kernel(omega, *steps, count, ETD_LIMIT, out)
+    return out
+
+
+def test_step_coefficients_propagate_a_resolved_mode_exactly():
+    """ETD modes: one step equals the exact solution of eta'' + W^2 eta = g(t).
+
+    g(t) is a quadratic through three past values, so the quadratic fit (count 3) reproduces
+    it exactly and the step must too; x = W h spans the Taylor branch (< 0.1) and the closed
+    forms up to ETD_LIMIT.
+    """
+    h, h1, h2 = 1.0e-3, 0.8e-3, 1.3e-3
+    omega = np.array([[30.0, 500.0, 1900.0]])  # x = 0.03, 0.5, 1.9
+    plan = _plan(omega, h, h1, h2, 3)[0]
+    m = omega.shape[1]
+    a0, a1, a2 = 2.0, -300.0, 4.0e5  # g(s) = a0 + a1 s + a2 s^2, s from the step start [s]
+    g = [a0 + a1 * s + a2 * s * s for s in (0.0, -h1, -(h1 + h2))]
+    eta, rate = 0.01, -0.7
+    for j, w in enumerate(omega[0]):
+        # exact: particular solution of a quadratic force plus the free motion
+        def particular(s: float, w: float = w) -> tuple[float, float]:
+            q2 = a2 / w**2
+            q1 = a1 / w**2
+            q0 = (a0 - 2.0 * q2) / w**2
+            return q0 + q1 * s + q2 * s * s, q1 + 2.0 * q2 * s
+
+        p0, v0 = particular(0.0)
+        ph, vh = particular(h)
+        x = w * h
+        free_eta = (eta - p0) * np.cos(x) + (rate - v0) / w * np.sin(x)
+        free_rate = -(eta - p0) * w * np.sin(x) + (rate - v0) * np.cos(x)
+        new_eta = (
+            plan[0, j] * eta + plan[1, j] * rate + sum(plan[2 + a, j] * g[a] for a in range(3))
+        )
+        new_rate = (
+            plan[0, m + j] * rate
+            + plan[1, m + j] * eta
+            + sum(plan[2 + a, m + j] * g[a] for a in range(3))
+        )
+        # tolerance: rounding of O(1) terms and the < 1e-13 Taylor truncation
+        assert new_eta == pytest.approx(free_eta + ph, rel=1e-10, abs=1e-14)
+        assert new_rate == pytest.approx(free_rate + vh, rel=1e-10, abs=1e-11)
+
+
+def test_step_coefficients_of_an_unresolved_mode_are_backward_euler():
+    """Unresolved modes (x >= ETD_LIMIT) step by backward Euler.
+
+    (1 + x^2) eta+ = eta + h rate + h^2 g(h) and rate+ = (eta+ - eta) / h.
+    """
+    h = 1.0e-3
+    omega = np.array([[5000.0]])  # x = 5
+    plan = _plan(omega, h, h, h, 1)[0]  # constant force fit: g(h) = g0
+    eta, rate, g0 = 0.02, 1.5, 80.0
+    new_eta = plan[0, 0] * eta + plan[1, 0] * rate + plan[2, 0] * g0
+    new_rate = plan[0, 1] * rate + plan[1, 1] * eta + plan[2, 1] * g0
+    expected = (eta + h * rate + h * h * g0) / (1.0 + 25.0)
+    assert new_eta == pytest.approx(expected, rel=1e-12)
+    assert new_rate == pytest.approx((expected - eta) / h, rel=1e-9)
+    # older force values carry no weight with a constant fit
+    assert np.all(plan[3:] == 0.0)
+
+
 def test_batch_equals_single_through_the_kernel():
     batch = run_batch(CASES, cycles=4)
     for case, res in zip(CASES, batch, strict=True):

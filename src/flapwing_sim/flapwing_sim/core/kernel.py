@@ -38,6 +38,7 @@ __all__ = [
     'forcing_kernel',
     'main',
     'outputs_kernel',
+    'plan_kernel',
     'warm',
 ]
 
@@ -162,6 +163,101 @@ def forcing_kernel(
             rate[p] = acc_rate
         _modal_force(c, theta[c], phi, rate, case_data, strip_data, node_data, modes[1], tau,
                      out[c])  # fmt: skip
+
+
+@_compiled()
+def plan_kernel(
+    omega: FloatArray,
+    h: FloatArray,
+    h1: FloatArray,
+    h2: FloatArray,
+    count: int,
+    etd_limit: float,
+    out: FloatArray,
+) -> None:
+    """Coefficients of one step for every case and mode (the scheme of the solver docstring).
+
+    Over a step h, with the modal force extrapolated as g(s) = a0 + a1 s + a2 s^2 through its
+    last ``count`` values at s = 0, -h1, -(h1 + h2) (a_k = sum_j A[k][j] g_j, Lagrange),
+    ``eta+ = c1 eta + c2_eta eta' + sum_k e_k a_k`` and
+    ``eta'+ = c1 eta' + c2_rate eta + sum_k v_k a_k``. Modes with x = Omega h < ``etd_limit``
+    are propagated exactly (ETD: e_k, v_k are the moments of the force against the free
+    motion); the others by backward Euler with the force at the end of the step.
+
+    Args:
+        omega: Modal frequencies Omega, (C, m) [rad/s].
+        h: Step per case, (C,) [s].
+        h1: Previous step per case, (C,) [s].
+        h2: The step before that, (C,) [s].
+        count: Number of valid past force values, 1..3 (constant, linear, quadratic fit).
+        etd_limit: Largest x propagated exactly (solver.ETD_LIMIT).
+        out: Output (C, 5, 2m): ``[c1, c2, d_newest, d_previous, d_oldest]``, eta columns
+            first, then eta' columns; d_j = sum_k A[k][j] (e_k | v_k).
+    """
+    cases = omega.shape[0]
+    m = omega.shape[1]
+    fit = np.zeros((3, 3))
+    for c in range(cases):
+        hc = h[c]
+        fit[:, :] = 0.0
+        fit[0, 0] = 1.0
+        if count == 2:
+            fit[1, 0] = 1.0 / h1[c]
+            fit[1, 1] = -1.0 / h1[c]
+        elif count >= 3:
+            s1 = -h1[c]
+            s2 = -(h1[c] + h2[c])
+            den0 = s1 * s2
+            den1 = s1 * (s1 - s2)
+            den2 = s2 * (s2 - s1)
+            fit[1, 0] = -(s1 + s2) / den0
+            fit[1, 1] = -s2 / den1
+            fit[1, 2] = -s1 / den2
+            fit[2, 0] = 1.0 / den0
+            fit[2, 1] = 1.0 / den1
+            fit[2, 2] = 1.0 / den2
+        hh = hc * hc
+        for j in range(m):
+            w = omega[c, j]
+            x = w * hc
+            x2 = x * x
+            if x < etd_limit:
+                sx = math.sin(x)
+                cx = math.cos(x)
+                if x < 0.1:
+                    # Taylor series where the closed forms cancel (truncation < 1e-13).
+                    x4 = x2 * x2
+                    x6 = x4 * x2
+                    sinc = 1.0 - x2 / 6.0 + x4 / 120.0
+                    p1 = hh * (0.5 - x2 / 24.0 + x4 / 720.0 - x6 / 40320.0)
+                    p2 = hh * hc * (1.0 / 6.0 - x2 / 120.0 + x4 / 5040.0 - x6 / 362880.0)
+                    p3 = hh * hh * (1.0 / 12.0 - x2 / 360.0 + x4 / 20160.0 - x6 / 1814400.0)
+                else:
+                    sinc = sx / x
+                    p1 = hh * ((1.0 - cx) / (x * x))
+                    p2 = hh * hc * ((x - sx) / (x * x * x))
+                    p3 = hh * hh * ((x2 - 2.0 * (1.0 - cx)) / (x2 * x2))
+                c1 = cx
+                c2e = hc * sinc
+                c2v = -w * sx
+                e0, e1, e2 = p1, p2, p3
+                v0, v1, v2 = hc * sinc, p1, 2.0 * p2
+            else:
+                inv = 1.0 / (1.0 + x2)
+                c1 = inv
+                c2e = hc * inv
+                c2v = -hc * w * w * inv
+                eg = hh * inv
+                vg = hc * inv
+                e0, e1, e2 = eg, eg * hc, eg * hh
+                v0, v1, v2 = vg, vg * hc, vg * hh
+            out[c, 0, j] = c1
+            out[c, 0, m + j] = c1
+            out[c, 1, j] = c2e
+            out[c, 1, m + j] = c2v
+            for a in range(3):
+                out[c, 2 + a, j] = e0 * fit[0, a] + e1 * fit[1, a] + e2 * fit[2, a]
+                out[c, 2 + a, m + j] = v0 * fit[0, a] + v1 * fit[1, a] + v2 * fit[2, a]
 
 
 @_compiled(inline='always')

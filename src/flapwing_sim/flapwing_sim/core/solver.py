@@ -30,7 +30,7 @@ change while running (the modal basis does not depend on GJ). The explicit terms
 by the aerodynamic and inertial rates of the strips; :func:`steps_per_cycle` raises the
 number of steps per cycle where those rates need it.
 
-Cost: the step coefficients are computed once per chunk of steps (numpy, cached); the steps
+Cost: the step coefficients are computed once per chunk of steps (compiled, cached); the steps
 themselves and the outputs (loads) at recorded states run in compiled loops
 (:mod:`flapwing_sim.core.kernel`), about 2 us per case-step at 9 nodes. The previous numpy
 implementation of the same scheme is kept only as the benchmark baseline
@@ -53,6 +53,7 @@ from flapwing_sim.core.kernel import (
     cycles_kernel,
     forcing_kernel,
     outputs_kernel,
+    plan_kernel,
 )
 from flapwing_sim.core.loads import StripConstants, WingLoads, strip_constants
 from flapwing_sim.core.params import ModelParams
@@ -134,112 +135,6 @@ def grid_for(params: ModelParams) -> SpanGrid:
     return build_span(params.vehicle, params.numerics.span_nodes, params.numerics.span_scheme)
 
 
-class _Coefficients(NamedTuple):
-    c1: FloatArray
-    c2: FloatArray
-    d0: FloatArray
-    d1: FloatArray
-    d2: FloatArray
-
-
-def _moments(omega: FloatArray, h: FloatArray) -> tuple[FloatArray, ...]:
-    """Per-mode propagation data for step h: free-motion terms and force moments.
-
-    Args:
-        omega: Modal frequencies, shape (cases, modes) [rad/s].
-        h: Step per case, (cases, 1) [s].
-
-    Returns ``(c1_eta, c2_eta, c1_rate, c2_rate, e0, e1, e2, v0, v1, v2)`` where over one step
-    ``eta+ = c1_eta eta + c2_eta eta' + sum_k e_k a_k`` and
-    ``eta'+ = c1_rate eta' + c2_rate eta + sum_k v_k a_k`` for the force g(s) = a0 + a1 s + a2 s^2.
-    """
-    x = omega * h
-    small = x < 0.1
-    x2 = x * x
-    safe = np.where(small, 1.0, x)
-    sx = np.sin(x)
-    cx = np.cos(x)
-    h2 = h * h
-    # Taylor series where the closed forms cancel (truncation error < 1e-13 for x < 0.1).
-    sinc = np.where(small, 1.0 - x2 / 6.0 + x2 * x2 / 120.0, sx / safe)
-    p1 = h2 * np.where(small, 0.5 - x2 / 24.0 + x2 * x2 / 720.0 - x2**3 / 40320.0,
-                       (1.0 - cx) / (safe * safe))  # fmt: skip
-    p2 = h2 * h * np.where(small, 1.0 / 6.0 - x2 / 120.0 + x2 * x2 / 5040.0 - x2**3 / 362880.0,
-                           (safe - sx) / safe**3)  # fmt: skip
-    p3 = h2 * h2 * np.where(small, 1.0 / 12.0 - x2 / 360.0 + x2 * x2 / 20160.0
-                            - x2**3 / 1814400.0,
-                            (x2 - 2.0 * (1.0 - cx)) / safe**4)  # fmt: skip
-    # Backward Euler, force at the end of the step, for unresolved modes: L-stable, so their
-    # free oscillation is damped out while the quasi-static response g/Omega^2 is kept.
-    inv = 1.0 / (1.0 + x2)
-    etd = x < ETD_LIMIT
-    c1 = np.where(etd, cx, inv)
-    c2_eta = np.where(etd, h * sinc, h * inv)
-    c2_rate = np.where(etd, -omega * sx, -h * omega * omega * inv)
-    eg = h2 * inv
-    vg = h * inv
-    e0 = np.where(etd, p1, eg)
-    e1 = np.where(etd, p2, eg * h)
-    e2 = np.where(etd, p3, eg * h2)
-    v0 = np.where(etd, h * sinc, vg)
-    v1 = np.where(etd, p1, vg * h)
-    v2 = np.where(etd, 2.0 * p2, vg * h2)
-    return c1, c2_eta, c1, c2_rate, e0, e1, e2, v0, v1, v2
-
-
-def _fit_weights(h1: FloatArray, h2: FloatArray, count: int) -> list[list[FloatArray | float]]:
-    """Polynomial coefficients a_k = sum_j A[k][j] g_j of the force through past values.
-
-    Nodes s_0 = 0, s_1 = -h1, s_2 = -(h1 + h2); ``count`` = number of valid values (1..3).
-    """
-    zero: float = 0.0
-    if count <= 1:
-        return [[1.0, zero, zero], [zero, zero, zero], [zero, zero, zero]]
-    if count == 2:
-        return [[1.0, zero, zero], [1.0 / h1, -1.0 / h1, zero], [zero, zero, zero]]
-    s1 = -h1
-    s2 = -(h1 + h2)
-    # Lagrange basis l_j(s) = prod_{m != j}(s - s_m) / prod_{m != j}(s_j - s_m).
-    den0 = s1 * s2  # (0 - s1)(0 - s2)
-    den1 = s1 * (s1 - s2)
-    den2 = s2 * (s2 - s1)
-    return [
-        [1.0, zero, zero],
-        [-(s1 + s2) / den0, -s2 / den1, -s1 / den2],
-        [1.0 / den0, 1.0 / den1, 1.0 / den2],
-    ]
-
-
-def _coefficients(
-    omega: FloatArray,
-    h: FloatArray,
-    h1: FloatArray,
-    h2: FloatArray,
-    count: int,
-    moments: tuple[FloatArray, ...] | None = None,
-) -> _Coefficients:
-    if moments is None:
-        moments = _moments(omega, h)
-    c1e, c2e, c1v, c2v, e0, e1, e2, v0, v1, v2 = moments
-    fit = _fit_weights(h1, h2, count)
-    e = (e0, e1, e2)
-    v = (v0, v1, v2)
-    d = [
-        np.concatenate(
-            [sum(e[k] * fit[k][j] for k in range(3)), sum(v[k] * fit[k][j] for k in range(3))],
-            axis=-1,
-        )
-        for j in range(3)
-    ]
-    return _Coefficients(
-        c1=np.concatenate([c1e, c1v], axis=-1),
-        c2=np.concatenate([c2e, c2v], axis=-1),
-        d0=np.asarray(d[0]),
-        d1=np.asarray(d[1]),
-        d2=np.asarray(d[2]),
-    )
-
-
 _EMPTY3 = np.zeros((0, 0, 0))
 
 
@@ -303,8 +198,8 @@ class TorsionSolver:
     else (frequency, stroke, speeds, air data, CL/CD, GJ) is per case.
 
     The state is the modal [eta, eta'] per case and three slots of modal force history. Step
-    coefficients (per case and mode, :func:`_coefficients`) are computed once per chunk of
-    steps; the steps themselves, nodal fields and the strip forcing of
+    coefficients (per case and mode, :func:`~flapwing_sim.core.kernel.plan_kernel`) are
+    computed once per chunk of steps; the steps themselves, nodal fields and the strip forcing of
     :mod:`flapwing_sim.core.aero` and :mod:`flapwing_sim.core.loads` run in the compiled
     kernel (:func:`flapwing_sim.core.kernel.advance_kernel`), one case after the other, so a
     case computes the same numbers alone and inside a batch.
@@ -372,7 +267,6 @@ class TorsionSolver:
         self._resolved_h = b''
         self._set_resolved(self._nominal)
         self._cache: dict[tuple[bytes, bytes, bytes, int], FloatArray] = {}
-        self._moments_cache: dict[bytes, tuple[FloatArray, ...]] = {}
         self._chunk_cache: dict[tuple[bytes, bytes, bytes, int], tuple[FloatArray, ...]] = {}
 
     def _set_resolved(self, h: FloatArray) -> None:
@@ -443,14 +337,8 @@ class TorsionSolver:
             return cached
         if len(self._cache) > 12:
             self._cache.clear()
-        hkey = key[0]
-        moments = self._moments_cache.get(hkey)
-        if moments is None:
-            # the propagation data depend on h only (one _moments per step size, not per plan)
-            moments = _moments(self._modal_omega, h)
-            self._moments_cache = {hkey: moments}
-        co = _coefficients(self._modal_omega, h, h1, h2, count, moments)
-        plan = np.ascontiguousarray(np.stack([co.c1, co.c2, co.d0, co.d1, co.d2], axis=1))
+        plan = np.empty((self.n_cases, 5, 2 * self._m))
+        plan_kernel(self._modal_omega, h[:, 0], h1[:, 0], h2[:, 0], count, ETD_LIMIT, plan)
         self._cache[key] = plan
         return plan
 
