@@ -216,6 +216,10 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
                 'params_file': str(bench),
                 'flight.forward_speed': PRIOR_FORWARD_SPEED,
             },
+            # The programme starts the motor only once the whole graph is up: a node still
+            # starting (imports, cached kernels, discovery) competes for the 2 cores with the
+            # rig node, whose heartbeats the device watchdog needs every 200 ms (--mcu).
+            ready='simulating at',
         ),
         ProcessSpec(
             name='estimator',
@@ -223,6 +227,7 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             executable='estimator',
             params_file=str(sim_share / 'config' / 'estimator.yaml'),
             parameters={'params_file': str(bench)},
+            ready='comparing ',
         ),
         ProcessSpec(
             name='recorder',
