@@ -282,7 +282,16 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             name='emulated_mcu',
             package='flapwing_rig',
             executable='emulated_mcu',
-            args=('--link', str(tty), *rig_source, '--seed', '7'),
+            # the harness's events (stats with physics_wait_s, late batches, motor on/off)
+            args=(
+                '--link',
+                str(tty),
+                *rig_source,
+                '--seed',
+                '7',
+                '--events',
+                str(out / 'emulated_mcu.jsonl'),
+            ),
             ready=re.escape(str(tty)),
             is_node=False,
             nice=MCU_NICE,
