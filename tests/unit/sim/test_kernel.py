@@ -153,6 +153,33 @@ def test_step_coefficients_of_an_unresolved_mode_are_backward_euler():
     assert np.all(plan[3:] == 0.0)
 
 
+def test_outputs_evaluated_while_stepping_equal_those_of_the_recorded_states():
+    """run() evaluates each row's outputs inside the step that reaches it (fused with the force).
+
+    The same states advanced one cycle at a time and evaluated afterwards by outputs_kernel
+    must give the same numbers bit for bit, across cycle boundaries and kernel calls (run()
+    takes up to 64 cycles per call; 70 cycles span two).
+    """
+    from flapwing_sim.core.solver import StateRecord, steps_per_cycle
+
+    params = CASES[1].with_values({'flight.descent_speed': 0.4})
+    cycles = 70
+    result = run(params, cycles=cycles, with_aoa=True)
+    solver = TorsionSolver([params])
+    spc = steps_per_cycle(params)
+    h = solver.nominal_step()
+    record = StateRecord(spc * cycles, 1, solver.modes)
+    for _ in range(cycles):
+        solver.advance(spc, h, record)
+    outs = solver.outputs(record.state, record.force, record.phase, record.time, True)
+    assert np.array_equal(result.twist, outs.twist[:, 0])
+    assert np.array_equal(result.twist_rate, outs.twist_rate[:, 0])
+    assert np.array_equal(result.angle_of_attack, outs.angle_of_attack[:, 0])
+    assert np.array_equal(result.flap_rate, outs.flap_rate[:, 0])
+    for name in ('thrust', 'thrust_inertial', 'lift', 'hinge_moment', 'power'):
+        assert np.array_equal(getattr(result, name), getattr(outs.loads, name)[:, 0]), name
+
+
 def test_batch_equals_single_through_the_kernel():
     batch = run_batch(CASES, cycles=4)
     for case, res in zip(CASES, batch, strict=True):

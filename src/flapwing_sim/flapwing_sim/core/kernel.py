@@ -84,27 +84,32 @@ STRIP_FIELDS = ('lift_factor', 'drag_factor', 'arm_lift', 'arm_drag')
 NODE_FIELDS = ('inertial_drive', 'first_moment', 'span_mass_moment', 'weights', 'x_cg', 'y')
 
 
+# Rows of the per-strip scratch ``work`` (7, N) shared by the force and the outputs.
+_SIN, _COS, _INFLOW, _NORMAL, _TANGENTIAL, _SPEED, _TAU = range(7)
+_WORK_ROWS = 7
+
+
 @_compiled(inline='always')
-def _modal_force(
+def _strip_wind(
     c: int,
     theta: float,
     phi: FloatArray,
     rate: FloatArray,
     case_data: FloatArray,
-    strip_data: FloatArray,
     node_data: FloatArray,
-    modes_in: FloatArray,
-    tau: FloatArray,
-    out: FloatArray,
-) -> None:
-    """Modal force g = modes_in @ tau of case c at nodal twist/rate and flap phase theta.
+    work: FloatArray,
+) -> tuple[float, float, float]:
+    """Flap kinematics of case c at phase theta and the relative wind of every strip.
 
-    tau is the twisting moment per span (:func:`flapwing_sim.core.loads.twisting_moment`) with
-    the flap kinematics of :func:`flapwing_sim.core.kinematics.harmonic_flap` and the relative
-    wind of :func:`flapwing_sim.core.aero.relative_wind`; ``tau`` (N,) is scratch space.
+    The kinematics of :func:`flapwing_sim.core.kinematics.harmonic_flap` and the wind of
+    :func:`flapwing_sim.core.aero.relative_wind` at nodal twist ``phi`` and rate ``rate`` (N,):
+    fills rows ``_SIN`` .. ``_SPEED`` of ``work`` (7, N). The force of a step and the outputs
+    of the same state share them, so both see the same numbers.
+
+    Returns:
+        (gamma [rad], gamma_dot [rad/s], gamma_ddot [rad/s^2]).
     """
     n = phi.shape[0]
-    m = modes_in.shape[0]
     omega = case_data[c, 0]
     a = case_data[c, 1]
     u = case_data[c, 3]
@@ -120,15 +125,50 @@ def _modal_force(
         inflow = wc - node_data[5, p] * flap_rate
         normal = u * sp + inflow * cp + node_data[4, p] * rate[p]
         tangential = u * cp - inflow * sp
-        speed = math.sqrt(normal * normal + tangential * tangential + _FLOOR_SQUARED)
+        work[_SIN, p] = sp
+        work[_COS, p] = cp
+        work[_INFLOW, p] = inflow
+        work[_NORMAL, p] = normal
+        work[_TANGENTIAL, p] = tangential
+        work[_SPEED, p] = math.sqrt(normal * normal + tangential * tangential + _FLOOR_SQUARED)
+    return angle, flap_rate, flap_acc
+
+
+@_compiled(inline='always')
+def _modal_force(
+    c: int,
+    theta: float,
+    phi: FloatArray,
+    rate: FloatArray,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes_in: FloatArray,
+    work: FloatArray,
+    out: FloatArray,
+) -> tuple[float, float, float]:
+    """Modal force g = modes_in @ tau of case c at nodal twist/rate and flap phase theta.
+
+    tau is the twisting moment per span (:func:`flapwing_sim.core.loads.twisting_moment`) with
+    the flap kinematics and relative wind of :func:`_strip_wind` (left in ``work`` (7, N),
+    tau in its row ``_TAU``). Returns the flap kinematics.
+    """
+    n = phi.shape[0]
+    m = modes_in.shape[0]
+    angle, flap_rate, flap_acc = _strip_wind(c, theta, phi, rate, case_data, node_data, work)
+    tau = work[_TAU]
+    for p in range(n):
+        normal = work[_NORMAL, p]
+        tangential = work[_TANGENTIAL, p]
         aero = normal * (strip_data[2, c, p] * (tangential * tangential)
                          + strip_data[3, c, p] * (normal * normal))  # fmt: skip
-        tau[p] = node_data[0, p] * flap_acc * cp - aero / speed
+        tau[p] = node_data[0, p] * flap_acc * work[_COS, p] - aero / work[_SPEED, p]
     for j in range(m):
         acc = 0.0
         for p in range(n):
             acc += modes_in[j, p] * tau[p]
         out[j] = acc
+    return angle, flap_rate, flap_acc
 
 
 @_compiled()
@@ -151,7 +191,7 @@ def forcing_kernel(
     n = modes.shape[2]
     phi = np.empty(n)
     rate = np.empty(n)
-    tau = np.empty(n)
+    work = np.empty((_WORK_ROWS, n))
     for c in range(cases):
         for p in range(n):
             acc_phi = 0.0
@@ -161,7 +201,7 @@ def forcing_kernel(
                 acc_rate += state[c, m + j] * modes[0, j, p]
             phi[p] = acc_phi
             rate[p] = acc_rate
-        _modal_force(c, theta[c], phi, rate, case_data, strip_data, node_data, modes[1], tau,
+        _modal_force(c, theta[c], phi, rate, case_data, strip_data, node_data, modes[1], work,
                      out[c])  # fmt: skip
 
 
@@ -280,13 +320,28 @@ def _advance_case(
     rec_force: FloatArray,
     phi: FloatArray,
     rate: FloatArray,
-    tau: FloatArray,
+    work: FloatArray,
     new: FloatArray,
+    out_end: int,
+    modal_omega2: FloatArray,
+    resolved: FloatArray,
+    with_aoa: bool,
+    mass_moment: float,
+    mass_inertia: float,
+    modal: FloatArray,
+    flap: FloatArray,
+    fields: FloatArray,
+    loads: FloatArray,
 ) -> int:
     """Advance case c by ``steps`` steps (see :func:`advance_kernel`); returns its newest slot.
 
     Records (when ``record``) go to rows ``r0 .. r0 + steps - 1`` of ``rec_state`` and
-    ``rec_force``; ``phi``, ``rate``, ``tau`` (N,) and ``new`` (2m,) are scratch space.
+    ``rec_force``; ``phi``, ``rate`` (N,), ``work`` (7, N) and ``new`` (2m,) are scratch.
+    Rows ``r0 + 1 .. out_end - 1`` of the outputs ``flap``, ``fields`` and ``loads`` (the
+    states after steps, that is before the next ones; layouts of :func:`cycles_kernel`) are
+    evaluated on the way, from the strip wind the step's force already computed
+    (:func:`_row_loads`, the same numbers as :func:`_output_row`); ``out_end`` <= ``r0 + 1``
+    evaluates none (the output arguments are then not touched).
     """
     m = modes.shape[1]
     n = modes.shape[2]
@@ -324,8 +379,15 @@ def _advance_case(
             rate[p] = acc_rate
         theta = theta0 + (i + 1) * dtheta
         slot = slot + 1 if slot < 2 else 0
-        _modal_force(c, theta, phi, rate, case_data, strip_data, node_data, modes_in, tau,
-                     slots[c, slot])  # fmt: skip
+        force = slots[c, slot]
+        angle, flap_rate, flap_acc = _modal_force(c, theta, phi, rate, case_data, strip_data,
+                                                  node_data, modes_in, work, force)  # fmt: skip
+        r = r0 + i + 1
+        if r < out_end:
+            _row_loads(c, case_data, new, force, angle, flap_rate, flap_acc, phi, rate, work,
+                       strip_data, node_data, modes_out, modal_omega2, resolved, with_aoa,
+                       mass_moment, mass_inertia, modal, flap[r, c], fields[r, c],
+                       loads[r, c])  # fmt: skip
     return slot
 
 
@@ -373,13 +435,17 @@ def advance_kernel(
     record = rec_state.shape[0] > 0
     phi = np.empty(n)
     rate = np.empty(n)
-    tau = np.empty(n)
+    work = np.empty((_WORK_ROWS, n))
     new = np.empty(2 * m)
+    unused2 = np.empty((0, 0))
+    unused3 = np.empty((0, 0, 0))
+    unused4 = np.empty((0, 0, 0, 0))
     last = newest
     for c in range(cases):
         last = _advance_case(c, steps, newest, state, slots, coef, theta0[c], dtheta[c],
                              case_data, strip_data, node_data, modes, record, 0, rec_state,
-                             rec_force, phi, rate, tau, new)  # fmt: skip
+                             rec_force, phi, rate, work, new, 0, unused2, unused2, False, 0.0,
+                             0.0, new, unused3, unused4, unused3)  # fmt: skip
     return last
 
 
@@ -425,11 +491,15 @@ def outputs_kernel(
     rows = state.shape[0]
     m = modes.shape[1]
     mass_moment, mass_inertia = _mass_moments(node_data)
+    n = modes.shape[2]
     modal = np.empty(m)
+    phi = np.empty(n)
+    rate = np.empty(n)
+    work = np.empty((_WORK_ROWS, n))
     for r in range(rows):
         _output_row(state[r], force[r], phase[r], case[r], case_data, strip_data, node_data,
                     modes[0], modal_omega2, resolved, with_aoa, mass_moment, mass_inertia, modal,
-                    flap[r], fields[r], loads[r])  # fmt: skip
+                    phi, rate, work, flap[r], fields[r], loads[r])  # fmt: skip
 
 
 @_compiled(inline='always')
@@ -444,12 +514,17 @@ def _mass_moments(node_data: FloatArray) -> tuple[float, float]:
 
 
 @_compiled(inline='always')
-def _output_row(
-    state: FloatArray,
-    force: FloatArray,
-    theta: float,
+def _row_loads(
     c: int,
     case_data: FloatArray,
+    state: FloatArray,
+    force: FloatArray,
+    angle: float,
+    flap_rate: float,
+    flap_acc: float,
+    phi: FloatArray,
+    rate: FloatArray,
+    work: FloatArray,
     strip_data: FloatArray,
     node_data: FloatArray,
     modes_out: FloatArray,
@@ -463,55 +538,44 @@ def _output_row(
     fields: FloatArray,
     loads: FloatArray,
 ) -> None:
-    """Outputs of one state (2m,) with force (m,) of case c (see :func:`outputs_kernel`).
+    """Outputs of case c at a state (2m,) with force (m,), from its strip wind in ``work``.
 
-    Writes flap (3,), fields (4, N) and loads (5,); ``modal`` (m,) is scratch space.
+    ``phi``, ``rate`` (N,) are the nodal twist and rate of the state and ``work`` (7, N) its
+    wind (:func:`_strip_wind` at the same phase). Writes flap (3,), fields (4, N) and loads
+    (5,) as :func:`outputs_kernel` describes; ``modal`` (m,) is scratch space.
     """
     m = modes_out.shape[0]
     n = modes_out.shape[1]
+    u = case_data[c, 3]
     for j in range(m):
         modal[j] = (force[j] - modal_omega2[c, j] * state[j]) * resolved[c, j]
-    st = math.sin(theta)
-    omega = case_data[c, 0]
-    a = case_data[c, 1]
-    angle = a * st + case_data[c, 2]
-    flap_rate = (a * omega) * math.cos(theta)
-    flap_acc = -(a * omega * omega) * st
     flap[0] = angle
     flap[1] = flap_rate
     flap[2] = flap_acc
-    u = case_data[c, 3]
-    wc = case_data[c, 4] * math.cos(angle)
     thrust_aero = 0.0
     thrust_inertial = 0.0
     normal_sum = 0.0
     hinge_sum = 0.0
     for p in range(n):
-        phi = 0.0
-        rate = 0.0
         acc = 0.0
         for j in range(m):
-            mo = modes_out[j, p]
-            phi += state[j] * mo
-            rate += state[m + j] * mo
-            acc += modal[j] * mo
-        fields[0, p] = phi
-        fields[1, p] = rate
+            acc += modal[j] * modes_out[j, p]
+        fields[0, p] = phi[p]
+        fields[1, p] = rate[p]
         fields[2, p] = acc
-        sp = math.sin(phi)
-        cp = math.cos(phi)
-        pitch = node_data[4, p] * rate
-        inflow = wc - node_data[5, p] * flap_rate
-        normal = u * sp + inflow * cp + pitch
-        tangential = u * cp - inflow * sp
-        speed = math.sqrt(normal * normal + tangential * tangential + _FLOOR_SQUARED)
+        sp = work[_SIN, p]
+        cp = work[_COS, p]
+        normal = work[_NORMAL, p]
+        tangential = work[_TANGENTIAL, p]
+        speed = work[_SPEED, p]
+        pitch = node_data[4, p] * rate[p]
         lift = strip_data[0, c, p] * (normal * tangential)
         drag = strip_data[1, c, p] * (normal * normal)
-        s_b = inflow + pitch * cp
+        s_b = work[_INFLOW, p] + pitch * cp
         c_b = u + pitch * sp
         ta = (lift * s_b - drag * c_b) / speed
         na = (lift * c_b + drag * s_b) / speed
-        rate2 = rate * rate
+        rate2 = rate[p] * rate[p]
         ti = -node_data[1, p] * (acc * sp + rate2 * cp)
         ni = node_data[1, p] * (acc * cp - rate2 * sp)
         wp = _WINGS * node_data[3, p]
@@ -530,6 +594,50 @@ def _output_row(
     )
     loads[3] = hinge
     loads[4] = -flap_rate * hinge
+
+
+@_compiled(inline='always')
+def _output_row(
+    state: FloatArray,
+    force: FloatArray,
+    theta: float,
+    c: int,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes_out: FloatArray,
+    modal_omega2: FloatArray,
+    resolved: FloatArray,
+    with_aoa: bool,
+    mass_moment: float,
+    mass_inertia: float,
+    modal: FloatArray,
+    phi: FloatArray,
+    rate: FloatArray,
+    work: FloatArray,
+    flap: FloatArray,
+    fields: FloatArray,
+    loads: FloatArray,
+) -> None:
+    """Outputs of one state (2m,) with force (m,) of case c (see :func:`outputs_kernel`).
+
+    Writes flap (3,), fields (4, N) and loads (5,); ``modal`` (m,), ``phi``, ``rate`` (N,)
+    and ``work`` (7, N) are scratch space.
+    """
+    m = modes_out.shape[0]
+    n = modes_out.shape[1]
+    for p in range(n):
+        acc_phi = 0.0
+        acc_rate = 0.0
+        for j in range(m):
+            acc_phi += state[j] * modes_out[j, p]
+            acc_rate += state[m + j] * modes_out[j, p]
+        phi[p] = acc_phi
+        rate[p] = acc_rate
+    angle, flap_rate, flap_acc = _strip_wind(c, theta, phi, rate, case_data, node_data, work)
+    _row_loads(c, case_data, state, force, angle, flap_rate, flap_acc, phi, rate, work, strip_data,
+               node_data, modes_out, modal_omega2, resolved, with_aoa, mass_moment, mass_inertia,
+               modal, flap, fields, loads)  # fmt: skip
 
 
 # Run control of cycles_kernel, integer part (ictrl) and float part (fctrl).
@@ -656,7 +764,7 @@ def cycles_kernel(
     modes_out = modes[0]
     phi = np.empty(n)
     rate = np.empty(n)
-    tau = np.empty(n)
+    work = np.empty((_WORK_ROWS, n))
     new = np.empty(2 * m)
     modal = np.empty(m)
     sub_flap = np.empty(3)
@@ -675,19 +783,27 @@ def cycles_kernel(
             for i in range(spc):
                 rec_phase[r0 + i, c] = t0 + i * dtheta[c]
                 rec_time[r0 + i, c] = time0[c] + (i + 1) * h[c] - h[c]
+            # Outputs of every recorded row (full): a step evaluates those of the state it
+            # reaches (the next row), with the strip wind of its force; the first row of a
+            # call comes from the record. With keep_all the last step fills the next cycle's
+            # first row.
+            out_end = 0
+            if full:
+                out_end = r0 + spc + 1 if keep_all and local + 1 < limit else r0 + spc
             slot[c] = _advance_case(c, spc, slot[c], state, slots, coef, t0, dtheta[c],
                                     case_data, strip_data, node_data, modes, True, r0,
-                                    rec_state, rec_force, phi, rate, tau, new)  # fmt: skip
+                                    rec_state, rec_force, phi, rate, work, new, out_end,
+                                    modal_omega2, resolved, with_aoa, mass_moment, mass_inertia,
+                                    modal, flap, fields, loads)  # fmt: skip
             theta0[c] = t0 + spc * dtheta[c]
             time0[c] = time0[c] + spc * h[c]
             # outputs: every recorded row (full), else only the rows of the settle test
             if full:
-                for i in range(spc):
-                    r = r0 + i
-                    _output_row(rec_state[r, c], rec_force[r, c], rec_phase[r, c], c,
+                if local == 0 or not keep_all:
+                    _output_row(rec_state[r0, c], rec_force[r0, c], rec_phase[r0, c], c,
                                 case_data, strip_data, node_data, modes_out, modal_omega2,
-                                resolved, with_aoa, mass_moment, mass_inertia, modal,
-                                flap[r, c], fields[r, c], loads[r, c])  # fmt: skip
+                                resolved, with_aoa, mass_moment, mass_inertia, modal, phi, rate,
+                                work, flap[r0, c], fields[r0, c], loads[r0, c])  # fmt: skip
                 for qi in range(q_rows):
                     r = r0 + sub_rows[qi]
                     signal[0, qi] = loads[r, c, 0]
@@ -698,8 +814,8 @@ def cycles_kernel(
                     r = r0 + sub_rows[qi]
                     _output_row(rec_state[r, c], rec_force[r, c], rec_phase[r, c], c,
                                 case_data, strip_data, node_data, modes_out, modal_omega2,
-                                resolved, False, mass_moment, mass_inertia, modal, sub_flap,
-                                sub_fields, sub_loads)  # fmt: skip
+                                resolved, False, mass_moment, mass_inertia, modal, phi, rate,
+                                work, sub_flap, sub_fields, sub_loads)  # fmt: skip
                     signal[0, qi] = sub_loads[0]
                     signal[1, qi] = sub_loads[4]
                     signal[2, qi] = sub_fields[0, n - 1]
