@@ -262,6 +262,7 @@ def test_log_time_follows_sim_time(
         ({'topics': ['/a'], 'storage': 'sqlite3', 'compression': 'zstd'}, r'needs storage mcap'),
         ({'topics': ['/a'], 'queue_depth': 0}, r'queue_depth.*(1|range)'),
         ({'topics': ['/a'], 'max_cache_size': -5}, r'max_cache_size=-5 B must be >= 0'),
+        ({'topics': ['/a'], 'receive_batch_s': 0.2}, r'receive_batch_s.*(range|0\.05)'),
         ({'topics': ['/a'], 'discovery_period_s': 0.0}, r'discovery_period_s.*0\.01'),
         ({'regex': '(unclosed'}, r"regex='\(unclosed' is not a valid Python regular expression"),
         ({'topics': ['/a'], 'exclude_regex': '['}, r'exclude_regex=.* not a valid'),

@@ -29,3 +29,4 @@
     discovery_period_s: 0.2  # [s] graph polling until every listed topic has a publisher
     queue_depth: 1000        # [messages] KEEP_LAST depth of every subscription
     max_cache_size: 104857600  # [B] bound of the queue to the writer thread (100 MiB)
+    receive_batch_s: 0.002   # [s] pause after each callback: messages taken in batches (CPU)

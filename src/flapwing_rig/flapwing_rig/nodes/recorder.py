@@ -36,7 +36,11 @@ Why a SingleThreadedExecutor (not the MultiThreadedExecutor): measured on this 2
 draining each ready subscription in its callback (``take_message`` until empty, as the executor
 itself takes messages) ~0.4 core, for receiving alone. The whole recorder at that load, with
 writing and fsync: 0.49 core, nothing lost (benchmarks/recorder_throughput.py, 60 s). The writer
-thread supplies the decoupling that the multi-threaded executor would.
+thread supplies the decoupling that the multi-threaded executor would. At that rate most
+wake-ups still found a single message to take (0.86 core in a later run of the benchmark); a
+pause of ``receive_batch_s`` (2 ms) after each callback lets messages gather so that one
+callback drains several: 0.29 core, nothing lost. Their log time is then up to a few pauses
+after their arrival (header stamps are untouched).
 
 Stopping: SIGINT and SIGTERM finalise the bag (pending messages written, last file closed,
 ``metadata.yaml`` written) and log a summary; exit status 0 (1 if writing failed, 2 if the
@@ -114,6 +118,10 @@ WRITER_POLL_S = 0.01
 # Messages taken per callback beyond the one the executor delivered; bounded so that one busy
 # topic cannot starve the others or the timers.
 DRAIN_LIMIT = 256
+# Pause of the executor thread after each callback [s]: messages then arrive in batches that one
+# callback drains, instead of one executor round trip (~100 us of Python) per message. Measured
+# (benchmarks/recorder_throughput.py, 3 x 2 kHz + 640 Hz): 0.86 core without, 0.29 core at 2 ms.
+DEFAULT_RECEIVE_BATCH_S = 0.002
 _NS_PER_S = 1_000_000_000
 
 
@@ -137,6 +145,9 @@ class RecorderConfig:
         queue_depth: KEEP_LAST depth of every subscription [messages].
         max_cache_size: Bound of the queue between executor and writer thread [bytes];
             0 = unbounded.
+        receive_batch_s: Pause of the executor thread after each callback [s] (messages are
+            taken in batches; their log time is up to a few pauses after their arrival);
+            0 = no pause.
     """
 
     topics: tuple[str, ...] = ()
@@ -153,6 +164,7 @@ class RecorderConfig:
     discovery_period_s: float = 0.2
     queue_depth: int = DEFAULT_QUEUE_DEPTH
     max_cache_size: int = DEFAULT_MAX_CACHE_SIZE
+    receive_batch_s: float = DEFAULT_RECEIVE_BATCH_S
     bag_options: BagWriterOptions = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -182,6 +194,9 @@ class RecorderConfig:
             raise ConfigError(msg)
         if self.max_cache_size < 0:
             msg = f'max_cache_size={self.max_cache_size} B must be >= 0 (0 = unbounded)'
+            raise ConfigError(msg)
+        if not 0.0 <= self.receive_batch_s <= 0.05:
+            msg = f'receive_batch_s={self.receive_batch_s} must be in [0, 0.05] s (0 = no pause)'
             raise ConfigError(msg)
         for i, name in enumerate(self.topics):
             if not name.strip():
@@ -255,6 +270,15 @@ def declare_config(node: Node) -> RecorderConfig:
                 d.max_cache_size,
                 'Bound of the queue to the writer thread, 0 = unbounded',
                 {'unit': 'B', 'min': 0},
+            ),
+            (
+                'receive_batch_s',
+                d.receive_batch_s,
+                (
+                    'Pause after each callback so that messages are taken in batches (CPU); '
+                    'their log time is then up to a few pauses late, 0 = no pause'
+                ),
+                {'unit': 's', 'min': 0.0, 'max': 0.05},
             ),
         ]
         for name, default, text, extra in spec:
@@ -823,6 +847,8 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         while not stop.is_set() and node.failed is None:
             executor.spin_once(timeout_sec=0.1)
+            if node.config.receive_batch_s:
+                time.sleep(node.config.receive_batch_s)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
