@@ -41,7 +41,9 @@ REPO = Path(__file__).resolve().parents[1]
 PRIOR_FORWARD_SPEED = 4.0
 STEP_LINE = re.compile(r'step (\d+)/(\d+) f=([\d.]+) Hz(.*)')
 REACHED_LINE = re.compile(r'stiffness steady: GJ = ([\d.eE+-]+) N m\^2 at f = ([\d.]+) Hz')
-# --mcu: niceness of the emulated chip and of the rig node (see graph()).
+# --mcu: scheduling of the emulated chip (SCHED_FIFO priority, and niceness where that is not
+# permitted) and the niceness of the rig node (see graph()).
+MCU_REALTIME_PRIORITY = 20
 MCU_NICE = -10
 MCU_RIG_NICE = -5
 LIVE_PORTS = (8765, 8766)  # the live node's defaults: Foxglove WebSocket, bench page (HTTP)
@@ -275,9 +277,10 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
     if args.mcu:  # the firmware's real ELF in simavr, with the same bench physics around it
         at = next(i for i, spec in enumerate(specs) if spec.name == 'virtual_rig')
         # The emulated chip stands in for a microcontroller with a core of its own; here it
-        # shares 2 cores with the graph, so it runs at a higher priority (nice -10), and so does
-        # the rig node that feeds its watchdog (nice -5): at equal priority the emulator fell
-        # to 0.78x real time and the rig's heartbeats stalled past the 200 ms device watchdog.
+        # shares 2 cores with the graph. At equal priority it fell to 0.78x real time; at nice
+        # -10 it still spent 40-68 % of the wall time runnable but waiting in the run queue
+        # (/proc/PID/schedstat) and ran at 0.77-0.99x real time; with SCHED_FIFO it waits 0 %
+        # and keeps real time. The rig node that feeds its watchdog runs at nice -5.
         specs[at] = ProcessSpec(
             name='emulated_mcu',
             package='flapwing_rig',
@@ -291,6 +294,8 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
                 '7',
                 '--events',
                 str(out / 'emulated_mcu.jsonl'),
+                '--realtime-priority',
+                str(MCU_REALTIME_PRIORITY),
             ),
             ready=re.escape(str(tty)),
             is_node=False,

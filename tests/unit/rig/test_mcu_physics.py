@@ -96,3 +96,37 @@ def test_help_lists_the_options() -> None:
     text = build_parser().format_help()
     for option in ('--link', '--firmware-dir', '--events', '--motor-hz-per-volt', '--supply-v'):
         assert option in text
+
+
+def test_realtime_priority_out_of_range_is_refused_with_its_range(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from flapwing_rig.tools import emulated_mcu
+
+    with pytest.raises(SystemExit) as exit_info:
+        emulated_mcu.main(['--link', '/tmp/unused-link', '--realtime-priority', '120'])
+    assert exit_info.value.code == 2
+    assert '--realtime-priority must be in [0, 99] (got 120)' in capsys.readouterr().err
+
+
+def test_realtime_scheduling_is_set_on_every_thread_or_the_reason_is_given() -> None:
+    """SCHED_FIFO on a child process, or (without CAP_SYS_NICE) a message saying why not."""
+    import os
+    import subprocess
+
+    from flapwing_rig.tools.emulated_mcu import _set_fifo
+
+    child = subprocess.Popen(['sleep', '30'])
+    try:
+        problem = _set_fifo(child.pid, 5)
+        policy = os.sched_getscheduler(child.pid)
+        if problem is None:
+            assert policy == os.SCHED_FIFO
+            assert os.sched_getparam(child.pid).sched_priority == 5
+        else:
+            assert policy != os.SCHED_FIFO
+            assert 'cannot set SCHED_FIFO' in problem
+            assert 'normal scheduling' in problem
+    finally:
+        child.kill()
+        child.wait()

@@ -120,6 +120,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--duration', type=float, help='stop after this long [s] (default: forever)')
     p.add_argument('--events', type=Path, help='write the harness events (JSON lines) to FILE')
     p.add_argument('--stats-every', type=float, default=1.0, help='stats event period [s]')
+    p.add_argument(
+        '--realtime-priority',
+        type=int,
+        default=0,
+        metavar='N',
+        help='SCHED_FIFO priority 1-99 for the harness and the physics side, 0 for normal '
+        'scheduling (default). The emulated chip stands in for a microcontroller with a core '
+        'of its own: on a loaded PC a normal-priority harness waits in the run queue and falls '
+        'behind real time. Needs CAP_SYS_NICE; without it a warning, then normal scheduling',
+    )
     g = p.add_argument_group('bench (the virtual rig models around the chip)')
     g.add_argument('--seed', type=int, default=0, help='random seed; -1 fresh entropy')
     g.add_argument('--noise-scale', type=float, help='scale every noise/drift term (0: none)')
@@ -163,6 +173,16 @@ def _bench_config(args: argparse.Namespace) -> tuple[McuBenchConfig, str]:
         virtual['faults'] = faults
     config = DeviceConfig.from_mapping({'virtual': virtual})
     return McuBenchConfig(rig=config.virtual.rig, supply_v=args.supply_v), args.load_model
+
+
+def _set_fifo(pid: int, priority: int) -> str | None:
+    """SCHED_FIFO at ``priority`` for every thread of process ``pid``; the error, if any."""
+    try:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:
+        return f'--realtime-priority {priority}: cannot set SCHED_FIFO ({err}); normal scheduling'
+    return None
 
 
 def _diag_address(elf: Path) -> int:
@@ -243,6 +263,13 @@ def _serve(args: argparse.Namespace, paths: FirmwarePaths, bench: McuBench) -> i
     assert proc.stdout is not None
     pump = _EventPump(proc.stdout, sink)
     pump.start()
+    if args.realtime_priority:
+        # the harness and this process (the physics it waits for), every thread of both
+        for pid in (proc.pid, os.getpid()):
+            problem = _set_fifo(pid, args.realtime_priority)
+            if problem is not None:
+                print(f'emulated_mcu: {problem}', file=sys.stderr, flush=True)
+                break
     t0 = time.monotonic()
     deadline = t0 + args.duration if args.duration is not None else math.inf
     status = 0
@@ -291,6 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``emulated_mcu``; returns the exit status (2: bad options / not built)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not 0 <= args.realtime_priority <= 99:
+        parser.error(f'--realtime-priority must be in [0, 99] (got {args.realtime_priority})')
     try:
         paths = find_firmware(args.firmware_dir)
         config, load_model = _bench_config(args)
