@@ -13,7 +13,7 @@ PORT ?= /dev/ttyACM0
 BOARD ?= mega2560
 SRC := src/main.c src/proto.c
 HDR := src/proto.h src/config.h src/board.h src/crc_table.inc
-CFLAGS_AVR := -std=gnu11 -Os -Wall -Wextra -Werror -ffunction-sections -fdata-sections \
+CFLAGS_AVR := -std=gnu11 -O2 -Wall -Wextra -Werror -ffunction-sections -fdata-sections \
 	-DF_CPU=16000000UL -Wl,--gc-sections
 HOST_CFLAGS := -std=c11 -O2 -Wall -Wextra -Werror
 

@@ -28,9 +28,12 @@
 /* ---- timing */
 #define SAMPLE_RATE_HZ 2000u /* SAMPLE frames per second, from Timer1 in CTC mode */
 #define TICK_US (1000000UL / SAMPLE_RATE_HZ)
-/* Motor control (ramps, frequency loop, stall check) runs every CONTROL_DIV ticks (500 Hz):
- * its soft-float arithmetic at 2 kHz would not fit the 8000-cycle tick next to the stream. */
-#define CONTROL_DIV 4u
+/* Motor control (ramps, frequency loop, stall check) runs every CONTROL_DIV ticks (250 Hz):
+ * its soft-float arithmetic at 2 kHz would not fit the 8000-cycle tick next to the stream. At
+ * every 4th tick (500 Hz) the main loop needed 8,500 cycles a tick with the motor running in
+ * FREQUENCY mode (emulated chip: 1,880 ticks/s, falling behind the 2 kHz timer without end).
+ * 4 ms is still far below the motor's 0.25 s time constant and the flap period (>= 50 ms). */
+#define CONTROL_DIV 8u
 #define CONTROL_HZ (SAMPLE_RATE_HZ / CONTROL_DIV)
 #define TIMER1_PRESCALE 8u /* 2 MHz timer clock: 0.5 us resolution of device_time_us */
 #define TIMER1_TOP ((F_CPU / TIMER1_PRESCALE / SAMPLE_RATE_HZ) - 1UL)

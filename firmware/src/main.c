@@ -26,6 +26,7 @@ static volatile uint8_t rx_ring[RX_RING_SIZE];
 static volatile uint8_t rx_head, rx_tail;
 static volatile uint8_t rx_overflow; /* bytes lost because the main loop fell behind */
 static volatile uint8_t uart_break;
+_Static_assert((TX_RING_SIZE & (TX_RING_SIZE - 1u)) == 0, "TX_RING_SIZE: a power of 2");
 static volatile uint8_t tx_ring[TX_RING_SIZE];
 static volatile uint16_t tx_head, tx_tail;
 
@@ -45,13 +46,14 @@ ISR(UART_RX_VECT) {
     rx_head = next;
 }
 
-ISR(UART_UDRE_VECT) {
-    if (tx_tail == tx_head) {
+ISR(UART_UDRE_VECT) { /* one byte per interrupt: the hot path of the stream (36 per tick) */
+    uint16_t tail = tx_tail; /* one read of each volatile index */
+    if (tail == tx_head) {
         UCSR0B &= (uint8_t)~_BV(UDRIE0);
         return;
     }
-    UDR0 = tx_ring[tx_tail];
-    tx_tail = (uint16_t)((tx_tail + 1) % TX_RING_SIZE);
+    UDR0 = tx_ring[tail];
+    tx_tail = (uint16_t)((tail + 1u) & (TX_RING_SIZE - 1u));
 }
 
 static uint16_t tx_free(void) {
@@ -129,9 +131,13 @@ static void send_nack(const proto_command_t *c, uint8_t reason) {
 
 /* ------------------------------------------------------------------ time base (Timer1) */
 static volatile uint32_t tick_count;   /* sample ticks since start (ISR) */
+static volatile uint8_t tick_pending;  /* set with each tick, cleared by the main loop */
 static uint32_t ticks_done;            /* ticks processed by the main loop */
 
-ISR(TIMER1_COMPA_vect) { tick_count++; }
+ISR(TIMER1_COMPA_vect) {
+    tick_count++;
+    tick_pending = 1;
+}
 
 /* Device time [us] from the tick counter and Timer1; call with interrupts disabled. */
 static uint32_t now_us_locked(void) {
@@ -279,9 +285,17 @@ static void motor_stop(uint16_t latch) {
     latched |= latch;
 }
 
+/* The soft-float division costs ~500 cycles; the period changes at most once per tach pulse
+ * (or while it grows after the last one), so the last result is kept. */
 static float measured_frequency_hz(uint32_t period_us) {
+    static uint32_t last_period;
+    static float last_hz;
     if (period_us == 0) return 0.0f;
-    return 1.0e6f / ((float)period_us * (float)TACH_PULSES_PER_REV);
+    if (period_us != last_period) {
+        last_period = period_us;
+        last_hz = 1.0e6f / ((float)period_us * (float)TACH_PULSES_PER_REV);
+    }
+    return last_hz;
 }
 
 /* ------------------------------------------------------------------ tare */
@@ -416,7 +430,8 @@ static void tick(void) {
         if (mode == MODE_VOLTAGE) {
             v = setpoint;
         } else { /* FREQUENCY: feed-forward from the nominal motor map + PI on the tachometer */
-            float ff = setpoint > 0.0f ? MOTOR_DEADBAND_V + setpoint / MOTOR_HZ_PER_V : 0.0f;
+            float ff = setpoint > 0.0f ? MOTOR_DEADBAND_V + setpoint * (1.0f / MOTOR_HZ_PER_V)
+                                       : 0.0f;
             /* Feedback only once the tachometer measures a period (two pulses): before that
              * the error is meaningless and integrating it would wind the voltage up. */
             float err = period ? setpoint - measured_frequency_hz(period) : 0.0f;
@@ -502,10 +517,12 @@ static void tick(void) {
         rx_overflow = 0;
         fw_diag.rx_overflows++;
     }
-    memcpy((void *)&fw_diag.rx, &decoder.stats, sizeof decoder.stats);
-    fw_diag.frames_dropped = frames_dropped;
-    fw_diag.encoder_errors = encoder_errors;
-    fw_diag.ticks = now_tick;
+    if ((now_tick & 15u) == 0) { /* the debugger's view, 125 times a second, not every tick */
+        memcpy((void *)&fw_diag.rx, &decoder.stats, sizeof decoder.stats);
+        fw_diag.frames_dropped = frames_dropped;
+        fw_diag.encoder_errors = encoder_errors;
+        fw_diag.ticks = now_tick;
+    }
 }
 
 /* ------------------------------------------------------------------ start-up */
@@ -556,15 +573,18 @@ int main(void) {
     set_sleep_mode(SLEEP_MODE_IDLE);
     for (;;) {
         wdt_reset();
+        /* Idle: sleep until a tick is pending. The UART interrupts wake the CPU 36 times a tick
+         * while streaming, so this inner loop is kept to a one-byte test. */
         cli();
-        uint32_t due = tick_count;
-        if (due == ticks_done) { /* nothing pending: sleep until the next interrupt */
+        while (!tick_pending) {
             sleep_enable();
             sei();
             sleep_cpu();
             sleep_disable();
-            continue;
+            cli();
         }
+        tick_pending = 0;
+        uint32_t due = tick_count;
         sei();
         while (ticks_done != due) {
             ticks_done++;

@@ -284,6 +284,15 @@ def test_frequency_command_is_followed_through_the_tachometer_loop(
     assert f == pytest.approx(5.0, abs=0.15)
     # Feed-forward alone gives 1 + 5 / 1.25 = 5 V (4 Hz on this plant); the loop adds ~1 V.
     assert volts == pytest.approx(1.0 + 5.0 / PLANT_HZ_PER_V, abs=0.3)
+    # The main loop keeps up with the 2 kHz timer while the frequency loop runs: ticks processed
+    # per second of device time over the last 2 s (stats every 0.2 s; the firmware refreshes the
+    # count every 16 ticks, hence the tolerance). The control step every 4th tick made it fall
+    # behind for good: 1,880 ticks/s at 6 Hz, sample times labelled up to seconds late.
+    stats = bench.mcu.read_events('stats')[-11:]
+    ticks = stats[-1]['firmware']['ticks'] - stats[0]['firmware']['ticks']
+    span = stats[-1]['t_s'] - stats[0]['t_s']
+    assert span > 1.5
+    assert ticks / span == pytest.approx(2000.0, abs=12.0)
 
 
 def test_voltage_then_stop(bench: Bench, listener: Listener) -> None:
