@@ -13,6 +13,10 @@ Compiled code is cached on disk (``cache=True``). The cache lives in
 ``$FLAPWING_NUMBA_CACHE``, else ``$XDG_CACHE_HOME/flapwing/numba`` (default
 ``~/.cache/flapwing/numba``), set as ``NUMBA_CACHE_DIR`` unless the caller already chose one;
 ``scripts/bootstrap.sh`` warms it (:func:`warm`), so a node or ``model`` call compiles nothing.
+
+Every kernel lives in this one module on purpose (it is past the usual size for one concern):
+numba invalidates a cached kernel by its own file's timestamp only, so a kernel that inlined a
+helper from another module would keep running the old helper after that module changed.
 """
 
 from __future__ import annotations
