@@ -27,6 +27,6 @@
     fsync: true              # also force each flush to the device (power loss)
     compression: none        # none | zstd (mcap only)
     discovery_period_s: 0.2  # [s] graph polling until every listed topic has a publisher
-    queue_depth: 1000        # [messages] KEEP_LAST depth of every subscription
+    queue_depth: 4000        # [messages] KEEP_LAST depth of every subscription (2 s at 2 kHz)
     max_cache_size: 104857600  # [B] bound of the queue to the writer thread (100 MiB)
     receive_batch_s: 0.002   # [s] pause after each callback: messages taken in batches (CPU)

@@ -18,7 +18,7 @@ How (docs/bags.md): each subscription is ``raw=True``, so the serialized CDR byt
 into :class:`~flapwing_rig.bags.BagWriter` (no deserialise/serialise round trip); the log time is
 the node clock at reception (so ``use_sim_time`` works). The subscription QoS follows the
 publishers' offered QoS like rosbag2 (#355): RELIABLE only if every publisher is reliable,
-TRANSIENT_LOCAL only if every publisher is; KEEP_LAST with ``queue_depth`` (>= 1000 by default)
+TRANSIENT_LOCAL only if every publisher is; KEEP_LAST with ``queue_depth`` (4000 by default)
 so a burst does not overflow the queue. Message definitions and RIHS01 hashes come from the bag
 layer's typestore (standard Jazzy types plus flapwing_msgs; other installed types are loaded with
 :func:`~flapwing_rig.bags.ensure_type`); a topic whose publisher reports a different type hash is
@@ -39,8 +39,9 @@ writing and fsync: 0.49 core, nothing lost (benchmarks/recorder_throughput.py, 6
 thread supplies the decoupling that the multi-threaded executor would. At that rate most
 wake-ups still found a single message to take (0.86 core in a later run of the benchmark); a
 pause of ``receive_batch_s`` (2 ms) after each callback lets messages gather so that one
-callback drains several: 0.29 core, nothing lost. Their log time is then up to a few pauses
-after their arrival (header stamps are untouched).
+callback drains several: 0.29 core, nothing lost. No pause follows a callback that took a
+backlog (``BACKLOG_MESSAGES``): 0.41 core, and bursts are drained at once. Log times are then up
+to a few pauses after their arrival (header stamps are untouched).
 
 Stopping: SIGINT and SIGTERM finalise the bag (pending messages written, last file closed,
 ``metadata.yaml`` written) and log a summary; exit status 0 (1 if writing failed, 2 if the
@@ -111,8 +112,9 @@ from flapwing_sim.ros_common import (
 NODE_NAME = 'recorder'
 # rosbag2's --max-cache-size default (ros2bag/verb/record.py, Jazzy): 100 MiB.
 DEFAULT_MAX_CACHE_SIZE = 100 * 1024 * 1024
-# Subscription depth: 1000 messages is 0.5 s at 2 kHz, far more than an executor hiccup.
-DEFAULT_QUEUE_DEPTH = 1000
+# Subscription depth: 4000 messages is 2 s at 2 kHz. 1000 (0.5 s) lost ~0.5 s chunks of rig/wrench
+# when the recorder was descheduled beside the whole --mcu demo graph on the 2-core VM.
+DEFAULT_QUEUE_DEPTH = 4000
 # Writer-thread poll period [s]: adds at most this to the crash-loss bound (docs/bags.md).
 WRITER_POLL_S = 0.01
 # Messages taken per callback beyond the one the executor delivered; bounded so that one busy
@@ -122,6 +124,8 @@ DRAIN_LIMIT = 256
 # callback drains, instead of one executor round trip (~100 us of Python) per message. Measured
 # (benchmarks/recorder_throughput.py, 3 x 2 kHz + 640 Hz): 0.86 core without, 0.29 core at 2 ms.
 DEFAULT_RECEIVE_BATCH_S = 0.002
+# ... except after a callback that took at least this many messages (a backlog to work off).
+BACKLOG_MESSAGES = 64
 _NS_PER_S = 1_000_000_000
 
 
@@ -497,6 +501,7 @@ class Recorder(Node):
         self._refused: dict[str, str] = {}
         self._paused = False
         self._discarded_paused = 0
+        self.taken = 0  # messages taken since the main loop last looked (receive_batch_s)
         self._failed: BagError | None = None
         self._closed: WrittenBag | None = None
         self._rec_clock = self.get_clock()
@@ -665,6 +670,7 @@ class Recorder(Node):
         now = self._rec_clock.now
 
         def on_message(data: bytes) -> None:
+            self.taken += 1
             if self._paused:
                 self._discarded_paused += 1
                 return
@@ -847,7 +853,10 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         while not stop.is_set() and node.failed is None:
             executor.spin_once(timeout_sec=0.1)
-            if node.config.receive_batch_s:
+            # Pause only while messages trickle in; a callback that took a backlog (a burst,
+            # or catching up after this process was descheduled) is followed at once.
+            taken, node.taken = node.taken, 0
+            if node.config.receive_batch_s and taken < BACKLOG_MESSAGES:
                 time.sleep(node.config.receive_batch_s)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
