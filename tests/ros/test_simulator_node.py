@@ -115,12 +115,14 @@ def test_rate_and_samples_per_cycle_at_real_time(ros_context: Any, executor: Any
     assert np.all(np.abs(np.diff(stamps) - 1e9 / (spc * f)) <= 1.0)
     # Published rate = spc f against the clock: receive time vs stamp has slope 1 and the
     # stamps track the clock (median lag). Bounds for a loaded 2-core CI machine, where this
-    # process may get half a core: slope +-10 % and lag < 100 ms (idle: slope 1.00 and ~1 ms;
-    # seen at load average 4: 1.037 and 18 ms). A pacing error (2x, or model time / r) is far
-    # outside; the benchmark measures the rate to 0.5 % over 60 s in a separate process.
+    # process may get half a core: slope +-25 % and lag < 100 ms (idle: slope 1.00 and ~1 ms;
+    # seen at load average 4: 1.037 and 18 ms; in a fresh-clone CI run 1.126, this test's own
+    # executor falling behind by ~160 ms over the 1.3 s window). A pacing error (2x, or model
+    # time / r) is still far outside; the benchmark measures the rate to 0.5 % over 60 s in a
+    # separate process.
     recv = np.asarray(got.received_ns)
     slope = np.polyfit((stamps - stamps[0]) / 1e9, (recv - stamps[0]) / 1e9, 1)[0]
-    assert slope == pytest.approx(1.0, abs=0.10)
+    assert slope == pytest.approx(1.0, abs=0.25)
     assert 0 <= np.median(recv - stamps) < 100_000_000
     assert len(got.wrench) >= len(got.twist) - 3
     assert len(got.power) >= len(got.twist) - 3
