@@ -94,6 +94,22 @@ _WORK_ROWS = 7
 
 
 @_compiled(inline='always')
+def _nodal_twist(
+    eta: FloatArray, modes_out: FloatArray, phi: FloatArray, rate: FloatArray
+) -> None:
+    """Nodal twist and rate (N,) of a modal state [eta, eta'] (2m,): phi = eta @ modes_out."""
+    m = modes_out.shape[0]
+    for p in range(modes_out.shape[1]):
+        acc_phi = 0.0
+        acc_rate = 0.0
+        for j in range(m):
+            acc_phi += eta[j] * modes_out[j, p]
+            acc_rate += eta[m + j] * modes_out[j, p]
+        phi[p] = acc_phi
+        rate[p] = acc_rate
+
+
+@_compiled(inline='always')
 def _strip_wind(
     c: int,
     theta: float,
@@ -191,20 +207,12 @@ def forcing_kernel(
     above :data:`CASE_FIELDS`.
     """
     cases = state.shape[0]
-    m = modes.shape[1]
     n = modes.shape[2]
     phi = np.empty(n)
     rate = np.empty(n)
     work = np.empty((_WORK_ROWS, n))
     for c in range(cases):
-        for p in range(n):
-            acc_phi = 0.0
-            acc_rate = 0.0
-            for j in range(m):
-                acc_phi += state[c, j] * modes[0, j, p]
-                acc_rate += state[c, m + j] * modes[0, j, p]
-            phi[p] = acc_phi
-            rate[p] = acc_rate
+        _nodal_twist(state[c], modes[0], phi, rate)
         _modal_force(c, theta[c], phi, rate, case_data, strip_data, node_data, modes[1], work,
                      out[c])  # fmt: skip
 
@@ -348,7 +356,6 @@ def _advance_case(
     evaluates none (the output arguments are then not touched).
     """
     m = modes.shape[1]
-    n = modes.shape[2]
     modes_out = modes[0]
     modes_in = modes[1]
     for i in range(steps):
@@ -373,14 +380,7 @@ def _advance_case(
                       + coef[k, c, 3, q] * g1 + coef[k, c, 4, q] * g2)  # fmt: skip
         for j in range(2 * m):
             state[c, j] = new[j]
-        for p in range(n):
-            acc_phi = 0.0
-            acc_rate = 0.0
-            for j in range(m):
-                acc_phi += new[j] * modes_out[j, p]
-                acc_rate += new[m + j] * modes_out[j, p]
-            phi[p] = acc_phi
-            rate[p] = acc_rate
+        _nodal_twist(new, modes_out, phi, rate)
         theta = theta0 + (i + 1) * dtheta
         slot = slot + 1 if slot < 2 else 0
         force = slots[c, slot]
@@ -628,16 +628,7 @@ def _output_row(
     Writes flap (3,), fields (4, N) and loads (5,); ``modal`` (m,), ``phi``, ``rate`` (N,)
     and ``work`` (7, N) are scratch space.
     """
-    m = modes_out.shape[0]
-    n = modes_out.shape[1]
-    for p in range(n):
-        acc_phi = 0.0
-        acc_rate = 0.0
-        for j in range(m):
-            acc_phi += state[j] * modes_out[j, p]
-            acc_rate += state[m + j] * modes_out[j, p]
-        phi[p] = acc_phi
-        rate[p] = acc_rate
+    _nodal_twist(state, modes_out, phi, rate)
     angle, flap_rate, flap_acc = _strip_wind(c, theta, phi, rate, case_data, node_data, work)
     _row_loads(c, case_data, state, force, angle, flap_rate, flap_acc, phi, rate, work, strip_data,
                node_data, modes_out, modal_omega2, resolved, with_aoa, mass_moment, mass_inertia,
