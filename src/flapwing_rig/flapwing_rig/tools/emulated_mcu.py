@@ -46,6 +46,7 @@ from flapwing_rig.devices.config import DeviceConfig
 from flapwing_rig.devices.mcu_physics import OUT_MSG, McuBench, McuBenchConfig, PwmBatch
 from flapwing_rig.devices.virtual_device import make_load_model
 from flapwing_rig.errors import ConfigError, DeviceError
+from flapwing_sim.realtime import set_fifo
 
 __all__ = ['FirmwarePaths', 'build_parser', 'find_firmware', 'main']
 
@@ -176,13 +177,11 @@ def _bench_config(args: argparse.Namespace) -> tuple[McuBenchConfig, str]:
 
 
 def _set_fifo(pid: int, priority: int) -> str | None:
-    """SCHED_FIFO at ``priority`` for every thread of process ``pid``; the error, if any."""
-    try:
-        for tid in os.listdir(f'/proc/{pid}/task'):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as err:
-        return f'--realtime-priority {priority}: cannot set SCHED_FIFO ({err}); normal scheduling'
-    return None
+    """SCHED_FIFO at ``priority`` for every thread of process ``pid``; the problem, if any."""
+    err = set_fifo(pid, priority)
+    if err is None:
+        return None
+    return f'--realtime-priority {priority}: cannot set SCHED_FIFO ({err}); normal scheduling'
 
 
 def _diag_address(elf: Path) -> int:

@@ -150,6 +150,7 @@ from flapwing_sim.core import (
 )
 from flapwing_sim.core.simulation import LIVE_KEYS
 from flapwing_sim.errors import ParameterError, SolverError
+from flapwing_sim.realtime import set_fifo
 from flapwing_sim.ros_common import (
     ERROR,
     OK,
@@ -592,16 +593,9 @@ class SimulatorNode(Node):
             self._wake.clear()
 
     def _set_realtime(self, priority: int) -> None:
-        """SCHED_FIFO for every thread of this process (Linux: one tid per thread).
-
-        All of them, not only the publishing thread: a normal-priority thread that holds the
-        GIL (the executor) or delivers the data (the DDS threads) would otherwise delay the
-        real-time one whenever the machine is loaded (priority inversion).
-        """
-        try:
-            for tid in os.listdir('/proc/self/task'):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as err:
+        """SCHED_FIFO for every thread of this process (:func:`flapwing_sim.realtime.set_fifo`)."""
+        err = set_fifo(os.getpid(), priority)
+        if err is not None:
             self.get_logger().warn(
                 f'realtime_priority {priority}: cannot set SCHED_FIFO ({err}); '
                 'running at normal priority'
