@@ -46,6 +46,7 @@ REACHED_LINE = re.compile(r'stiffness steady: GJ = ([\d.eE+-]+) N m\^2 at f = ([
 MCU_REALTIME_PRIORITY = 20
 MCU_NICE = -10
 MCU_RIG_NICE = -5
+MCU_RIG_SAMPLE_DEPTH = 4096
 LIVE_PORTS = (8765, 8766)  # the live node's defaults: Foxglove WebSocket, bench page (HTTP)
 
 
@@ -302,7 +303,12 @@ def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
             nice=MCU_NICE,
         )
         rig = next(i for i, spec in enumerate(specs) if spec.name == 'rig')
-        specs[rig] = dataclasses.replace(specs[rig], nice=MCU_RIG_NICE)
+        # Writers that keep 2 s of samples (default 1024, 0.5 s): beside the emulator, a
+        # descheduled recorder lost 4,762-7,895 rig/wrench samples of a run with 1024, none with
+        # 4096 (3 runs). Not the default: a fresh-clone CI run with 4096 in the plain demo
+        # tripped the rig on no_ack, and the writer's history work grows with its depth.
+        parameters = {**specs[rig].parameters, 'sample_queue_depth': MCU_RIG_SAMPLE_DEPTH}
+        specs[rig] = dataclasses.replace(specs[rig], nice=MCU_RIG_NICE, parameters=parameters)
     return specs
 
 

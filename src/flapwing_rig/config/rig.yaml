@@ -78,7 +78,7 @@
     poll_rate_hz: 100.0             # device queue drained this often (2 kHz: ~20 samples per poll)
     publish_decimation: 1           # rig/wrench: 1 = every sample (2 kHz); N = block means of N
     state_decimation: 4             # rig/flap_state and rig/power every N samples (500 Hz)
-    sample_queue_depth: 4096        # reliable KEEP_LAST depth of the sample topics (2 s at 2 kHz)
+    sample_queue_depth: 1024        # reliable KEEP_LAST depth of the sample topics (0.5 s at 2 kHz)
     diagnostics_period_s: 1.0
     clock:
       resync_threshold_s: 0.05      # device->node time offset error tolerated before re-estimation

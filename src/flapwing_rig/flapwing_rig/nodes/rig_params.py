@@ -84,7 +84,7 @@ class RigNodeConfig:
     reconnect_backoff_max_s: float = 2.0
     publish_decimation: int = 1
     state_decimation: int = 4
-    sample_queue_depth: int = 4096
+    sample_queue_depth: int = 1024
     diagnostics_period_s: float = 1.0
     clock_resync_threshold_s: float = 0.05
     flap_phase_offset_rad: float = 0.0
@@ -436,7 +436,7 @@ def declare_rig_parameters(node: LifecycleNode) -> RigNodeConfig:
         sample_queue_depth=p(
             'sample_queue_depth',
             c.sample_queue_depth,
-            'Reliable KEEP_LAST depth of rig/wrench, rig/flap_state, rig/power (2 s at 2 kHz)',
+            'Reliable KEEP_LAST depth of rig/wrench, rig/flap_state, rig/power (0.5 s at 2 kHz)',
             lo=1,
             hi=100000,
         ),
