@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock
 
 from flapwing_sim import conversions as conv
 from flapwing_sim.core import WingSimulation, cycle_period, load_params
-from flapwing_sim.errors import ParameterError
+from flapwing_sim.errors import ParameterError, SolverError
 from flapwing_sim.nodes import simulator
 from flapwing_sim.nodes.simulator import SamplePacer, SimulatorNode
 from flapwing_sim.ros_common import cycle_qos, sample_qos
@@ -241,6 +241,45 @@ def test_invalid_parameters_refuse_to_start(
 ) -> None:
     with pytest.raises(ParameterError, match=match):
         SimulatorNode(context=ros_context, parameter_overrides=overrides(values))
+
+
+# docs/validation.md, known issue 1: the automatic 32 steps give a spurious cycle here.
+FORWARD_CG = {'vehicle.cg_fraction': 0.02, 'vehicle.torsional_stiffness': 0.16}
+
+
+def test_forward_cg_runs_at_the_step_of_the_runs_and_reports_it(
+    ros_context: Any, executor: Any
+) -> None:
+    from flapwing_sim.core import ModelParams, run
+
+    sim, got = start(ros_context, executor, '/fwd', {**FORWARD_CG, 'real_time_factor': 20.0})
+    expected = run(ModelParams().with_values(FORWARD_CG), with_aoa=False).steps_per_cycle
+    assert sim.sim.steps_per_cycle == expected > 32
+    assert spin_until(executor, lambda: len(got.twist) >= 64 * 12, timeout=20.0)
+    # cycle 10: at the automatic step the spurious oscillation reached 155 deg of tip twist;
+    # at the runs' step the (slowly settling) cycle peaks at 11.3 deg, 7.7 deg once settled
+    assert max(abs(m.twist[-1]) for m in got.twist[64 * 10 : 64 * 11]) < math.radians(20.0)
+    rep = sim._model_report(simulator.StatusReport())
+    assert rep.values['steps_per_cycle'] == str(expected)
+    assert rep.values['step_refinement'] == str(expected // 32)
+
+
+def test_no_trustworthy_step_refuses_to_start_and_rejects_live_changes(
+    ros_context: Any, executor: Any, monkeypatch: Any
+) -> None:
+    from flapwing_sim.core import live
+
+    monkeypatch.setattr('flapwing_sim.core.simulation.MAX_REFINE', 0)  # no refinement
+    monkeypatch.setattr(live, '_PROBES', {})
+    with pytest.raises(SolverError, match=r'live model.*cg_fraction=0\.02'):
+        SimulatorNode(context=ros_context, parameter_overrides=overrides(FORWARD_CG))
+    soft = {**FORWARD_CG, 'vehicle.torsional_stiffness': 0.0025}
+    sim = SimulatorNode(context=ros_context, parameter_overrides=overrides(soft))
+    (result,) = sim.set_parameters([Parameter('vehicle.torsional_stiffness', value=0.16)])
+    assert not result.successful
+    assert 'steps_per_cycle' in result.reason
+    assert sim.sim.params.vehicle.torsional_stiffness == 0.0025
+    sim.destroy_node()
 
 
 def test_params_file_gives_defaults_and_ros_parameters_override(

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from flapwing_sim.core import ModelParams, ParameterError, WingSimulation, run
+from flapwing_sim.core import ModelParams, ParameterError, SolverError, WingSimulation, run
 
 P = ModelParams().with_values({'vehicle.torsional_stiffness': 0.05})
 F = P.kinematics.frequency
@@ -131,3 +131,55 @@ def test_long_advance_reports_every_cycle():
     assert [c.cycle_index for c in cycles] == [0, 1, 2]
     assert sim.pop_cycles() == []
     assert sim.time == pytest.approx(3.5 / F)
+
+
+# docs/validation.md, known issue 1: at x_cg = 0.02 c the automatic 32 steps fall into a spurious
+# oscillation (155 deg of tip twist, -1.6 N, measured live before the live step took the runs'
+# step); run() settles at 128 steps on 7.7 deg and +0.349 N.
+FORWARD_CG = ModelParams().with_values(
+    {'vehicle.cg_fraction': 0.02, 'vehicle.torsional_stiffness': 0.16}
+)
+
+
+@pytest.mark.parametrize('samples', [16, 32, 64])
+def test_live_step_is_the_step_of_the_runs_at_a_forward_cg(samples):
+    ref = run(FORWARD_CG, with_aoa=False)
+    sim = WingSimulation(FORWARD_CG)
+    assert sim.steps_per_cycle == ref.steps_per_cycle > 32
+    assert sim.refinement == ref.steps_per_cycle // 32
+    block = sim.advance_block(1.0 / (samples * F), samples * 50)
+    last = block.cycles[-1]
+    # Live and run() take the same steps; the cycle metrics differ only by the sampling of
+    # the live cycle (samples per cycle) and its later cycle index (both settled).
+    assert last.mean_thrust == pytest.approx(ref.final.mean_thrust, rel=0.01)
+    tip = np.abs(block.twist[-samples:, -1]).max()
+    assert tip == pytest.approx(ref.final.tip_twist_max, rel=0.05)
+    assert tip < math.radians(10.0)  # the spurious cycle reached 155 deg (after 50 cycles)
+
+
+def test_live_operating_point_change_probes_the_step_again():
+    sim = WingSimulation(FORWARD_CG.with_values({'vehicle.torsional_stiffness': 0.0025}))
+    soft = sim.steps_per_cycle
+    sim.set_operating_point(torsional_stiffness=0.16)
+    assert sim.steps_per_cycle == run(FORWARD_CG, with_aoa=False).steps_per_cycle
+    assert sim.steps_per_cycle != soft
+    # A small frequency change keeps the refinement (the automatic count follows f itself).
+    sim.set_operating_point(frequency=F * 1.05)
+    assert sim.refinement == run(FORWARD_CG, with_aoa=False).steps_per_cycle // 32
+
+
+def test_live_model_without_a_trustworthy_step_refuses(monkeypatch):
+    from flapwing_sim.core import live
+
+    monkeypatch.setattr('flapwing_sim.core.simulation.MAX_REFINE', 0)
+    monkeypatch.setattr(live, '_PROBES', {})
+    with pytest.raises(SolverError, match=r'live model.*cg_fraction=0\.02.*steps_per_cycle'):
+        WingSimulation(FORWARD_CG)
+    sim = WingSimulation(FORWARD_CG.with_values({'vehicle.torsional_stiffness': 0.0025}))
+    before = sim.params
+    with pytest.raises(SolverError, match='live model'):
+        sim.set_operating_point(torsional_stiffness=0.16)
+    assert sim.params == before  # nothing changed
+    monkeypatch.setattr('flapwing_sim.core.simulation.MAX_REFINE', 3)
+    sim.set_operating_point(torsional_stiffness=0.16)
+    assert sim.params.vehicle.torsional_stiffness == 0.16

@@ -186,3 +186,40 @@ def test_cycle_without_a_settled_counterpart_at_a_finer_step_is_not_settled():
     (b,) = run_batch([p])
     assert (b.settled, b.metrics.settled, b.error) == (False, False, None)
     assert b.cycles_run == r.cycles_run
+
+
+# A valid case from a random probe of the parameter ranges (issue 13): a small, stiff,
+# fast-flapping wing in dense air whose state becomes non-finite in cycle 0 at the automatic
+# 40 steps and at 80, and settles at 160 (the 4x-finer step agrees to 6e-6).
+DIVERGING = {
+    'vehicle.half_span': 0.1538, 'vehicle.root_chord': 4.047, 'vehicle.tip_chord': 0.06525,
+    'vehicle.areal_density': 4.957, 'vehicle.torsional_stiffness': 161105.0,
+    'kinematics.frequency': 67.2, 'flight.forward_speed': 34.12, 'flight.air_density': 27.51,
+    'vehicle.cg_fraction': 0.8201, 'vehicle.ac_fraction': 0.2538, 'aero.cl_max': 4.82,
+    'aero.cd_max': 3.427, 'kinematics.stroke_up_deg': 12.88, 'kinematics.stroke_down_deg': -42.89,
+    'kinematics.initial_tip_twist_deg': -32.78, 'flight.descent_speed': 23.73,
+}  # fmt: skip
+
+
+def test_a_state_that_diverges_at_the_automatic_step_is_refined():
+    p = ModelParams().with_values(DIVERGING)
+    auto = steps_per_cycle(p)  # where the state diverges: see the next test
+    (b,) = run_batch([p])
+    assert b.error is None
+    assert b.settled
+    assert b.steps_per_cycle >= 2 * auto
+    r = run(p, with_aoa=False)
+    assert r.steps_per_cycle == b.steps_per_cycle
+    assert r.final.mean_thrust == b.metrics.mean_thrust
+
+
+def test_divergence_at_the_last_level_is_an_error_naming_the_parameters(monkeypatch):
+    monkeypatch.setattr('flapwing_sim.core.simulation.MAX_REFINE', 0)
+    p = ModelParams().with_values(DIVERGING)
+    with pytest.raises(SolverError, match=r'diverged.*steps_per_cycle.*torsional_stiffness='):
+        run(p, with_aoa=False)
+    (b,) = run_batch([p])
+    assert not b.settled
+    assert b.error is not None
+    assert 'diverged' in b.error
+    assert 'kinematics.frequency=67.2' in b.error

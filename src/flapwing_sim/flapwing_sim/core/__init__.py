@@ -7,7 +7,8 @@ disk). The model is docs/model.md; this package implements it:
   validation, YAML and the ROS parameter declarations), :class:`ModelParams`,
   :func:`load_params`.
 * Live stepping -- :class:`WingSimulation` (``advance``, ``set_operating_point``,
-  ``set_phase``) producing :class:`WingSample` and, per completed cycle, :class:`CycleMetrics`.
+  ``set_phase``) producing :class:`WingSample` and, per completed cycle, :class:`CycleMetrics`,
+  at the step :func:`live_steps_per_cycle` takes from the runs' step guard.
 * Runs -- :func:`run` (one case, series + per-cycle metrics, :class:`RunResult`) and
   :func:`run_batch` (many cases vectorised, :class:`CaseResult`), same solver.
 * Streaming metrics -- :class:`CycleAnalyzer`; dimensionless groups -- :data:`GROUP_DEFINITIONS`.
@@ -20,6 +21,7 @@ Loads are vehicle totals (both wings), SI units, signs as in docs/model.md.
 from __future__ import annotations
 
 from flapwing_sim.core.groups import GROUP_DEFINITIONS, GroupValues, dimensionless_groups
+from flapwing_sim.core.live import SampleBlock, WingSample, WingSimulation, live_steps_per_cycle
 from flapwing_sim.core.loads import WINGS
 from flapwing_sim.core.metrics import HARMONICS, CycleAnalyzer, CycleMetrics
 from flapwing_sim.core.params import (
@@ -41,9 +43,6 @@ from flapwing_sim.core.simulation import (
     CaseResult,
     CycleWaveform,
     RunResult,
-    SampleBlock,
-    WingSample,
-    WingSimulation,
     run,
     run_batch,
 )
@@ -82,6 +81,7 @@ __all__ = [
     'cycle_period',
     'dimensionless_groups',
     'find_config',
+    'live_steps_per_cycle',
     'load_params',
     'load_table',
     'parse_override',

@@ -893,8 +893,9 @@ def warm() -> Path:
     ``run`` uses :func:`cycles_kernel` (and :func:`forcing_kernel`), the live simulation
     :func:`advance_kernel` and :func:`outputs_kernel`.
     """
+    from flapwing_sim.core.live import WingSimulation
     from flapwing_sim.core.params import ModelParams
-    from flapwing_sim.core.simulation import WingSimulation, run
+    from flapwing_sim.core.simulation import run
 
     params = ModelParams()
     run(params, cycles=1, with_aoa=True)

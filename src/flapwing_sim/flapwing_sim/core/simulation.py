@@ -1,23 +1,21 @@
-"""Running the model: a live stepping object, a single-case run, and batched runs.
+"""Running the model offline: a single-case run and batched runs.
 
-All three use one engine, :class:`~flapwing_sim.core.solver.TorsionSolver`, so a case run alone
-and the same case inside a batch follow the same arithmetic.
+Both use one engine, :class:`~flapwing_sim.core.solver.TorsionSolver` and its compiled cycle
+loop, so a case run alone and the same case inside a batch follow the same arithmetic (the
+live stepping object, :class:`~flapwing_sim.core.live.WingSimulation`, uses it too).
 
-* :class:`WingSimulation` -- live: ``advance(duration)`` returns a :class:`WingSample`; the flap
-  phase is integrated, so ``set_operating_point(frequency=...)`` keeps the flap angle
-  continuous and ``set_phase`` follows a measured rig phase; completed cycles come out of a
-  built-in :class:`~flapwing_sim.core.metrics.CycleAnalyzer`.
 * :func:`run` -- one case until settled (or a fixed number of cycles), with time series and
   per-cycle metrics (:class:`RunResult`).
-* :func:`run_batch` -- many cases, vectorised: per-case summary of the last cycle and its
-  waveform over the flap phase (:class:`CaseResult`).
+* :func:`run_batch` -- many cases: per-case summary of the last cycle and its waveform over
+  the flap phase (:class:`CaseResult`).
 
 Time stepping uses ``steps_per_cycle`` steps per cycle (raised where the explicit strip terms
 need it, :func:`~flapwing_sim.core.solver.steps_per_cycle`), i.e. each case has its own time
 step; cycle boundaries fall on steps. :func:`run` and :func:`run_batch` check every cycle with
 the step guard (:mod:`flapwing_sim.core.stepguard`) and run a case again with twice the steps
-when it finds a spurious step-scale oscillation. Runs record the state before each step, so
-cycle k holds the samples at theta = 2 pi (k + i/S), i = 0..S-1.
+when it finds a spurious step-scale oscillation or a state that became non-finite. Runs record
+the state before each step, so cycle k holds the samples at theta = 2 pi (k + i/S),
+i = 0..S-1.
 """
 
 from __future__ import annotations
@@ -36,7 +34,6 @@ from flapwing_sim.core.cycleloop import CycleLoop
 from flapwing_sim.core.kernel import DIVERGED, DONE, FAILED, RUNNING, SPURIOUS
 from flapwing_sim.core.loads import WingLoads
 from flapwing_sim.core.metrics import (
-    CycleAnalyzer,
     CycleMetrics,
     cycle_arrays,
     metrics_from_columns,
@@ -44,7 +41,6 @@ from flapwing_sim.core.metrics import (
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.solver import (
     SolverOutputs,
-    StateRecord,
     TorsionSolver,
     cycle_period,
     grid_for,
@@ -55,6 +51,7 @@ from flapwing_sim.core.stepguard import (
     MAX_REFINE,
     STEP_TOLERANCE,
     check_quantities,
+    diverged_message,
     spurious_message,
     step_deviation,
     unconverged_message,
@@ -65,419 +62,12 @@ __all__ = [
     'CaseResult',
     'CycleWaveform',
     'RunResult',
-    'SampleBlock',
-    'WingSample',
-    'WingSimulation',
     'run',
     'run_batch',
 ]
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
-
-# Keys that may change while a simulation runs (geometry and resolution may not).
-LIVE_KEYS = {
-    'frequency': 'kinematics.frequency',
-    'forward_speed': 'flight.forward_speed',
-    'torsional_stiffness': 'vehicle.torsional_stiffness',
-    'descent_speed': 'flight.descent_speed',
-    'air_density': 'flight.air_density',
-}
-
-
-# --------------------------------------------------------------------------- live stepping
-@dataclass(frozen=True, eq=False)
-class WingSample:
-    """One output sample of the live model; loads are vehicle totals (both wings), SI.
-
-    Attributes:
-        time: Model time t [s].
-        phase: Flap phase wrapped to [0, 2 pi) [rad].
-        cycle_index: Completed flap cycles, floor(theta / 2 pi).
-        frequency: Flapping frequency f [Hz].
-        flap_angle: gamma [rad].
-        flap_rate: gamma_dot [rad/s].
-        flap_acceleration: gamma_ddot [rad/s^2].
-        span_stations: y of the span nodes [m], shape (N,).
-        twist: phi at the nodes [rad], (N,).
-        twist_rate: phi_t [rad/s], (N,).
-        angle_of_attack: alpha [rad], (N,).
-        thrust: F_X [N].
-        thrust_inertial: Inertial part of F_X [N].
-        lift: F_Z [N].
-        hinge_moment: Hinge moment, both wings [N m].
-        power: Mechanical power into both wings [W].
-        mid_twist: phi at y = b/4 [rad].
-        completed_cycle: Metrics of the most recent cycle completed during the call, or None.
-    """
-
-    time: float
-    phase: float
-    cycle_index: int
-    frequency: float
-    flap_angle: float
-    flap_rate: float
-    flap_acceleration: float
-    span_stations: FloatArray
-    twist: FloatArray
-    twist_rate: FloatArray
-    angle_of_attack: FloatArray
-    thrust: float
-    thrust_inertial: float
-    lift: float
-    hinge_moment: float
-    power: float
-    mid_twist: float
-    completed_cycle: CycleMetrics | None = None
-
-    @property
-    def tip_twist(self) -> float:
-        """Twist at the tip [rad]."""
-        return float(self.twist[-1])
-
-
-@dataclass(frozen=True, eq=False)
-class SampleBlock:
-    """Consecutive output samples of the live model as arrays (``K`` samples, ``N`` nodes).
-
-    The fields of :class:`WingSample`, one row per sample, plus the cycles completed while
-    they were computed. Loads are vehicle totals (both wings), SI.
-
-    Attributes:
-        time: t [s], shape (K,).
-        phase: Flap phase wrapped to [0, 2 pi) [rad], (K,).
-        cycle_index: floor(theta / 2 pi), (K,) int.
-        frequency: f [Hz] (one value: the block is computed at one operating point).
-        flap_angle, flap_rate, flap_acceleration: gamma [rad], [rad/s], [rad/s^2], (K,).
-        span_stations: y [m], (N,).
-        twist, twist_rate, angle_of_attack: phi [rad], phi_t [rad/s], alpha [rad], (K, N).
-        thrust, thrust_inertial, lift: F_X, its inertial part, F_Z [N], (K,).
-        hinge_moment: [N m], (K,).
-        power: Mechanical power [W], (K,).
-        mid_twist: phi at y = b/4 [rad], (K,).
-        cycles: Metrics of the cycles completed in the block, oldest first.
-        cycle_rows: For each of ``cycles``, the sample in whose interval it completed.
-    """
-
-    time: FloatArray
-    phase: FloatArray
-    cycle_index: NDArray[np.int64]
-    frequency: float
-    flap_angle: FloatArray
-    flap_rate: FloatArray
-    flap_acceleration: FloatArray
-    span_stations: FloatArray
-    twist: FloatArray
-    twist_rate: FloatArray
-    angle_of_attack: FloatArray
-    thrust: FloatArray
-    thrust_inertial: FloatArray
-    lift: FloatArray
-    hinge_moment: FloatArray
-    power: FloatArray
-    mid_twist: FloatArray
-    cycles: tuple[CycleMetrics, ...] = ()
-    cycle_rows: tuple[int, ...] = ()
-
-    def __len__(self) -> int:
-        return int(self.time.shape[0])
-
-    def samples(self) -> list[WingSample]:
-        """The block as :class:`WingSample` objects, oldest first.
-
-        ``completed_cycle`` of a sample is the most recent cycle completed in its interval.
-        """
-        latest: dict[int, CycleMetrics] = dict(zip(self.cycle_rows, self.cycles, strict=True))
-        scalars = zip(self.time.tolist(), self.phase.tolist(), self.cycle_index.tolist(),
-                      self.flap_angle.tolist(), self.flap_rate.tolist(),
-                      self.flap_acceleration.tolist(), self.thrust.tolist(),
-                      self.thrust_inertial.tolist(), self.lift.tolist(),
-                      self.hinge_moment.tolist(), self.power.tolist(), self.mid_twist.tolist(),
-                      strict=True)  # fmt: skip
-        out = []
-        for i, (t, th, k, ga, gr, gc, fx, fi, fz, mh, pw, mt) in enumerate(scalars):
-            out.append(
-                WingSample(
-                    time=t,
-                    phase=th,
-                    cycle_index=k,
-                    frequency=self.frequency,
-                    flap_angle=ga,
-                    flap_rate=gr,
-                    flap_acceleration=gc,
-                    span_stations=self.span_stations,
-                    twist=self.twist[i].copy(),
-                    twist_rate=self.twist_rate[i].copy(),
-                    angle_of_attack=self.angle_of_attack[i].copy(),
-                    thrust=fx,
-                    thrust_inertial=fi,
-                    lift=fz,
-                    hinge_moment=mh,
-                    power=pw,
-                    mid_twist=mt,
-                    completed_cycle=latest.get(i),
-                )
-            )
-        return out
-
-
-class WingSimulation:
-    """The model of one vehicle stepped in real time or faster (used by the simulator node).
-
-    Args:
-        params: Model parameters.
-    """
-
-    def __init__(self, params: ModelParams) -> None:
-        self._params = params
-        self._solver = TorsionSolver([params])
-        self._mid_row = self._solver.grid.mid_row
-        self.analyzer = CycleAnalyzer(params)
-        self._completed: list[CycleMetrics] = []
-        self._records: dict[int, StateRecord] = {}
-
-    @property
-    def params(self) -> ModelParams:
-        """Current parameters (operating-point changes included)."""
-        return self._params
-
-    @property
-    def time(self) -> float:
-        """Model time [s]."""
-        return float(self._solver.time[0])
-
-    @property
-    def phase(self) -> float:
-        """Unwrapped flap phase theta [rad]."""
-        return float(self._solver.phase[0])
-
-    @property
-    def span_stations(self) -> FloatArray:
-        """Span nodes y [m], shape (N,)."""
-        return self._solver.grid.y
-
-    @property
-    def nominal_step(self) -> float:
-        """Largest internal step [s]: one cycle / steps_per_cycle at the current frequency."""
-        return float(self._solver.nominal_step()[0, 0])
-
-    def reset(self) -> None:
-        """Back to t = 0 with the initial twist (current parameters kept)."""
-        self._solver.reset()
-        self.analyzer = CycleAnalyzer(self._params)
-        self._completed.clear()
-
-    def sample(self) -> WingSample:
-        """Outputs at the current state (does not feed the cycle analyzer)."""
-        return self.advance_block(0.0, 1).samples()[0]
-
-    def advance(self, duration: float) -> WingSample:
-        """Advance the model by ``duration`` seconds and return the sample at the end.
-
-        The interval is split into the fewest equal substeps not longer than
-        :attr:`nominal_step`. Every substep end is fed to the cycle analyzer, so cycle metrics
-        do not depend on how often this is called.
-
-        Args:
-            duration: Model time to advance [s], >= 0.
-
-        Returns:
-            The sample at the new time; ``completed_cycle`` is set when a cycle completed.
-
-        Raises:
-            ValueError: Negative or non-finite duration.
-            SolverError: The state became non-finite.
-        """
-        return self.advance_many(duration, 1)[0]
-
-    def advance_many(self, duration: float, count: int) -> list[WingSample]:
-        """Advance by ``count`` intervals of ``duration`` seconds in one kernel call.
-
-        Gives the samples that ``count`` calls of :meth:`advance` would give (to rounding), at
-        a fraction of the per-sample cost: one compiled run over all substeps and one
-        compiled output evaluation (:meth:`advance_block`, as sample objects).
-
-        Args:
-            duration: Model time per interval [s], >= 0.
-            count: Number of intervals (samples), >= 1.
-
-        Returns:
-            The sample at the end of each interval, oldest first; ``completed_cycle`` of a
-            sample is the most recent cycle completed in its interval (None if none).
-
-        Raises:
-            ValueError: Negative or non-finite duration, or count < 1.
-            SolverError: The state became non-finite.
-        """
-        return self.advance_block(duration, count).samples()
-
-    def advance_block(self, duration: float, count: int, phase_skew: float = 0.0) -> SampleBlock:
-        """Advance by ``count`` intervals of ``duration`` seconds; the samples as arrays.
-
-        The same computation as :meth:`advance_many` without one Python object per sample:
-        a publisher that serialises the arrays directly (the simulator node) pays the model
-        cost only. Completed cycles are also queued for :meth:`pop_cycles`.
-
-        Args:
-            duration: Model time per interval [s], >= 0.
-            count: Number of intervals (samples), >= 1.
-            phase_skew: Extra flap phase per interval [rad] (0: none): the phase advances by
-                2 pi f duration + phase_skew per sample while the flap rates keep f, e.g. to
-                pull the model toward a measured phase smoothly (:meth:`set_phase` jumps).
-
-        Returns:
-            The block of ``count`` samples, oldest first.
-
-        Raises:
-            ValueError: Negative or non-finite duration, or count < 1.
-            SolverError: The state became non-finite.
-        """
-        if not (duration >= 0.0 and math.isfinite(duration)):
-            msg = f'duration must be finite and >= 0 s, got {duration!r}'
-            raise ValueError(msg)
-        if count < 1:
-            msg = f'count must be >= 1 sample, got {count!r}'
-            raise ValueError(msg)
-        if not math.isfinite(phase_skew):
-            msg = f'phase_skew must be finite, got {phase_skew!r}'
-            raise ValueError(msg)
-        solver = self._solver
-        if duration == 0.0:
-            outs = solver.sample()
-            rows = np.zeros(count, dtype=np.intp)
-            return self._block(outs, rows, (), ())
-        per = max(1, math.ceil(duration / self.nominal_step - 1e-9))
-        steps = per * count
-        h = np.full((1, 1), duration / per)
-        record = self._records.get(steps)
-        if record is None:
-            record = StateRecord(steps, 1, solver.modes)
-            self._records = {steps: record}
-        record.clear()
-        solver.advance(steps, h, record, phase_skew / per)
-        if not solver.finite()[0]:
-            msg = f'model state diverged at t = {self.time:.6g} s'
-            raise SolverError(msg)
-        end_state, end_force = solver.current_state()
-        if steps == 1:
-            state, force = end_state[None], end_force[None]
-            phase, time = solver.phase[None], solver.time[None]
-        else:
-            state = np.concatenate([record.state[1:steps], end_state[None]], axis=0)
-            force = np.concatenate([record.force[1:steps], end_force[None]], axis=0)
-            phase = np.concatenate([record.phase[1:steps], solver.phase[None]], axis=0)
-            time = np.concatenate([record.time[1:steps], solver.time[None]], axis=0)
-        outs = solver.outputs(state, force, phase, time, with_aoa=True)
-        tip = outs.twist[:, 0, -1]
-        mid = outs.twist[:, 0, :] @ self._mid_row
-        loads = outs.loads
-        columns = (time[:, 0], phase[:, 0], outs.flap_angle[:, 0], loads.thrust[:, 0],
-                   loads.thrust_inertial[:, 0], loads.lift[:, 0], loads.power[:, 0],
-                   loads.hinge_moment[:, 0], tip, mid)  # fmt: skip
-        closed = self.analyzer.add_many(*columns)
-        cycles = [metrics for _row, metrics in closed]
-        cycle_rows = [row // per for row, _metrics in closed]  # the sample holding the end
-        self._completed.extend(cycles)
-        return self._block(outs, np.arange(per - 1, steps, per), tuple(cycles), tuple(cycle_rows))
-
-    def _block(
-        self,
-        outs: SolverOutputs,
-        rows: NDArray[np.intp],
-        cycles: tuple[CycleMetrics, ...],
-        cycle_rows: tuple[int, ...],
-    ) -> SampleBlock:
-        """The sample rows ``rows`` (indices into the substep axis) of ``outs`` as a block."""
-        stepped = outs.time.ndim == 2  # (substeps, cases, ...) or one state (cases, ...)
-
-        def pick(values: FloatArray) -> FloatArray:
-            return np.ascontiguousarray((values if stepped else values[None])[rows, 0])
-
-        twist = pick(outs.twist)
-        theta = pick(outs.phase)
-        loads = outs.loads
-        return SampleBlock(
-            time=pick(outs.time),
-            phase=theta % TWO_PI,
-            cycle_index=np.floor(theta / TWO_PI + 1e-9).astype(np.int64),
-            frequency=self._params.kinematics.frequency,
-            flap_angle=pick(outs.flap_angle),
-            flap_rate=pick(outs.flap_rate),
-            flap_acceleration=pick(outs.flap_acceleration),
-            span_stations=self._solver.grid.y,
-            twist=twist,
-            twist_rate=pick(outs.twist_rate),
-            angle_of_attack=pick(outs.angle_of_attack),
-            thrust=pick(loads.thrust),
-            thrust_inertial=pick(loads.thrust_inertial),
-            lift=pick(loads.lift),
-            hinge_moment=pick(loads.hinge_moment),
-            power=pick(loads.power),
-            mid_twist=twist @ self._mid_row,
-            cycles=cycles,
-            cycle_rows=cycle_rows,
-        )
-
-    def pop_cycles(self) -> list[CycleMetrics]:
-        """All cycle metrics completed since the last call (oldest first)."""
-        done, self._completed = self._completed, []
-        return done
-
-    def set_operating_point(
-        self,
-        *,
-        frequency: float | None = None,
-        forward_speed: float | None = None,
-        torsional_stiffness: float | None = None,
-        descent_speed: float | None = None,
-        air_density: float | None = None,
-    ) -> ModelParams:
-        """Change the operating point while running, continuously.
-
-        The state (twist field and flap phase) is kept, so the flap angle does not jump; the
-        settle test of the cycle analyzer restarts and reports when the new state has settled.
-
-        Args:
-            frequency: f [Hz].
-            forward_speed: U [m/s].
-            torsional_stiffness: GJ [N m^2].
-            descent_speed: w [m/s].
-            air_density: rho_air [kg/m^3].
-
-        Returns:
-            The new parameters.
-
-        Raises:
-            ParameterError: An invalid value (nothing changes then).
-        """
-        given = {
-            'frequency': frequency,
-            'forward_speed': forward_speed,
-            'torsional_stiffness': torsional_stiffness,
-            'descent_speed': descent_speed,
-            'air_density': air_density,
-        }
-        changes = {LIVE_KEYS[k]: v for k, v in given.items() if v is not None}
-        if not changes:
-            return self._params
-        new = self._params.with_values(changes)
-        self._solver.set_cases([new])
-        self._params = new
-        self.analyzer.update_params(new)
-        return new
-
-    def set_phase(self, phase: float) -> None:
-        """Jump to a flap phase (e.g. the measured rig phase), keeping the twist state.
-
-        The phase is taken modulo 2 pi and the nearest unwrapped value is used, so the cycle
-        count continues.
-
-        Args:
-            phase: Flap phase [rad] (any real value).
-        """
-        current = self.phase
-        delta = (float(phase) - current + math.pi) % TWO_PI - math.pi
-        self._solver.set_phase(np.asarray([current + delta]))
 
 
 # ------------------------------------------------------------------------------ batch engine
@@ -729,11 +319,14 @@ def _simulate_group(
     status = loop.status
     count = loop.count
     settled = loop.flags[0].copy()
+    # A spurious cycle, or a state that became non-finite before the last level, is a step
+    # too long: the case runs again with twice the steps.
+    again = (status == SPURIOUS) | ((status == DIVERGED) & (level < MAX_REFINE))
     finished = [
         _Finished(int(i), None, None, int(count[i]), False, None, True)
-        for i in np.flatnonzero(status == SPURIOUS)
+        for i in np.flatnonzero(again)
     ]
-    cols = np.flatnonzero(status != SPURIOUS)
+    cols = np.flatnonzero(~again)
     if not cols.size:
         return finished
     outs = solver.outputs(loop.rec_state[:, cols], loop.rec_force[:, cols],
@@ -764,7 +357,7 @@ def _simulate_group(
             error = unconverged_message(cases[i], spc, dev)
             settled[i] = False
         elif status[i] == DIVERGED:
-            error = f'state diverged in cycle {count[i] - 1}'
+            error = diverged_message(cases[i], spc, int(count[i]) - 1)
         elif status[i] == FAILED:
             error = spurious_message(cases[i], spc)
         m = metrics[j]
@@ -940,13 +533,13 @@ def run(params: ModelParams, cycles: int | None = None, *, with_aoa: bool = True
     level = 0
     while True:
         status, count, spc, parts, solver, h = _single_cycles(params, cycles, with_aoa, level)
-        if status == SPURIOUS:
-            # The step guard rejected the run: again from t = 0 with twice the steps per cycle.
+        if status == SPURIOUS or (status == DIVERGED and level < MAX_REFINE):
+            # The step guard rejected the run, or the state became non-finite: again from
+            # t = 0 with twice the steps per cycle.
             level += 1
             continue
         if status == DIVERGED:
-            msg = f'state diverged in cycle {count - 1}'
-            raise SolverError(msg)
+            raise SolverError(diverged_message(params, spc, count - 1))
         if status == FAILED:
             raise SolverError(spurious_message(params, spc))
         result = _assemble(params, spc, count, parts, with_aoa)

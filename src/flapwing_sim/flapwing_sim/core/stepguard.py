@@ -45,6 +45,7 @@ __all__ = [
     'MAX_REFINE',
     'STEP_TOLERANCE',
     'check_quantities',
+    'diverged_message',
     'high_band_fraction',
     'spurious_message',
     'step_deviation',
@@ -113,6 +114,21 @@ def spurious_message(params: ModelParams, steps: int) -> str:
         f'spurious step-scale oscillation persists at {steps} steps per cycle '
         f'({2**MAX_REFINE}x the automatic count); raise numerics.steps_per_cycle (8 to '
         f'1000000) for this case: {_case_values(params)}'
+    )
+
+
+def diverged_message(params: ModelParams, steps: int, cycle: int) -> str:
+    """Error text for a case whose state became non-finite at every step tried.
+
+    A divergence at the automatic step is usually the explicit strip terms' step limit (a case
+    of the probe of issue 13 diverged in cycle 0 at 40 and 80 steps per cycle and settled at
+    160), so the runner refines first; this text is for the last level, where the cause may
+    also be physical (torsional divergence: the aerodynamic moment outgrows GJ).
+    """
+    return (
+        f'state diverged (non-finite) in cycle {cycle} at {steps} steps per cycle '
+        f'({2**MAX_REFINE}x the automatic count); if the wing is torsionally stable at these '
+        f'values, raise numerics.steps_per_cycle (8 to 1000000): {_case_values(params)}'
     )
 
 

@@ -6,7 +6,7 @@ state at a list of frequencies (one batched run) and keeps each settled cycle as
 Fourier series in the flap phase, so :meth:`LoadTable.at` evaluates the band-limited
 interpolant at any phase (exact for the harmonics kept) and interpolates linearly in
 frequency. For a live, transient-aware alternative use
-:class:`~flapwing_sim.core.simulation.WingSimulation` with ``set_phase``.
+:class:`~flapwing_sim.core.live.WingSimulation` with ``set_phase``.
 """
 
 from __future__ import annotations

@@ -148,7 +148,7 @@ from flapwing_sim.core import (
     cycle_period,
     load_params,
 )
-from flapwing_sim.core.simulation import LIVE_KEYS
+from flapwing_sim.core.live import LIVE_KEYS
 from flapwing_sim.errors import ParameterError, SolverError
 from flapwing_sim.realtime import set_fifo
 from flapwing_sim.ros_common import (
@@ -420,6 +420,11 @@ class SimulatorNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         p = self.sim.params
+        if self.sim.refinement > 1:
+            self.get_logger().info(
+                f'step guard: {self.sim.steps_per_cycle} steps per cycle, '
+                f'{self.sim.refinement}x the automatic count (the step of the offline runs)'
+            )
         follow = ', following the rig' if self.config.follow_rig else ''
         self.get_logger().info(
             f'simulating at f = {p.kinematics.frequency:g} Hz, U = {p.flight.forward_speed:g} '
@@ -478,7 +483,7 @@ class SimulatorNode(Node):
         try:
             with self._lock:
                 self._split_changes(parameters)
-        except ParameterError as err:
+        except (ParameterError, SolverError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
@@ -503,7 +508,8 @@ class SimulatorNode(Node):
             elif name == 'params_file':
                 msg = 'parameter params_file is read at start only; restart the node'
                 raise ParameterError(msg)
-        self.sim.params.with_values(model)  # cross-parameter rules
+        # cross-parameter rules, and the step probe where the point moves far enough
+        self.sim.check_operating_point(**{LIVE_MODEL_KEYS[k]: v for k, v in model.items()})
         return model, self.config.with_values(node)
 
     def _apply_parameters(self, parameters: Sequence[Parameter]) -> None:
@@ -801,7 +807,14 @@ class SimulatorNode(Node):
             self._rig = reading
             current = self.sim.params.kinematics.frequency
             if abs(frequency - current) > self.config.follow_frequency_tolerance:
-                self.sim.set_operating_point(frequency=frequency)
+                try:
+                    self.sim.set_operating_point(frequency=frequency)
+                except SolverError as err:
+                    self.get_logger().warn(
+                        f'not following rig/flap_state to {frequency:g} Hz: {err}',
+                        throttle_duration_sec=5.0,
+                    )
+                    return
                 self._dt = self._sample_period()
 
     def _phase_skew(self, samples: int) -> float:
@@ -875,6 +888,8 @@ class SimulatorNode(Node):
         rep.add('torsional_stiffness_n_m2', p.vehicle.torsional_stiffness)
         rep.add('model_time_s', self._published_time())
         rep.add('settled', settled)
+        rep.add('steps_per_cycle', self.sim.steps_per_cycle)
+        rep.add('step_refinement', self.sim.refinement)
         rep.add('follow_rig', self.config.follow_rig)
         rep.level = ERROR if self.error is not None else OK
         rep.message = self.error or ('settled' if settled else 'not settled')
@@ -907,7 +922,7 @@ def main(args: Sequence[str] | None = None) -> int:
     rclpy.init(args=None if args is None else [NODE_NAME, *args])
     try:
         node = SimulatorNode()
-    except ParameterError as err:
+    except (ParameterError, SolverError) as err:
         print(f'{NODE_NAME}: refusing to start: {err}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
