@@ -391,3 +391,15 @@ def test_cli_writes_outputs_and_resumes(tmp_path: Path, capsys):
 def test_cli_rejects_bad_arguments(argv, tmp_path, capsys):
     assert sweep_tool.main([*argv, '--out', str(tmp_path), '--no-progress']) == 2
     assert 'sweep:' in capsys.readouterr().err
+
+
+def test_results_do_not_depend_on_the_chunking():
+    # The chaotic soft-wing corner, where a rounding difference would change the trajectory:
+    # every case advances on its own in the compiled kernel, so batches of 1 and of 4 agree
+    # bit for bit (the numpy engine's batched products did not; docs/validation.md issue 2).
+    grid = SweepGrid(ax('f_R', [2.5, 3.0]), ax('k_W', [0.01, 0.03], log=True))
+    alone = run_sweep(grid, workers=1, chunk_size=1)
+    together = run_sweep(grid, workers=1, chunk_size=4)
+    assert alone.chunks_total == 4 > together.chunks_total
+    assert not alone.table['settled'].all()  # the corner is in the grid
+    _assert_tables_equal(alone.table, together.table)

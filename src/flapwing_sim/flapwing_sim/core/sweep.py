@@ -17,7 +17,8 @@ default grid f_R x k_W is exactly the paper's Figs. 18-19 plane for the base veh
 solver (same span grid and steps per cycle; y-major, so that cases of similar stiffness, which
 settle after similar numbers of cycles, travel together), and runs each chunk with
 :func:`~flapwing_sim.core.simulation.run_batch` -- the one implementation of the physics,
-vectorised over the cases of the chunk -- to settled state (or ``numerics.max_cycles``).
+in one compiled call over the cases of the chunk -- to settled state (or
+``numerics.max_cycles``).
 Chunks run in a local process pool (default: one worker per core), or on an existing Dask
 distributed cluster; the result is bit-identical either way (same chunks, same arithmetic; a
 remote cluster with a different numpy/BLAS build may differ by rounding). With a cache
@@ -447,19 +448,15 @@ def plan_chunks(
 def default_chunk_size(cases: int) -> int:
     """Default cases per chunk: an eighth of the grid, 32..128.
 
-    Depends on the grid only, never on the worker count or backend, so every way of running a
-    sweep forms the same batches and gives bit-identical results (the batched matrix products
-    round differently for different batch compositions, which shows in the chaotic soft-wing
-    region).
+    Results do not depend on the chunking (the compiled kernel advances every case on its
+    own), so the size is for progress reports and load balance; it depends on the grid only,
+    so every way of running a sweep forms the same chunks and cache keys.
 
-    Why these sizes and the y-major order: a batch cycle costs a fixed overhead plus a cost per
-    active case (measured per case and cycle: 800 us alone, 200 us in a batch of 8, 50-65 us
-    from 32 to 512 cases), and a chunk runs until its slowest case is done (up to
-    ``numerics.max_cycles``). The cases that never settle (the chaotic soft-wing corner, 13 %
-    of the default grid but 75 % of its cycles) are neighbours in k_W, so ordering the chunks
-    along y (k_W) first batches them together instead of leaving a few stragglers in every
-    chunk. Default 41 x 41 grid, CPU time in one process: 3.6-3.7 s y-major vs 4.2-5.6 s
-    x-major (chunks of 128 and 211); 128 gives 14 chunks for progress and load balance.
+    The y-major order (:func:`run_sweep`) puts the cases that never settle (the chaotic
+    soft-wing corner, 13 % of the default grid but 75 % of its cycles), neighbours in k_W,
+    into a few long chunks; with the compiled kernel it changes which chunks are long, not
+    the total work. On the default 41 x 41 grid with 2 workers, chunks of 128, 64, 32 and 16
+    took 2.7-3.5 s each in repeated runs (the spread is the machine), so the size stays.
     """
     return int(min(128, max(32, math.ceil(cases / 8))))
 
@@ -695,10 +692,8 @@ def run_sweep(
         grid: The grid.
         workers: Local worker processes (default ``os.cpu_count()``); 1 runs in this process.
             With ``dask='local'`` the number of Dask workers.
-        chunk_size: Cases per chunk (default :func:`default_chunk_size`). The chunking fixes
-            which cases share a batch; results depend on it only through floating-point
-            rounding of the batched matrix products (noticeable only where the dynamics are
-            chaotic), and not at all on ``workers`` or ``dask``.
+        chunk_size: Cases per chunk (default :func:`default_chunk_size`). Results depend
+            neither on it nor on ``workers`` or ``dask`` (each case advances on its own).
         cache_dir: Folder for finished chunks (``<chunk_key>.npz``); None disables caching.
         resume: Load chunks already in ``cache_dir`` instead of recomputing them.
         dask: None (local processes), ``'local'`` (start a Dask LocalCluster), a scheduler
