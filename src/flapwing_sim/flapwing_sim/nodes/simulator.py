@@ -14,7 +14,8 @@ Topics (relative names, so ``__ns`` and remaps work):
 * ``sim/cycle`` (flapwing_msgs/CycleMetrics): once per completed cycle, stamped at its end;
   ``settled`` turns true once the cycle-to-cycle changes are below the settle tolerance, and
   false again after an operating-point change until the new state has settled.
-* ``/diagnostics``: achieved sample rate, overruns, lateness, settled, real-time factor.
+* ``/diagnostics``: achieved sample rate, overruns, lateness, settled, real-time factor, and
+  the model's internal ``steps_per_cycle`` and ``step_refinement``.
 * subscribes ``rig/flap_state`` (flapwing_msgs/FlapState) while ``follow_rig`` is true.
 
 Parameters (``ros2 param describe`` shows description, unit and range of each):
@@ -27,6 +28,10 @@ Parameters (``ros2 param describe`` shows description, unit and range of each):
   ``vehicle.torsional_stiffness``, ``flight.descent_speed``, ``flight.air_density`` (the model
   moves to the new operating point with its state kept, so the flap angle stays continuous).
   All other model keys are read-only (they change the grid or the run control: restart).
+  The model steps at the step an offline run of the same case settles on (the step guard of
+  :mod:`flapwing_sim.core.stepguard`, :func:`flapwing_sim.core.live_steps_per_cycle`): a
+  parameter set for which no step up to 8x the automatic count is trustworthy refuses to
+  start, and a live change to one is rejected, with the guard's message.
 * ``samples_per_cycle`` (64), ``real_time_factor`` (1.0; 0 = offline generation, see below),
   ``frame_id`` ('base_link'), ``publish_interval_ms`` (5 ms, see Timing), ``follow_rig``
   (false), ``follow_phase_time_constant`` (0.5 s),
