@@ -532,10 +532,15 @@ class SimulatorNode(Node):
             if config.follow_rig and self._rig is not None:
                 del model['kinematics.frequency']  # the rig's frequency rules while following
         if model:
-            self.sim.set_operating_point(**{LIVE_MODEL_KEYS[k]: v for k, v in model.items()})
-            self.get_logger().info(
-                'operating point: ' + ', '.join(f'{k} = {v:g}' for k, v in model.items())
-            )
+            try:
+                self.sim.set_operating_point(**{LIVE_MODEL_KEYS[k]: v for k, v in model.items()})
+            except SolverError as err:
+                # validated with the requested frequency; the rig's may need another step
+                self.get_logger().error(f'operating point not changed: {err}')
+            else:
+                self.get_logger().info(
+                    'operating point: ' + ', '.join(f'{k} = {v:g}' for k, v in model.items())
+                )
         if config.follow_rig != old.follow_rig:
             if config.follow_rig:
                 self._subscribe_rig()
