@@ -384,7 +384,9 @@ class SimulatorNode(Node):
     def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.config, params = self._declare_parameters()
-        self.sim = WingSimulation(params)
+        started = time.perf_counter()
+        self.sim = WingSimulation(params)  # runs the case offline once for its step
+        probe_s = time.perf_counter() - started
         self._configured_frequency = params.kinematics.frequency
         self.pacer = SamplePacer()
         self.stats = TimingStats()
@@ -425,10 +427,11 @@ class SimulatorNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         p = self.sim.params
-        if self.sim.refinement > 1:
+        if self.sim.refinement > 1 or probe_s > 1.0:
             self.get_logger().info(
                 f'step guard: {self.sim.steps_per_cycle} steps per cycle, '
-                f'{self.sim.refinement}x the automatic count (the step of the offline runs)'
+                f'{self.sim.refinement}x the automatic count (the step of an offline run of '
+                f'these parameters, {probe_s:.2g} s)'
             )
         follow = ', following the rig' if self.config.follow_rig else ''
         self.get_logger().info(
