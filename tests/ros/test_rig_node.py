@@ -319,8 +319,9 @@ def test_a_pulled_cable_stops_the_motor_and_the_node_reconnects(
     assert probe.drive(5.0, 2, 5.0, 10.0, until=lambda: node.link is LinkState.UP)
     assert node.reconnects == 1
     probe.flap.clear()
-    probe.drive(0.5, 2, 5.0, 10.0)
-    assert len(probe.flap) > 100  # streaming again
+    # streaming again (0.5 s of samples at RATE; waited for up to 3 s, as a loaded machine
+    # once delivered 97 in the first 0.5 s)
+    assert probe.drive(3.0, 2, 5.0, 10.0, until=lambda: len(probe.flap) > 100)
     # ... but the motor is not resumed, neither by the same command nor by a different one:
     # the rig is disarmed until a STOP command.
     assert not _rig_state(node).motor_enabled

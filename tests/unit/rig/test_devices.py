@@ -94,7 +94,9 @@ def test_four_seconds_at_2khz_through_the_pty_lose_no_frame(device: VirtualDevic
     assert (hello.sample_rate_hz, hello.watchdog_ms) == (FS, 200)
     device.send(MotorCommand(MotorMode.VOLTAGE, 6.0, ramp_rate=20.0))
     t0 = time.monotonic()
-    frames = pump(device, 4.0)
+    # heartbeats on every poll (10 ms): the motor must still run at the end, and with the
+    # default 50 ms a 150 ms stall of this VM once tripped the 200 ms device watchdog
+    frames = pump(device, 4.0, heartbeat_s=0.0)
     elapsed = time.monotonic() - t0
     samples = [f for f in frames if isinstance(f, Sample)]
     stats = device.stats()
