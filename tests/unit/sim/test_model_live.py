@@ -7,7 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from flapwing_sim.core import ModelParams, ParameterError, SolverError, WingSimulation, run
+from flapwing_sim.core import (
+    ModelParams,
+    ParameterError,
+    SolverError,
+    WingSimulation,
+    run,
+    run_batch,
+    stepguard,
+    steps_per_cycle,
+)
 
 P = ModelParams().with_values({'vehicle.torsional_stiffness': 0.05})
 F = P.kinematics.frequency
@@ -163,9 +172,37 @@ def test_live_operating_point_change_probes_the_step_again():
     sim.set_operating_point(torsional_stiffness=0.16)
     assert sim.steps_per_cycle == run(FORWARD_CG, with_aoa=False).steps_per_cycle
     assert sim.steps_per_cycle != soft
-    # A small frequency change keeps the refinement (the automatic count follows f itself).
-    sim.set_operating_point(frequency=F * 1.05)
-    assert sim.refinement == run(FORWARD_CG, with_aoa=False).steps_per_cycle // 32
+    # A frequency change is probed too, unless it is a followed one (probe_step=False).
+    (other,) = run_batch([FORWARD_CG.with_values({'kinematics.frequency': 6.0})])
+    sim.set_operating_point(frequency=6.0)
+    assert sim.steps_per_cycle == other.steps_per_cycle
+    before = sim.refinement
+    sim.set_operating_point(frequency=6.3, probe_step=False)
+    assert sim.refinement == before
+
+
+# x_cg = 0, GJ = 0.16 N m^2: run_batch needs 2x the automatic steps at 4.95 Hz but 8x at 4.6 Hz
+# (the refinement jumps with f in this pitch-undamped corner). Followed there without a probe,
+# the model at 2x falls into a step-scale cycle (measured with the live check disabled:
+# high-band fraction 0.735, 17.6 deg of tip twist); the live check must refine it away.
+UNDAMPED = ModelParams().with_values(
+    {'vehicle.cg_fraction': 0.0, 'vehicle.torsional_stiffness': 0.16, 'kinematics.frequency': 4.95}
+)
+
+
+def test_live_cycle_check_refines_a_followed_frequency():
+    (probed,) = run_batch([UNDAMPED])
+    sim = WingSimulation(UNDAMPED)
+    assert sim.refinement == probed.steps_per_cycle // steps_per_cycle(UNDAMPED) == 2
+    sim.set_operating_point(frequency=4.6, probe_step=False)
+    assert sim.refinement == 2
+    spc = 32
+    for _ in range(60):  # blocks of one cycle, as the node computes them (50 ms ahead)
+        block = sim.advance_block(1.0 / (spc * 4.6), spc)
+    assert sim.live_refinements >= 1
+    assert sim.refinement > 2
+    assert sim.last_high_band_fraction < stepguard.FINAL_FRACTION
+    assert np.abs(block.twist[:, -1]).max() < math.radians(12.0)  # 9.6 deg measured
 
 
 def test_live_model_without_a_trustworthy_step_refuses(monkeypatch):
@@ -180,6 +217,9 @@ def test_live_model_without_a_trustworthy_step_refuses(monkeypatch):
     with pytest.raises(SolverError, match='live model'):
         sim.set_operating_point(torsional_stiffness=0.16)
     assert sim.params == before  # nothing changed
+    with pytest.raises(SolverError, match='live model'):  # the failure is cached
+        sim.check_operating_point(torsional_stiffness=0.16)
     monkeypatch.setattr('flapwing_sim.core.simulation.MAX_REFINE', 3)
+    live._PROBES.clear()
     sim.set_operating_point(torsional_stiffness=0.16)
     assert sim.params.vehicle.torsional_stiffness == 0.16

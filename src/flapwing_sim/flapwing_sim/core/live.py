@@ -8,15 +8,26 @@ built-in :class:`~flapwing_sim.core.metrics.CycleAnalyzer`.
 Its time step is the one :func:`~flapwing_sim.core.simulation.run_batch` settles on: a live
 run cannot start again from t = 0 when the step guard (:mod:`flapwing_sim.core.stepguard`)
 finds a spurious oscillation, so an offline run of the same case
-(:func:`live_steps_per_cycle`) picks the steps per cycle first, and again when the operating
-point moves far enough to need it. Without that, a forward centre of gravity published
+(:func:`live_steps_per_cycle`) picks the steps per cycle first, and again when a live value
+other than a followed frequency changes. Without that, a forward centre of gravity published
 397-406 deg of tip twist and -1.33 N at x_cg = 0, GJ = 0.16 N m^2 where the converged answer
 is 14 deg and +0.33 N (known issue 1).
+
+A followed frequency (``set_operating_point(frequency=..., probe_step=False)``, the rig's, many
+times a second) is not probed: the probed refinement jumps between 1x and 8x within 1-2 % of f
+in the chaotic and pitch-undamped corners, so no drift allowance would be safe, and a probe
+costs 3-800 ms. Instead every completed cycle is checked live: when the high-band fraction of
+its tip twist at the internal steps exceeds :data:`~flapwing_sim.core.stepguard.FINAL_FRACTION`
+(the runs' test of a returned cycle), the steps per cycle double from the next call on (up to
+8x; :attr:`WingSimulation.live_refinements` counts them). Measured at x_cg = 0.02 c, GJ =
+0.16 N m^2: 20 cycles at 1x (fraction 0.48), then at 4x the next cycle's fraction is 1e-3 and
+the twist returns to the converged cycle within about 20 cycles.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,11 +37,11 @@ from flapwing_sim.core.metrics import CycleAnalyzer, CycleMetrics
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.simulation import run_batch
 from flapwing_sim.core.solver import SolverOutputs, StateRecord, TorsionSolver, steps_per_cycle
+from flapwing_sim.core.stepguard import FINAL_FRACTION, MAX_REFINE, high_band_fraction
 from flapwing_sim.errors import SolverError
 
 __all__ = [
     'LIVE_KEYS',
-    'PROBE_FREQUENCY_RATIO',
     'SampleBlock',
     'WingSample',
     'WingSimulation',
@@ -40,38 +51,43 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 
-# The followed frequency may drift this far (ratio) from the probed one before a new probe: the
-# automatic count follows f on its own (solver.steps_per_cycle); the probe's refinement is kept.
-PROBE_FREQUENCY_RATIO = 1.1
-# Probed operating points kept (a rig that alternates between a few frequencies probes once).
-_PROBE_CACHE_SIZE = 64
-_PROBES: dict[ModelParams, int] = {}
+# Probed parameter sets kept, with their steps per cycle or the guard's error.
+_PROBE_CACHE_SIZE = 256
+_PROBES: dict[ModelParams, int | str] = {}
+_PROBES_LOCK = threading.Lock()
 _FREQUENCY = 'kinematics.frequency'
+# Tip-twist samples of an unfinished cycle kept at most for the live check (f = 0 never closes
+# a cycle).
+_MAX_CYCLE_SAMPLES = 1 << 16
 
 
 def live_steps_per_cycle(params: ModelParams) -> int:
     """Steps per cycle a live simulation of ``params`` must use (the step of the runs).
 
     The steps per cycle of a :func:`~flapwing_sim.core.simulation.run_batch` run of the case:
-    the automatic count, doubled while the step guard or the step check rejects it. The run
-    costs what an offline run costs (about 4 ms for the reference vehicle; at most
-    ``numerics.max_cycles`` cycles per level); results are cached per parameter set.
+    the automatic count, doubled while the step guard or the step check rejects it or the
+    state turns non-finite. The run costs what an offline run costs (3-4 ms for the reference
+    and bench vehicles, 15-85 ms for refined cases, up to seconds in extreme corners; at most
+    ``numerics.max_cycles`` cycles per level); results, failures included, are cached per
+    parameter set.
 
     Raises:
         SolverError: No step up to 8x the automatic count gives a trustworthy cycle (the
             message names the parameters and what to raise).
     """
-    cached = _PROBES.get(params)
-    if cached is not None:
-        return cached
-    (result,) = run_batch([params])
-    if result.error is not None:
-        msg = f'no trustworthy time step for the live model: {result.error}'
+    with _PROBES_LOCK:
+        cached = _PROBES.get(params)
+    if cached is None:
+        (result,) = run_batch([params])
+        cached = result.steps_per_cycle if result.error is None else result.error
+        with _PROBES_LOCK:
+            if len(_PROBES) >= _PROBE_CACHE_SIZE:
+                _PROBES.pop(next(iter(_PROBES)), None)
+            _PROBES[params] = cached
+    if isinstance(cached, str):
+        msg = f'no trustworthy time step for the live model: {cached}'
         raise SolverError(msg)
-    if len(_PROBES) >= _PROBE_CACHE_SIZE:
-        _PROBES.pop(next(iter(_PROBES)))
-    _PROBES[params] = result.steps_per_cycle
-    return result.steps_per_cycle
+    return cached
 
 
 # Keys that may change while a simulation runs (geometry and resolution may not).
@@ -232,7 +248,9 @@ class WingSimulation:
 
     def __init__(self, params: ModelParams) -> None:
         self._refine = live_steps_per_cycle(params) // steps_per_cycle(params)
-        self._probed = params
+        self.live_refinements = 0
+        self.last_high_band_fraction = math.nan
+        self._cycle_tip: list[FloatArray] = []
         self._params = params
         self._solver = TorsionSolver([params])
         self._mid_row = self._solver.grid.mid_row
@@ -284,6 +302,7 @@ class WingSimulation:
         self._solver.reset()
         self.analyzer = CycleAnalyzer(self._params)
         self._completed.clear()
+        self._cycle_tip = []
 
     def sample(self) -> WingSample:
         """Outputs at the current state (does not feed the cycle analyzer)."""
@@ -396,7 +415,34 @@ class WingSimulation:
         cycles = [metrics for _row, metrics in closed]
         cycle_rows = [row // per for row, _metrics in closed]  # the sample holding the end
         self._completed.extend(cycles)
+        self._check_cycles(tip, [row for row, _metrics in closed])
         return self._block(outs, np.arange(per - 1, steps, per), tuple(cycles), tuple(cycle_rows))
+
+    def _check_cycles(self, tip: FloatArray, ends: list[int]) -> None:
+        """The live step check: refine after a cycle with step-scale tip-twist content.
+
+        ``tip`` holds the tip twist [rad] at every internal step of the block just run,
+        ``ends`` the rows that closed a cycle (the first sample of the next one). Each closed
+        cycle's samples at the internal step (this block's and those kept from earlier ones)
+        give :func:`~flapwing_sim.core.stepguard.high_band_fraction`; above
+        :data:`~flapwing_sim.core.stepguard.FINAL_FRACTION` the refinement doubles (at most
+        ``2 ** MAX_REFINE``), taking effect at the next call.
+        """
+        start = 0
+        for end in ends:
+            samples = np.concatenate([*self._cycle_tip, tip[start:end]])
+            self._cycle_tip = []
+            start = end
+            if samples.size < 8:
+                continue
+            fraction = float(high_band_fraction(samples[:, None])[0])
+            self.last_high_band_fraction = fraction
+            if fraction > FINAL_FRACTION and self._refine < 1 << MAX_REFINE:
+                self._refine *= 2
+                self.live_refinements += 1
+        self._cycle_tip.append(tip[start:].copy())
+        if sum(a.size for a in self._cycle_tip) > _MAX_CYCLE_SAMPLES:
+            self._cycle_tip = [self._cycle_tip[-1][-_MAX_CYCLE_SAMPLES:]]
 
     def _block(
         self,
@@ -449,12 +495,15 @@ class WingSimulation:
         torsional_stiffness: float | None = None,
         descent_speed: float | None = None,
         air_density: float | None = None,
+        probe_step: bool = True,
     ) -> ModelParams:
         """Change the operating point while running, continuously.
 
         The state (twist field and flap phase) is kept, so the flap angle does not jump; the
         settle test of the cycle analyzer restarts and reports when the new state has settled.
-        The step is probed again first where :meth:`check_operating_point` says so.
+        The step is probed at the new point first (:func:`live_steps_per_cycle`), unless only
+        the frequency changes and ``probe_step`` is false (a followed frequency: the live
+        cycle check of the module docstring then guards the step).
 
         Args:
             frequency: f [Hz].
@@ -462,6 +511,7 @@ class WingSimulation:
             torsional_stiffness: GJ [N m^2].
             descent_speed: w [m/s].
             air_density: rho_air [kg/m^3].
+            probe_step: Probe the step when only f changes.
 
         Returns:
             The new parameters.
@@ -470,12 +520,11 @@ class WingSimulation:
             ParameterError: An invalid value (nothing changes then).
             SolverError: No trustworthy step at the new point (nothing changes then).
         """
-        new, refine, probed = self._prepare(
-            frequency, forward_speed, torsional_stiffness, descent_speed, air_density
-        )
+        given = (frequency, forward_speed, torsional_stiffness, descent_speed, air_density)
+        new, refine = self._prepare(given, probe_step)
         if new is self._params:
             return new
-        self._refine, self._probed = refine, probed
+        self._refine = refine
         self._solver.set_cases([new])
         self._params = new
         self.analyzer.update_params(new)
@@ -492,59 +541,32 @@ class WingSimulation:
     ) -> ModelParams:
         """The parameters :meth:`set_operating_point` would move to, without moving.
 
-        Validates the values and, when any live value but f changes or f moves by more than
-        :data:`PROBE_FREQUENCY_RATIO` from the last probe, probes the step there
-        (:func:`live_steps_per_cycle`, cached, so the following :meth:`set_operating_point`
-        does not run it again).
+        Validates the values and probes the step there (cached, so the following
+        :meth:`set_operating_point` does not run it again).
 
         Raises:
             ParameterError: An invalid value.
             SolverError: No trustworthy step at the new point.
         """
-        new, _, _ = self._prepare(
-            frequency, forward_speed, torsional_stiffness, descent_speed, air_density
-        )
-        return new
+        given = (frequency, forward_speed, torsional_stiffness, descent_speed, air_density)
+        return self._prepare(given, True)[0]
 
     def _prepare(
-        self,
-        frequency: float | None,
-        forward_speed: float | None,
-        torsional_stiffness: float | None,
-        descent_speed: float | None,
-        air_density: float | None,
-    ) -> tuple[ModelParams, int, ModelParams]:
-        """(new parameters, their refinement, the probed point it comes from)."""
-        given = {
-            'frequency': frequency,
-            'forward_speed': forward_speed,
-            'torsional_stiffness': torsional_stiffness,
-            'descent_speed': descent_speed,
-            'air_density': air_density,
+        self, given: tuple[float | None, ...], probe_step: bool
+    ) -> tuple[ModelParams, int]:
+        """(new parameters, their refinement) for the values of :data:`LIVE_KEYS`, in order."""
+        changes = {
+            key: v for key, v in zip(LIVE_KEYS.values(), given, strict=True) if v is not None
         }
-        changes = {LIVE_KEYS[k]: v for k, v in given.items() if v is not None}
         if not changes:
-            return self._params, self._refine, self._probed
+            return self._params, self._refine
         new = self._params.with_values(changes)
-        if self._needs_probe(new):
-            return new, live_steps_per_cycle(new) // steps_per_cycle(new), new
-        return new, self._refine, self._probed
-
-    def _needs_probe(self, new: ModelParams) -> bool:
-        """Whether the step is probed again for ``new`` (see :data:`PROBE_FREQUENCY_RATIO`).
-
-        Yes when any live value but f changed since the probe, or f moved by more than the
-        ratio (or to or from 0).
-        """
-        old = self._probed
-        if any(new.get(k) != old.get(k) for k in LIVE_KEYS.values() if k != _FREQUENCY):
-            return True
-        f_new, f_old = new.kinematics.frequency, old.kinematics.frequency
-        if f_new == f_old:
-            return False
-        if f_new <= 0.0 or f_old <= 0.0:
-            return True
-        return max(f_new / f_old, f_old / f_new) > PROBE_FREQUENCY_RATIO
+        only_f = all(
+            new.get(k) == self._params.get(k) for k in LIVE_KEYS.values() if k != _FREQUENCY
+        )
+        if only_f and not probe_step:
+            return new, self._refine
+        return new, live_steps_per_cycle(new) // steps_per_cycle(new)
 
     def set_phase(self, phase: float) -> None:
         """Jump to a flap phase (e.g. the measured rig phase), keeping the twist state.

@@ -15,7 +15,8 @@ Topics (relative names, so ``__ns`` and remaps work):
   ``settled`` turns true once the cycle-to-cycle changes are below the settle tolerance, and
   false again after an operating-point change until the new state has settled.
 * ``/diagnostics``: achieved sample rate, overruns, lateness, settled, real-time factor, and
-  the model's internal ``steps_per_cycle`` and ``step_refinement``.
+  the model's internal ``steps_per_cycle``, ``step_refinement``, ``live_refinements`` and the
+  last cycle's ``high_band_fraction``.
 * subscribes ``rig/flap_state`` (flapwing_msgs/FlapState) while ``follow_rig`` is true.
 
 Parameters (``ros2 param describe`` shows description, unit and range of each):
@@ -31,7 +32,10 @@ Parameters (``ros2 param describe`` shows description, unit and range of each):
   The model steps at the step an offline run of the same case settles on (the step guard of
   :mod:`flapwing_sim.core.stepguard`, :func:`flapwing_sim.core.live_steps_per_cycle`): a
   parameter set for which no step up to 8x the automatic count is trustworthy refuses to
-  start, and a live change to one is rejected, with the guard's message.
+  start, and a live change to one is rejected, with the guard's message. A followed rig
+  frequency is not probed; every completed cycle is checked instead, and the steps double
+  after one with step-scale content (:mod:`flapwing_sim.core.live`; counted in
+  diagnostics as ``live_refinements``).
 * ``samples_per_cycle`` (64), ``real_time_factor`` (1.0; 0 = offline generation, see below),
   ``frame_id`` ('base_link'), ``publish_interval_ms`` (5 ms, see Timing), ``follow_rig``
   (false), ``follow_phase_time_constant`` (0.5 s),
@@ -40,8 +44,9 @@ Parameters (``ros2 param describe`` shows description, unit and range of each):
   bench PC under load; needs CAP_SYS_NICE) are read at start only.
 
 Invalid values: at start the node refuses to start (the constructor raises
-:class:`~flapwing_sim.errors.ParameterError` naming the parameter and its range; ``main`` prints
-it and exits 2). Live, ``set_parameters`` returns ``successful=False`` with the reason and the
+:class:`~flapwing_sim.errors.ParameterError` naming the parameter and its range, or
+:class:`~flapwing_sim.errors.SolverError` when no trustworthy step exists; ``main`` prints it
+and exits 2). Live, ``set_parameters`` returns ``successful=False`` with the reason and the
 node keeps running on the old values (validation in the on-set callback, the state update in
 the post-set callback).
 
@@ -379,6 +384,7 @@ class SimulatorNode(Node):
 
     Raises:
         ParameterError: A parameter is invalid (the message names it and its range).
+        SolverError: No step up to 8x the automatic count is trustworthy for the parameters.
     """
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
@@ -516,9 +522,17 @@ class SimulatorNode(Node):
             elif name == 'params_file':
                 msg = 'parameter params_file is read at start only; restart the node'
                 raise ParameterError(msg)
-        # cross-parameter rules, and the step probe where the point moves far enough
-        self.sim.check_operating_point(**{LIVE_MODEL_KEYS[k]: v for k, v in model.items()})
-        return model, self.config.with_values(node)
+        config = self.config.with_values(node)
+        # cross-parameter rules, and the step probe at the point the model will move to
+        applied = self._applied(model, config)
+        self.sim.check_operating_point(**{LIVE_MODEL_KEYS[k]: v for k, v in applied.items()})
+        return model, config
+
+    def _applied(self, model: dict[str, Any], config: SimulatorConfig) -> dict[str, Any]:
+        """The model changes a parameter batch makes: not f while the rig's frequency rules."""
+        if 'kinematics.frequency' in model and config.follow_rig and self._rig is not None:
+            return {k: v for k, v in model.items() if k != 'kinematics.frequency'}
+        return model
 
     def _apply_parameters(self, parameters: Sequence[Parameter]) -> None:
         """Post-set callback: move to the accepted values (validated by the on-set callback)."""
@@ -532,13 +546,12 @@ class SimulatorNode(Node):
         self.config = config
         if 'kinematics.frequency' in model:
             self._configured_frequency = float(model['kinematics.frequency'])
-            if config.follow_rig and self._rig is not None:
-                del model['kinematics.frequency']  # the rig's frequency rules while following
+        model = self._applied(model, config)  # the rig's frequency rules while following
         if model:
             try:
                 self.sim.set_operating_point(**{LIVE_MODEL_KEYS[k]: v for k, v in model.items()})
             except SolverError as err:
-                # validated with the requested frequency; the rig's may need another step
+                # validated at the rig's frequency of that moment; it has moved since
                 self.get_logger().error(f'operating point not changed: {err}')
             else:
                 self.get_logger().info(
@@ -805,7 +818,7 @@ class SimulatorNode(Node):
             self._rig_sub = None
         self._rig = None
         if self.sim.params.kinematics.frequency != self._configured_frequency:
-            self.sim.set_operating_point(frequency=self._configured_frequency)
+            self.sim.set_operating_point(frequency=self._configured_frequency, probe_step=False)
             self._dt = self._sample_period()
 
     def _on_flap_state(self, msg: FlapState) -> None:
@@ -820,14 +833,8 @@ class SimulatorNode(Node):
             self._rig = reading
             current = self.sim.params.kinematics.frequency
             if abs(frequency - current) > self.config.follow_frequency_tolerance:
-                try:
-                    self.sim.set_operating_point(frequency=frequency)
-                except SolverError as err:
-                    self.get_logger().warn(
-                        f'not following rig/flap_state to {frequency:g} Hz: {err}',
-                        throttle_duration_sec=5.0,
-                    )
-                    return
+                # no step probe for a followed frequency (the live cycle check guards it)
+                self.sim.set_operating_point(frequency=frequency, probe_step=False)
                 self._dt = self._sample_period()
 
     def _phase_skew(self, samples: int) -> float:
@@ -903,6 +910,8 @@ class SimulatorNode(Node):
         rep.add('settled', settled)
         rep.add('steps_per_cycle', self.sim.steps_per_cycle)
         rep.add('step_refinement', self.sim.refinement)
+        rep.add('live_refinements', self.sim.live_refinements)
+        rep.add('high_band_fraction', self.sim.last_high_band_fraction)
         rep.add('follow_rig', self.config.follow_rig)
         rep.level = ERROR if self.error is not None else OK
         rep.message = self.error or ('settled' if settled else 'not settled')
