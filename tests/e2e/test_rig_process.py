@@ -15,7 +15,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -115,7 +115,9 @@ class Listener:
 
         from flapwing_sim.ros_common import cycle_qos, sample_qos
 
-        deep = sample_qos(4000)  # 2 s at 2 kHz: this Python subscriber may lag behind
+        # 10 s at 2 kHz: this Python subscriber may lag behind (at 4000, a slow phase of the
+        # VM once lost 2,969 of 10,194 samples here while the rig node lost none)
+        deep = sample_qos(20000)
 
         self.node = rclpy.create_node('e2e_listener', namespace=namespace, context=ctx)
         self.executor = SingleThreadedExecutor(context=ctx)
@@ -125,14 +127,21 @@ class Listener:
         self.flap: list[Any] = []
         self.status: dict[str, dict[str, str]] = {}
         if wrench:
-            self.node.create_subscription(WrenchStamped, 'rig/wrench', self._wrench, deep)
+            # raw: only the header stamp is read, so the callback keeps up with 2 kHz
+            self.node.create_subscription(
+                WrenchStamped, 'rig/wrench', self._wrench, deep, raw=True
+            )
         self.node.create_subscription(FlapState, 'rig/flap_state', self.flap.append, sample_qos())
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._diag, 10)
         self.cmd = self.node.create_publisher(MotorCommand, 'rig/motor_command', cycle_qos())
         self._cmd_type = MotorCommand
 
-    def _wrench(self, msg: Any) -> None:
-        self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+    def _wrench(self, data: bytes) -> None:
+        # CDR: 4-byte encapsulation (byte 1 odd: little endian), then the Header's int32 sec
+        # and uint32 nanosec
+        order: Literal['little', 'big'] = 'little' if data[1] & 1 else 'big'
+        sec = int.from_bytes(data[4:8], order, signed=True)
+        self.stamps.append(sec * 1_000_000_000 + int.from_bytes(data[8:12], order))
         self.wrench_rx.append(time.monotonic())
 
     def _diag(self, arr: Any) -> None:
