@@ -7,7 +7,8 @@ The arithmetic is that of :mod:`flapwing_sim.core.aero`, :mod:`flapwing_sim.core
 and :mod:`flapwing_sim.core.loads` (which stay the readable, vectorised reference used by the
 method of lines, :mod:`flapwing_sim.core.reference`), written as scalar loops so that compiled
 code does ~50 ns of work per node and step instead of numpy's ~1 us per call on 9-element
-arrays.
+arrays. The sin and cos of the strip loop are the kernel's own (:func:`_sincos`, within 2 ulp
+of libm): glibc's ``sincos`` was a third of the stepping time.
 
 Compiled code is cached on disk (``cache=True``). The cache lives in
 ``$FLAPWING_NUMBA_CACHE``, else ``$XDG_CACHE_HOME/flapwing/numba`` (default
@@ -76,6 +77,73 @@ _FLOOR_SQUARED = 1e-150 * 1e-150
 _WINGS = 2.0
 
 
+def _pio2_parts() -> tuple[float, float, float]:
+    """pi/2 as hi + mid + lo (Cody-Waite reduction).
+
+    hi and mid carry 33 significant bits each, so q * hi and q * mid are exact for
+    |q| < 2**20 and x - q pi/2 keeps full precision.
+    """
+    from fractions import Fraction
+
+    # pi to 60 digits; the three parts take the first ~119 bits of pi/2.
+    half_pi = Fraction('3.14159265358979323846264338327950288419716939937510582097494') / 2
+    parts = []
+    rest = half_pi
+    for bits in (33, 33):
+        value = float(rest)
+        exponent = math.frexp(value)[1]
+        scale = 2.0 ** (bits - exponent)
+        part = math.floor(value * scale) / scale
+        parts.append(part)
+        rest -= Fraction(part)
+    parts.append(float(rest))
+    return parts[0], parts[1], parts[2]
+
+
+_PIO2_HI, _PIO2_MID, _PIO2_LO = _pio2_parts()
+_TWO_OVER_PI = 2.0 / math.pi
+# Largest |x| reduced here (|q| < 2**17, well inside the exact range of the reduction).
+_REDUCE_LIMIT = 1e5
+# Taylor coefficients of sin and cos on |r| <= pi/4 (terms to r^17 and r^18: the next term
+# is below 1e-19 relative there, so the polynomials are exact to rounding).
+_S3, _S5, _S7, _S9 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
+_S11, _S13, _S15, _S17 = (-1.0 / 39916800.0, 1.0 / 6227020800.0, -1.0 / 1307674368000.0,
+                          1.0 / 355687428096000.0)  # fmt: skip
+_C4, _C6, _C8, _C10 = 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0
+_C12, _C14, _C16, _C18 = (1.0 / 479001600.0, -1.0 / 87178291200.0, 1.0 / 20922789888000.0,
+                          -1.0 / 6402373705728000.0)  # fmt: skip
+
+
+@_compiled(inline='always')
+def _sincos(x: float) -> tuple[float, float]:
+    """(sin x, cos x) of a twist or flap angle [rad], within 2 ulp of libm (test_kernel).
+
+    Why not math.sin and math.cos: LLVM merges them into one glibc ``sincos`` call, about a
+    third of the stepping time with the strip loop calling it for every node and step; the
+    inlined polynomials cost less. No libm fallback on purpose: LLVM hoists a libm call out of
+    a rarely taken branch and pays for it on every call. |x| beyond :data:`_REDUCE_LIMIT` (a
+    twist of 16,000 turns: a diverging state) and non-finite x give NaN, so the run reports
+    the divergence. The flap phase, which grows without bound, keeps libm.
+    """
+    if not abs(x) <= _REDUCE_LIMIT:
+        return math.nan, math.nan
+    q = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = ((x - q * _PIO2_HI) - q * _PIO2_MID) - q * _PIO2_LO
+    z = r * r
+    ps = _S9 + z * (_S11 + z * (_S13 + z * (_S15 + z * _S17)))
+    s = r + (r * z) * (_S3 + z * (_S5 + z * (_S7 + z * ps)))
+    pc = _C10 + z * (_C12 + z * (_C14 + z * (_C16 + z * _C18)))
+    c = (1.0 - 0.5 * z) + (z * z) * (_C4 + z * (_C6 + z * (_C8 + z * pc)))
+    n = int(q) & 3
+    sin_x = c if n & 1 else s
+    cos_x = s if n & 1 else c
+    if n == 1 or n == 2:
+        cos_x = -cos_x
+    if n >= 2:
+        sin_x = -sin_x
+    return sin_x, cos_x
+
+
 # Packed layouts of the kernel inputs (fewer arguments: numba's dispatch cost is per argument).
 # case_data (C, 5): omega = 2 pi f [rad/s], flap amplitude A [rad], mean flap angle [rad],
 #   forward speed U [m/s], descent speed w [m/s].
@@ -138,10 +206,9 @@ def _strip_wind(
     angle = a * st + case_data[c, 2]
     flap_rate = aw * math.cos(theta)
     flap_acc = -(aw * omega) * st
-    wc = case_data[c, 4] * math.cos(angle)
+    wc = case_data[c, 4] * _sincos(angle)[1]
     for p in range(n):
-        sp = math.sin(phi[p])
-        cp = math.cos(phi[p])
+        sp, cp = _sincos(phi[p])
         inflow = wc - node_data[5, p] * flap_rate
         normal = u * sp + inflow * cp + node_data[4, p] * rate[p]
         tangential = u * cp - inflow * sp
@@ -593,9 +660,8 @@ def _row_loads(
     hinge = hinge_sum - mass_inertia * flap_acc
     loads[0] = thrust_aero + thrust_inertial
     loads[1] = thrust_inertial
-    loads[2] = (mass_moment * flap_rate * flap_rate) * math.sin(angle) + f_normal * (
-        math.cos(angle)
-    )
+    sin_angle, cos_angle = _sincos(angle)
+    loads[2] = (mass_moment * flap_rate * flap_rate) * sin_angle + f_normal * cos_angle
     loads[3] = hinge
     loads[4] = -flap_rate * hinge
 
@@ -851,18 +917,31 @@ def cycles_kernel(
                 for j in range(m):
                     acc_tip += rec_state[r0 + i, c, j] * modes_out[j, n - 1]
                 tip[i] = acc_tip
-            high = 0.0
-            total = 0.0
-            for k in range(band_cos.shape[0]):
+            # Energy of harmonics 1..S/2 by Parseval (O(S)) less that of the low harmonics
+            # 1..first_high-1 by direct sums: a quarter of the O(S^2) DFT of every harmonic.
+            mean = 0.0
+            for i in range(spc):
+                mean += tip[i]
+            mean /= spc
+            squares = 0.0
+            nyquist = 0.0
+            for i in range(spc):
+                d = tip[i] - mean
+                squares += d * d
+                nyquist += d if i % 2 == 0 else -d
+            if spc % 2 == 0:
+                total = 0.5 * (spc * squares + nyquist * nyquist)
+            else:
+                total = 0.5 * spc * squares
+            low = 0.0
+            for k in range(min(first_high - 1, band_cos.shape[0])):
                 re = 0.0
                 im = 0.0
                 for i in range(spc):
                     re += tip[i] * band_cos[k, i]
                     im -= tip[i] * band_sin[k, i]
-                e = re * re + im * im
-                total += e
-                if k + 1 >= first_high:
-                    high += e
+                low += re * re + im * im
+            high = max(total - low, 0.0)
             band = high / (total + floor)
             if not math.isfinite(band):
                 band = 1.0

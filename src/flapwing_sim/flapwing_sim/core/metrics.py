@@ -433,6 +433,18 @@ def metrics_from_columns(
     group_rows: list[tuple[float, ...]] = [()] * len(params)
     for rows in members.values():
         p = params[rows[0]]
+        if len(rows) == 1:
+            # one cycle of this case (a batch's final cycles): the plain-float path, 20x
+            # cheaper than numpy on 1-element arrays
+            j = rows[0]
+            one = dimensionless_groups(
+                lists['mean_thrust'][j],
+                lists['mean_power'][j],
+                p.kinematics.frequency,
+                GroupConstants.for_case(p),
+            )
+            group_rows[j] = tuple(float(v) for v in one)
+            continue
         values = dimensionless_groups(
             np.asarray([lists['mean_thrust'][j] for j in rows], dtype=float),
             np.asarray([lists['mean_power'][j] for j in rows], dtype=float),
