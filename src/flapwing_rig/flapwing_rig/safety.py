@@ -35,7 +35,9 @@ ACK retries: a MOTOR command that is not acknowledged within ``ack_timeout_s / (
 1)`` is re-sent (the same command under a new sequence number; the device treats a repeat of the
 command in force as a no-op) at most ``ack_retries`` times; only when no ACK arrived within
 ``ack_timeout_s`` of the first send does ``no_ack`` trip. An ACK of a later command also settles
-the earlier ones (the device executes commands in order).
+the earlier ones (the device executes commands in order). While the node still has unread
+device frames (a backlog after a stall of this process), the ACK may be among them, so
+``no_ack`` then waits up to ``BACKLOG_ACK_FACTOR`` x ``ack_timeout_s``.
 
 The supervisor never does I/O: the node sends the frames it returns and reports back
 (:meth:`MotorSupervisor.sent`, :meth:`~MotorSupervisor.on_ack`, ...). Times are
@@ -52,6 +54,7 @@ from flapwing_rig.errors import ConfigError
 from flapwing_rig.protocol import MotorCommand, MotorMode, NackReason, Status
 
 __all__ = [
+    'BACKLOG_ACK_FACTOR',
     'REJECT_REASONS',
     'TRIP_REASONS',
     'CommandLimits',
@@ -101,6 +104,10 @@ _LATCH_MASK: Final = int(
     Status.WATCHDOG_TRIPPED | Status.STALL | Status.OVER_FORCE | Status.OVER_CURRENT
 )
 _ENABLED: Final = int(Status.MOTOR_ENABLED)
+BACKLOG_ACK_FACTOR: Final = 2.0
+"""``no_ack`` waits this many ``ack_timeout_s`` while unread device frames remain: the node
+reads a backlog at up to 4x real time (nodes/rig.py), so the backlog of a stall of up to
+1.5 ``ack_timeout_s`` is read within the extra time."""
 
 
 def _check_range(name: str, value: float, lo: float, hi: float) -> None:
@@ -472,14 +479,24 @@ class MotorSupervisor:
             return 'device_stopped'
         return ''
 
-    def check_timeouts(self, now: float) -> str:
-        """Node-side watchdog and ACK timeout; returns a trip reason ('' when all is well)."""
+    def check_timeouts(self, now: float, input_read: bool = True) -> str:
+        """Node-side watchdog and ACK timeout; returns a trip reason ('' when all is well).
+
+        Args:
+            now: Monotonic time [s].
+            input_read: Whether the node has read everything the device sent so far. After a
+                stall the node works a backlog of frames off over several polls, and an ACK
+                the device sent in time may still wait in it; until the backlog is read,
+                ``no_ack`` waits up to :data:`BACKLOG_ACK_FACTOR` x ``ack_timeout_s``, so a
+                node that never catches up still stops the motor.
+        """
         if self._command is None:
             return ''
         if now - self._last_command_t > self.watchdog_timeout_s:
             return 'command_timeout'
+        limit = self.ack_timeout_s * (1.0 if input_read else BACKLOG_ACK_FACTOR)
         for p in self._pending.values():
-            if now - p.first_sent > self.ack_timeout_s:
+            if now - p.first_sent > limit:
                 return 'no_ack'
         return ''
 

@@ -13,6 +13,7 @@ import pytest
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.protocol import MotorMode
 from flapwing_rig.safety import (
+    BACKLOG_ACK_FACTOR,
     REJECT_REASONS,
     TRIP_REASONS,
     CommandLimits,
@@ -320,6 +321,23 @@ def test_an_unrelated_pending_command_survives_a_nack() -> None:
     assert sup.awaiting_ack
     sup.on_ack(2)
     assert not sup.awaiting_ack
+
+
+def test_no_ack_waits_longer_while_device_frames_are_unread() -> None:
+    # After a stall the node reads its backlog over several polls; an ACK the device sent in
+    # time may be in it. Until the node has read everything, no_ack allows 2 x ack_timeout_s.
+    sup = _armed(watchdog_s=10.0)
+    d = sup.request(1, 6.0, 5.0, 0.0)
+    assert d.frame is not None
+    sup.sent(d.frame, 1, 0.0)
+    assert BACKLOG_ACK_FACTOR == 2.0
+    assert sup.check_timeouts(0.75, input_read=False) == ''  # backlog: not yet
+    assert sup.check_timeouts(0.75, input_read=True) == 'no_ack'  # all read, no ACK: trip
+    assert sup.check_timeouts(1.0, input_read=False) == ''
+    # a node that never catches up still stops the motor, one ack_timeout_s later
+    assert sup.check_timeouts(1.0 + 2**-20, input_read=False) == 'no_ack'
+    sup.on_ack(1)  # the ACK found in the backlog settles it
+    assert sup.check_timeouts(1.5, input_read=False) == ''
 
 
 def test_limits_are_strict_inequalities() -> None:

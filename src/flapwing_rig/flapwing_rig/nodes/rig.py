@@ -467,6 +467,7 @@ class RigNode(LifecycleNode):
         # behind (a partial first batch would make every later batch look early).
         deadline = now + self._poll_budget_s
         taken = 0
+        read_all = True  # False when the poll stopped at its bound with frames left unread
         while True:
             limit = min(POLL_CHUNK, self._max_frames - taken) if self.clock_map.synced else None
             try:
@@ -481,13 +482,16 @@ class RigNode(LifecycleNode):
             self._process(device, frames)
             if self.link is not LinkState.UP or self.device is not device:
                 return
-            if (limit is None or len(frames) < limit or taken >= self._max_frames
-                    or time.monotonic() >= deadline):  # fmt: skip
+            if limit is None or len(frames) < limit:
+                break
+            if taken >= self._max_frames or time.monotonic() >= deadline:
+                read_all = False
                 break
         if not taken and now - self._last_rx > self.config.link_timeout_s:
             self._lost(f'no data for {self.config.link_timeout_s:g} s')
             return
-        reason = self.supervisor.check_timeouts(now)
+        # An ACK may still wait in an unread backlog: no_ack then allows more time.
+        reason = self.supervisor.check_timeouts(now, input_read=read_all)
         if reason:
             self._trip(reason)
         else:
