@@ -14,7 +14,10 @@ In one process, on the default grid of ``sweep`` (reference vehicle, f_R 0.5..3 
    soft-wing cases run 200 cycles, so (b) has the smaller sampling error and is the verdict;
    (a) is printed as a cross-check.
 
-Targets: the grid in < 60 s on this 2-core machine, and >= 20x faster than the loop.
+Targets: the grid in < 60 s on this 2-core machine, and >= 20x faster than the loop (issue 8);
+the grid in <= 1 s on the 2 cores, pool start-up included (issue 13). Since the compiled kernel
+(issue 13) the run() loop steps with the same kernel, so the issue-8 ratio now measures only
+the per-case set-up that batching saves, not vectorisation, and stays far below 20x.
 Run: ``PYTHONPATH=src/flapwing_sim .venv/bin/python benchmarks/sweep_speed.py [--subset N]``
 """
 
@@ -32,6 +35,8 @@ from flapwing_sim.core.sweep import SweepGrid, default_axes, run_sweep
 
 TARGET_WALL_S = 60.0
 TARGET_RATIO = 20.0
+# Issue 13: the grid in <= 1 s wall on the 2 cores, pool start-up included.
+TARGET_WALL_13_S = 1.0
 
 
 def loop(cases, subset) -> tuple[float, float, int, list[float], list[float]]:
@@ -134,6 +139,11 @@ def main() -> None:
     print(
         f'targets: wall {t_par:.1f} s < {TARGET_WALL_S:.0f} s: {"met" if ok_wall else "MISSED"}; '
         f'speed-up {ratio:.0f}x >= {TARGET_RATIO:.0f}x: {"met" if ok_ratio else "MISSED"}'
+    )
+    ok_13 = t_par <= TARGET_WALL_13_S
+    print(
+        f'issue 13: wall {t_par:.2f} s <= {TARGET_WALL_13_S:.0f} s on {args.workers} workers, '
+        f'pool start-up included: {"met" if ok_13 else "MISSED"}'
     )
 
 

@@ -649,12 +649,19 @@ def plan_sweep(
     """
     if cases is None:
         cases = grid.cases()
+    chunks = _sweep_chunks(grid, chunk_size, cases)
+    keys = [chunk_key([cases[i] for i in c], cycles) for c in chunks]
+    return chunks, keys
+
+
+def _sweep_chunks(
+    grid: SweepGrid, chunk_size: int | None, cases: Sequence[ModelParams]
+) -> list[list[int]]:
+    """The chunks of :func:`plan_sweep` without their keys (y-major within each batch group)."""
     size = chunk_size if chunk_size is not None else default_chunk_size(len(cases))
     nx, ny = grid.shape
     y_major = np.arange(grid.size).reshape(nx, ny).T.reshape(-1)
-    chunks = plan_chunks(cases, size, y_major.tolist())
-    keys = [chunk_key([cases[i] for i in c], cycles) for c in chunks]
-    return chunks, keys
+    return plan_chunks(cases, size, y_major.tolist())
 
 
 def _backend_client(dask: object, workers: int) -> tuple[Any, list[Any]]:
@@ -713,8 +720,12 @@ def run_sweep(
     start = time.perf_counter()
     cases = grid.cases()
     n_workers = max(1, workers if workers is not None else (os.cpu_count() or 1))
-    chunks, keys = plan_sweep(grid, chunk_size, cycles, cases)
     cache = Path(cache_dir) if cache_dir is not None else None
+    if cache is not None or dask is not None:
+        chunks, keys = plan_sweep(grid, chunk_size, cycles, cases)
+    else:
+        # the keys only name cache files and Dask tasks (hashing every case costs ~0.1 s)
+        chunks, keys = _sweep_chunks(grid, chunk_size, cases), []
     done: dict[int, Table] = {}
     if cache is not None and resume:
         for k, (members, key) in enumerate(zip(chunks, keys, strict=True)):
