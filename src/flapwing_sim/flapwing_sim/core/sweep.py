@@ -456,7 +456,7 @@ def default_chunk_size(cases: int) -> int:
     soft-wing corner, 13 % of the default grid but 75 % of its cycles), neighbours in k_W,
     into a few long chunks; with the compiled kernel it changes which chunks are long, not
     the total work. On the default 41 x 41 grid with 2 workers, chunks of 128, 64, 32 and 16
-    took 2.7-3.5 s each in repeated runs (the spread is the machine), so the size stays.
+    took 1.72-1.87 s each (one process, kernels loaded, repeated runs), so the size stays.
     """
     return int(min(128, max(32, math.ceil(cases / 8))))
 
