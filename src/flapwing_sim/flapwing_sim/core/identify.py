@@ -380,6 +380,15 @@ class _Wave:
     settled: bool
 
 
+# Model steps per cycle of the fit. The model's discretisation error must stay below what a
+# run's data resolve: against the virtual bench (its physics at 256 steps) the reduced
+# chi-square of the fit was 177 at 64 steps, 5.6 at 128, 2.85 at 256 and 2.82 at 512, and GJ
+# came out 8.9 standard errors off at 64 steps and 2.1-2.3 at 256 and 512. 512 adding nothing
+# shows 256 is converged (not the bench's own discretisation matched). With the compiled kernel
+# the fit takes about as long as at 64 (2.3-2.8 s for a 7-step run).
+MODEL_STEPS_PER_CYCLE: Final = 256
+
+
 class WingModel:
     """The model core as the identification's wing: settled cycles per (U, GJ, f), cached.
 
@@ -394,8 +403,8 @@ class WingModel:
     """
 
     def __init__(
-        self, params: ModelParams, *, steps_per_cycle: int = 64, cycles: int = 15,
-        n_harmonics: int = 16,
+        self, params: ModelParams, *, steps_per_cycle: int = MODEL_STEPS_PER_CYCLE,
+        cycles: int = 15, n_harmonics: int = 16,
     ) -> None:  # fmt: skip
         if 2 * n_harmonics + 2 > steps_per_cycle:
             msg = (
@@ -476,7 +485,7 @@ class IdentifyOptions:
     free_bench: tuple[str, ...] = DEFAULT_FREE_BENCH
     bench: BenchParams = field(default_factory=lambda: _START_BENCH)
     n_harmonics: int = 20
-    steps_per_cycle: int = 64
+    steps_per_cycle: int = MODEL_STEPS_PER_CYCLE
     cycles: int = 15
     scan_speeds: tuple[float, ...] = (1.5, 2.5, 4.0, 6.5)
     scan_stiffness: tuple[float, ...] = (0.5, 1.0, 2.0)
