@@ -139,6 +139,16 @@ def identification_summary(report: dict[str, Any], truth: dict[str, float] | Non
         tru = _fmt(truth.get(key), '.5g') if truth else '-'
         status = 'ok' if p['identified'] else str(p.get('reason'))
         lines.append(f'{key:30s} {val:>24s} {tru:>10s}  {status}')
+    walk = truth.get('bench.random_walk_n_per_sqrt_s', 0.0) if truth else 0.0
+    duration = report.get('duration')
+    if walk > 0.0 and isinstance(duration, (int, float)) and duration > 0:
+        # docs/validation.md, known issue 6: the fit estimates the run's effective offset and
+        # drift; the truth file holds their values at the start, before the walk moved them.
+        lines.append(
+            f'(offsets and drifts: the truth is their value at the start; the bench offset '
+            f'random walk of {walk:.2g} N/sqrt(s) moves them by about '
+            f'{walk * math.sqrt(duration):.1g} N over this {duration:.0f} s bag, beyond their ±)'
+        )
     u = ident.get('flight.forward_speed', {})
     truth_u = f'{truth["flight.forward_speed"]:.3f} m/s' if truth else 'unknown'
     if u.get('identified'):
