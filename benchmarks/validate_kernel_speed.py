@@ -4,9 +4,11 @@ In one process, interleaved, best of ``--repeats`` each:
 
 * kernel: :func:`flapwing_sim.tools.validate.validate_bag` as shipped (trim included, where
   most of the time goes into model runs);
-* numpy: the same call with the model's solver class replaced by the previous numpy
-  implementation of the same scheme (``benchmarks/numpy_baseline/solver.py``, a copy kept only
-  as this baseline).
+* numpy: the same call with the model's batch runner replaced by the previous numpy
+  implementation of the same scheme (``benchmarks/numpy_baseline/simulation.py`` and
+  ``solver.py``, a copy kept only as this baseline). The trim and the identification import
+  ``run_batch`` from :mod:`flapwing_sim.core.simulation` when they call it, so replacing that
+  module attribute reaches them.
 
 Both must report the same trimmed parameters (to rounding); printed: wall times, ratio, the
 largest relative difference of the fitted values. Run (about a minute)::
@@ -30,7 +32,7 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
 
 _ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(_ROOT / 'benchmarks' / 'numpy_baseline'))
-import solver as numpy_solver  # noqa: E402
+import simulation as numpy_simulation  # noqa: E402  (benchmarks/numpy_baseline/simulation.py)
 
 import flapwing_sim.core.simulation as simulation  # noqa: E402
 from flapwing_sim.tools.validate import validate_bag  # noqa: E402
@@ -61,17 +63,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--bag', type=Path, default=_ROOT / 'bags' / 'sweep_2_8hz')
     parser.add_argument('--repeats', type=int, default=2, help='interleaved repeats (best kept)')
     args = parser.parse_args(argv)
-    kernel_solver = simulation.TorsionSolver
+    kernel_batch = simulation.run_batch
     _timed(args.bag)  # warm-up (kernel cache load, bag reader imports)
     best = {'kernel': math.inf, 'numpy': math.inf}
     reports: dict[str, dict[str, Any]] = {}
     for _ in range(args.repeats):
-        for name, cls in (('kernel', kernel_solver), ('numpy', numpy_solver.TorsionSolver)):
-            simulation.TorsionSolver = cls  # type: ignore[misc]
+        for name, runner in (('kernel', kernel_batch), ('numpy', numpy_simulation.run_batch)):
+            simulation.run_batch = runner  # type: ignore[assignment]
             try:
                 wall, reports[name] = _timed(args.bag)
             finally:
-                simulation.TorsionSolver = kernel_solver  # type: ignore[misc]
+                simulation.run_batch = kernel_batch
             best[name] = min(best[name], wall)
     a, b = _numbers(reports['kernel']), _numbers(reports['numpy'])
     # Wall times differ by design; standard errors of the trim are reported apart (they come
