@@ -81,6 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     common = [k for k in a if k in b and not k.startswith('timing') and 'time' not in k]
     spread = [k for k in common if k.endswith('_stderr')]
     common = [k for k in common if not k.endswith('_stderr')]
+    # The joint identification fails its residual check on this bag (every term not
+    # identified, U and GJ at bounds, with both steppers), so where its optimiser stops is not
+    # a property of the model; it is compared apart.
+    ident = [k for k in common if k.startswith('identification')]
+    common = [k for k in common if not k.startswith('identification')]
     rel = sorted(
         ((abs(a[k] - b[k]) / max(abs(b[k]), 1e-12), k) for k in common if abs(b[k]) > 1e-9),
         reverse=True,
@@ -101,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f'  {len(common)} report numbers compared: largest relative difference {diff:.2g}')
     for d, k in rel[:5]:
         print(f'    {k}: kernel {a[k]:.6g}, numpy {b[k]:.6g} (relative difference {d:.2g})')
+    ident_ok = [k for k in ident if k.endswith('.identified') and a[k]]
+    print(f'  identification: {len(ident_ok)} terms identified (kernel run); its {len(ident)} '
+          f'numbers are not compared (failed fit on this bag)')  # fmt: skip
     worst = max((abs(a[k] - b[k]) / max(abs(b[k]), 1e-12) for k in spread), default=0.0)
     print(f'  {len(spread)} standard errors of the trim: largest relative difference {worst:.2g}')
     print(json.dumps(result))
