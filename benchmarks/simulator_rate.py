@@ -35,6 +35,12 @@ when none is set)::
     python benchmarks/simulator_rate.py                # 60 s
     python benchmarks/simulator_rate.py --duration 10
     python benchmarks/simulator_rate.py --publish-interval-ms 0   # one wake-up per sample
+    python benchmarks/simulator_rate.py --dds-profile none        # Fast DDS's writer defaults
+
+``--dds-profile none`` runs the node without flapwing's Fast DDS writer profile
+(``flapwing_sim/config/fastdds_writers.xml``: NACK suppression 10 ms instead of 0); run it and
+the default back to back to see what the profile saves (nine interleaved pairs of 10-15 s runs
+on the 2-core VM: 8.2-10.3 % with it, 7.6-14.2 % without; lower in eight pairs of nine).
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -55,6 +62,10 @@ import numpy as np
 TICK = os.sysconf('SC_CLK_TCK')
 TOPICS = ('twist', 'wrench', 'power')
 NS = '/bench'
+EMPTY_PROFILE = (
+    '<?xml version="1.0" encoding="UTF-8" ?>\n'
+    '<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><profiles/></dds>\n'
+)
 
 
 def executable(package: str, name: str) -> str:
@@ -191,6 +202,13 @@ def main() -> int:
         help="the node's publish_interval_ms (default: the node's own default)",
     )
     p.add_argument(
+        '--dds-profile',
+        choices=('flapwing', 'none'),
+        default='flapwing',
+        help="the node's Fast DDS profile: flapwing's writer profile (the node's default) or "
+        "none (an empty profile file, i.e. Fast DDS's defaults) to measure what it saves",
+    )
+    p.add_argument(
         '--realtime-priority',
         type=int,
         default=0,
@@ -209,7 +227,7 @@ def main() -> int:
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import SingleThreadedExecutor
 
-    from flapwing_sim.ros_common import sample_qos
+    from flapwing_sim.ros_common import PROFILE_ENV, sample_qos
 
     f, spc = args.frequency, args.samples_per_cycle
     nominal = f * spc
@@ -245,7 +263,16 @@ def main() -> int:
         cmd += ['-p', f'publish_interval_ms:={float(args.publish_interval_ms)}']
     interval = 'default' if args.publish_interval_ms is None else f'{args.publish_interval_ms:g}'
 
-    sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = {k: v for k, v in os.environ.items() if k not in PROFILE_ENV}
+    if args.dds_profile == 'none':
+        # An empty profile file: the node keeps a profile the user names (so it does not load
+        # flapwing's), and Fast DDS runs on its defaults.
+        empty = Path(tempfile.mkdtemp(prefix='flapwing_bench_')) / 'empty_profile.xml'
+        empty.write_text(EMPTY_PROFILE)
+        env[PROFILE_ENV[0]] = str(empty)
+    sim = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
     try:
         t_end_warm = time.monotonic() + args.warmup
         while time.monotonic() < t_end_warm or counter.count['twist'] == 0:
@@ -288,7 +315,8 @@ def main() -> int:
         f'simulator at f = {f:g} Hz x {spc} samples/cycle = {nominal:g} Hz per topic, '
         f'{args.duration:g} s window (after {args.warmup:g} s warm-up), '
         f'ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}, load average {os.getloadavg()[0]:.2f}, '
-        f'realtime_priority {args.realtime_priority}, publish_interval_ms {interval}'
+        f'realtime_priority {args.realtime_priority}, publish_interval_ms {interval}, '
+        f'DDS profile {args.dds_profile}'
     )
     head = (f'{"topic":8} {"received":>9} {"expected":>9} {"missed":>7} {"dup":>4} '
             f'{"rate Hz":>9} {"rate err":>9} {"lat p50":>8} {"lat p99":>8} {"lat max":>8} '

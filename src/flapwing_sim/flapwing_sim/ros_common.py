@@ -13,13 +13,17 @@ knows the model; it only deals with QoS, parameters and diagnostics plumbing.
   per message; a kHz stream on a loaded machine outruns it and KEEP_LAST queues drop samples).
 * Diagnostics: :class:`DiagnosticsPublisher` publishes ``diagnostic_msgs/DiagnosticArray`` on the
   absolute topic ``/diagnostics`` like ``diagnostic_updater`` does (which is not on PyPI).
+* DDS: :func:`use_writer_profile` points Fast DDS at flapwing's writer profile
+  (``config/fastdds_writers.xml``) before ``rclpy.init``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+import os
+from collections.abc import Callable, MutableMapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -37,6 +41,57 @@ from flapwing_sim.errors import ParameterError
 # Depth of the sample-stream queues, in samples. 4 cycles at 64 samples/cycle: enough for a
 # subscriber to ride out a scheduling hiccup of several hundred milliseconds at 10 Hz flapping.
 SAMPLE_QUEUE_DEPTH = 256
+
+
+# Environment variables Fast DDS reads its XML profile file from (2.x name first, 3.x name).
+PROFILE_ENV = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+WRITER_PROFILE = 'fastdds_writers.xml'
+
+
+def writer_profile_path() -> Path:
+    """Flapwing's Fast DDS writer profile: the installed share copy, else the source tree's."""
+    try:
+        from ament_index_python.packages import (
+            PackageNotFoundError,
+            get_package_share_directory,
+        )
+
+        try:
+            installed = Path(get_package_share_directory('flapwing_sim')) / 'config'
+            if (installed / WRITER_PROFILE).is_file():
+                return installed / WRITER_PROFILE
+        except PackageNotFoundError:
+            pass
+    except ImportError:
+        pass
+    return Path(__file__).resolve().parents[1] / 'config' / WRITER_PROFILE
+
+
+def use_writer_profile(environ: MutableMapping[str, str] | None = None) -> Path | None:
+    """Make Fast DDS load flapwing's writer profile; call before ``rclpy.init``.
+
+    The profile (``config/fastdds_writers.xml``, which says why) sets only the reliable
+    writers' NACK suppression to 10 ms: with Fast DDS's 0 every sample wakes the DDS event
+    thread, which cost the simulator about a quarter of its CPU at 1,920 samples/s. A profile
+    file the user already named in ``FASTRTPS_DEFAULT_PROFILES_FILE`` or
+    ``FASTDDS_DEFAULT_PROFILES_FILE`` is left alone. Other middlewares ignore the variable.
+
+    Args:
+        environ: Environment to update (default ``os.environ``, which Fast DDS reads when the
+            first participant is created).
+
+    Returns:
+        The profile now in use, or None when the user's own profile file is kept (or ours is
+        missing).
+    """
+    env = os.environ if environ is None else environ
+    if any(env.get(name) for name in PROFILE_ENV):
+        return None
+    path = writer_profile_path()
+    if not path.is_file():
+        return None
+    env[PROFILE_ENV[0]] = str(path)
+    return path
 
 
 # Most messages one callback of :func:`draining_subscription` takes after the delivered one: a

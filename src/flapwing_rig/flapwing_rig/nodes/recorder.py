@@ -107,6 +107,7 @@ from flapwing_sim.ros_common import (
     declare_typed,
     draining_subscription,
     make_taker,
+    use_writer_profile,
 )
 
 NODE_NAME = 'recorder'
@@ -831,6 +832,7 @@ def main(args: Sequence[str] | None = None) -> int:
         0 after a clean finish, 1 if writing failed, 2 if the parameters are invalid.
     """
     argv = list(sys.argv if args is None else ['recorder', *args])
+    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 

@@ -59,7 +59,13 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from flapwing_sim.core.schedule import Schedule, rate_limited_step
 from flapwing_sim.errors import ParameterError
-from flapwing_sim.ros_common import NodeParam, cycle_qos, declare_typed, spin_node
+from flapwing_sim.ros_common import (
+    NodeParam,
+    cycle_qos,
+    declare_typed,
+    spin_node,
+    use_writer_profile,
+)
 
 __all__ = ['NODE_PARAMS', 'MorphingConfig', 'MorphingNode', 'main']
 
@@ -352,6 +358,7 @@ def main(args: Sequence[str] | None = None) -> int:
     Returns:
         0 after a clean shutdown, 2 if the parameters or the schedule are invalid.
     """
+    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
     rclpy.init(args=None if args is None else [NODE_NAME, *args])
     try:
         node = MorphingNode()

@@ -104,10 +104,14 @@ not match a best-effort writer); KEEP_LAST 2048 (32 cycles at 64 samples/cycle, 
 gives up a sample once ``depth`` newer ones are sent; the shared depth 256 lost a sample in the
 benchmark after a 0.4 s stall of the receiver), while a reader that cannot keep up at all does
 not stall the simulator (KEEP_LAST never blocks the writer). Subscribers should use a depth of
-the same order (the recorder uses >= 1000). ``sim/cycle`` uses
-:func:`~flapwing_sim.ros_common.cycle_qos` (reliable, depth 50). ``rig/flap_state`` is
-subscribed BEST_EFFORT depth 10: only the newest measurement matters for following, and a
-best-effort reader matches both reliable and best-effort rig publishers.
+the same order (the recorder uses >= 1000). Fast DDS: like every flapwing executable, the node
+loads ``config/fastdds_writers.xml`` (:func:`flapwing_sim.ros_common.use_writer_profile`; a
+profile file named in ``FASTRTPS_DEFAULT_PROFILES_FILE`` is kept instead), which sets the
+writers' NACK suppression to 10 ms: Fast DDS's 0 wakes its event thread once per sample, about
+2.5 points of a core at 10 Hz x 64 (``benchmarks/simulator_rate.py --dds-profile none``).
+``sim/cycle`` uses :func:`~flapwing_sim.ros_common.cycle_qos` (reliable, depth 50).
+``rig/flap_state`` is subscribed BEST_EFFORT depth 10: only the newest measurement matters for
+following, and a best-effort reader matches both reliable and best-effort rig publishers.
 
 follow_rig: the model frequency is set to ``FlapState.frequency`` whenever it differs by more
 than ``follow_frequency_tolerance`` (an operating-point change: settled restarts); the phase is
@@ -171,6 +175,7 @@ from flapwing_sim.ros_common import (
     declare_typed,
     sample_qos,
     spin_node,
+    use_writer_profile,
 )
 
 __all__ = ['NODE_PARAMS', 'SamplePacer', 'SimulatorConfig', 'SimulatorNode', 'main']
@@ -941,6 +946,7 @@ def main(args: Sequence[str] | None = None) -> int:
     # a Python no-op there (instead of the default action, terminate) lets the executor return
     # and the node shut down cleanly, as on SIGINT.
     signal.signal(signal.SIGTERM, lambda signum, frame: None)
+    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
     rclpy.init(args=None if args is None else [NODE_NAME, *args])
     try:
         node = SimulatorNode()
