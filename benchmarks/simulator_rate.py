@@ -3,7 +3,7 @@
 Targets: issue 4 (zero missed samples, mean rate within 0.5 % of nominal, stamp jitter p99
 under 2 ms with one wake-up per sample) and issue 13 (the node's CPU use at most 10 % of one
 core). ``--publish-interval-ms`` sets the node's batching of wake-ups (default: the node's own
-default, 5 ms; 0 = one wake-up per sample, the setting the jitter target is for); with
+default, 20 ms; 0 = one wake-up per sample, the setting the jitter target is for); with
 batching, a sample may arrive up to one interval late on purpose (its stamp stays exact), so
 the latency check is p99 below interval + one sample period + 2 ms instead.
 
@@ -357,7 +357,7 @@ def main() -> int:
         checks['stamp jitter p99 < 2 ms (issue 4, one wake-up per sample)'] = jitter < 2.0
     else:
         # Batched wake-ups delay a sample by up to the interval on purpose (stamps stay exact).
-        wait = 5.0 if args.publish_interval_ms is None else args.publish_interval_ms
+        wait = 20.0 if args.publish_interval_ms is None else args.publish_interval_ms
         bound = wait + period_ns / 1e6 + 2.0
         checks[f'latency p99 < interval + sample period + 2 ms ({bound:.2f} ms)'] = latency < bound
     for name, ok in checks.items():

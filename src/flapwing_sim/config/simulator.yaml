@@ -13,7 +13,7 @@
     samples_per_cycle: 64           # samples per flapping cycle on sim/twist, sim/wrench, sim/power
     real_time_factor: 1.0           # model s per clock s; 0 = as fast as subscribers keep up (offline)
     frame_id: base_link             # body frame of all published messages
-    publish_interval_ms: 5.0        # [ms] shortest time between publishing wake-ups; 0 = every sample
+    publish_interval_ms: 20.0       # [ms] shortest time between publishing wake-ups; 0 = every sample
     follow_rig: false               # track frequency and phase of rig/flap_state
     follow_phase_time_constant: 0.5 # [s] phase pull toward the measured flap phase
     follow_frequency_tolerance: 0.01  # [Hz] measured-frequency changes below this are ignored

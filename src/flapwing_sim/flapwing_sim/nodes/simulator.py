@@ -37,7 +37,7 @@ Parameters (``ros2 param describe`` shows description, unit and range of each):
   after one with step-scale content (:mod:`flapwing_sim.core.live`; counted in
   diagnostics as ``live_refinements``).
 * ``samples_per_cycle`` (64), ``real_time_factor`` (1.0; 0 = offline generation, see below),
-  ``frame_id`` ('base_link'), ``publish_interval_ms`` (5 ms, see Timing), ``follow_rig``
+  ``frame_id`` ('base_link'), ``publish_interval_ms`` (20 ms, see Timing), ``follow_rig``
   (false), ``follow_phase_time_constant`` (0.5 s),
   ``follow_frequency_tolerance`` (0.01 Hz): all live-changeable; ``params_file`` and
   ``realtime_priority`` (0 = normal scheduling; 1-99 = SCHED_FIFO for the node's threads, for a
@@ -64,10 +64,13 @@ re-anchors the stamps (a jump is not lateness, so it is not caught up).
 Timing (r > 0): a dedicated publishing thread with absolute deadlines on the node clock. At
 each wake-up it publishes ALL samples due up to now, oldest first (a late wake-up catches up,
 never skips, so the rate is exactly ``samples_per_cycle * f * r`` on average), then sleeps
-until the due time of the next sample, but at least ``publish_interval_ms`` (default 5 ms) and,
+until the due time of the next sample, but at least ``publish_interval_ms`` (default 20 ms) and,
 above 1 kHz of samples per clock second, at least 1 ms: samples falling due in between go out
 together at the next wake-up, each stamped with its own model time, so a sample arrives up to
-one interval late and its stamp is still exact. ``publish_interval_ms`` = 0 wakes once per
+one interval late and its stamp is still exact. Why 20 ms: each wake-up costs CPU
+(benchmarks/simulator_rate.py at 10 Hz x 64, interleaved 15 s runs on the 2-core VM: 5 ms
+8.7-10.1 %, 10 ms 7.3-8.3 %, 20 ms 6.4-6.7 % of a core), while 50 batches a second are finer
+than any display refresh or analysis window here. ``publish_interval_ms`` = 0 wakes once per
 sample (lowest latency; at 640 samples/s it costs 10-30 % more CPU on the development VM, where
 each wake-up of a sleeping thread costs ~50-150 us of CPU). A wake-up counts as an overrun when
 its oldest due sample was later than the interval plus one sample period (or 1 ms);
@@ -236,7 +239,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               'Model seconds per clock second; 0 = as fast as the subscribers keep up '
               '(offline generation)', 0.0, 1000.0),
     ParamSpec('frame_id', str, 'base_link', '-', 'Body frame of the published messages'),
-    ParamSpec('publish_interval_ms', float, 5.0, 'ms',
+    ParamSpec('publish_interval_ms', float, 20.0, 'ms',
               'Shortest time between two publishing wake-ups (real_time_factor > 0): samples '
               'falling due in between go out together, each stamped with its own model time. '
               '0 = one wake-up per sample (lowest latency, most CPU)', 0.0, 100.0),
@@ -280,7 +283,7 @@ class SimulatorConfig:
     samples_per_cycle: int = 64
     real_time_factor: float = 1.0
     frame_id: str = 'base_link'
-    publish_interval_ms: float = 5.0
+    publish_interval_ms: float = 20.0
     follow_rig: bool = False
     follow_phase_time_constant: float = 0.5
     follow_frequency_tolerance: float = 0.01
