@@ -73,9 +73,9 @@ one interval late and its stamp is still exact. Why 20 ms: each wake-up costs CP
 than any display refresh or analysis window here. ``publish_interval_ms`` = 0 wakes once per
 sample (lowest latency; at 640 samples/s it costs 10-30 % more CPU on the development VM, where
 each wake-up of a sleeping thread costs ~50-150 us of CPU). A wake-up counts as an overrun when
-its oldest due sample was later than the interval plus one sample period (or 1 ms);
-overruns, the worst lateness and the achieved rate go to /diagnostics. At most 32 samples per
-wake-up are published under the lock before the callbacks get a turn.
+it comes more than one sample period (at least 1 ms) after its planned time; overruns, the
+worst lateness and the achieved rate go to /diagnostics. At most 32 samples per wake-up are
+published under the lock before the callbacks get a turn.
 
 The samples are computed ahead in blocks of :data:`LOOKAHEAD_S` (50 ms) of model time: one
 kernel call (``WingSimulation.advance_block``) and one serialisation of the whole block straight
@@ -661,16 +661,20 @@ class SimulatorNode(Node):
                 're-anchoring stamps'
             )
             pacer.restamp(now, self._published_time())
+        else:
+            # Woke more than one sample period (one tick) after the planned time: beyond the
+            # planned batching delay, more than one further sample fell due. (Measured from
+            # the oldest due sample instead, the batching delay itself plus an ordinary
+            # wake-up delay of a fraction of a sample period counted as an overrun.)
+            slip = now - self._expected_wake_ns
+            if self._last_seen_ns and slip > max(self._dt / pacer.rate * 1e9, MIN_TICK_NS):
+                self.stats.overruns += 1
         self.stats.ticks += 1
         due = pacer.due_ns(self._upcoming_time(0))
         wall_period = self._dt / pacer.rate * 1e9
         interval = round(self.config.publish_interval_ms * 1e6)
         if due <= now:
-            lateness = now - due
-            self.stats.max_lateness_ns = max(self.stats.max_lateness_ns, lateness)
-            # Beyond the planned batching delay, more than one sample (one tick) was due.
-            if lateness > interval + max(wall_period, MIN_TICK_NS):
-                self.stats.overruns += 1
+            self.stats.max_lateness_ns = max(self.stats.max_lateness_ns, now - due)
         published = 0
         while due <= now and published < MAX_BATCH:
             published += 1
