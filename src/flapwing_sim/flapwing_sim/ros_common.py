@@ -13,8 +13,8 @@ knows the model; it only deals with QoS, parameters and diagnostics plumbing.
   per message; a kHz stream on a loaded machine outruns it and KEEP_LAST queues drop samples).
 * Diagnostics: :class:`DiagnosticsPublisher` publishes ``diagnostic_msgs/DiagnosticArray`` on the
   absolute topic ``/diagnostics`` like ``diagnostic_updater`` does (which is not on PyPI).
-* DDS: :func:`use_writer_profile` points Fast DDS at flapwing's writer profile
-  (``config/fastdds_writers.xml``) before ``rclpy.init``.
+* DDS: :func:`init_ros` starts rclpy with Fast DDS pointed at flapwing's writer profile
+  (``config/fastdds_writers.xml``, :func:`use_writer_profile`).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -92,6 +93,16 @@ def use_writer_profile(environ: MutableMapping[str, str] | None = None) -> Path 
         return None
     env[PROFILE_ENV[0]] = str(path)
     return path
+
+
+def init_ros(args: Sequence[str] | None = None, **kwargs: Any) -> None:
+    """``rclpy.init(args=args, **kwargs)`` with flapwing's Fast DDS writer profile in effect.
+
+    Every flapwing executable starts ROS through this, so none can forget the profile
+    (:func:`use_writer_profile`: Fast DDS reads it when the first participant is created).
+    """
+    use_writer_profile()
+    rclpy.init(args=None if args is None else list(args), **kwargs)
 
 
 # Most messages one callback of :func:`draining_subscription` takes after the delivered one: a

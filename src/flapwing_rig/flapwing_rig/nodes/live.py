@@ -73,7 +73,7 @@ from flapwing_rig.live_relay import (
 )
 from flapwing_rig.nodes.recorder import subscription_qos
 from flapwing_rig.tools.echo import message_class
-from flapwing_sim.ros_common import declare_typed, make_taker, spin_node, use_writer_profile
+from flapwing_sim.ros_common import declare_typed, init_ros, make_taker, spin_node
 
 __all__ = ['LiveNode', 'declare_config', 'main']
 
@@ -615,8 +615,7 @@ def main(args: Sequence[str] | None = None) -> int:
         for name, value in LiveConfig().__dict__.items():
             print(f'  {name} (default {value!r})')
         return 0
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=argv)
+    init_ros(args=argv)
     try:
         node = LiveNode()
     except (ConfigError, OSError, RuntimeError) as err:

@@ -58,7 +58,7 @@ from rosgraph_msgs.msg import Clock
 from flapwing_rig.bags import BagError, BagReadError, open_reader
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.tools.echo import message_class
-from flapwing_sim.ros_common import use_writer_profile
+from flapwing_sim.ros_common import init_ros
 
 NODE_NAME = 'player'
 CLOCK_TOPIC = '/clock'
@@ -517,8 +517,7 @@ def main(args: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f'player: {err}', file=sys.stderr)
         return 2
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=['player', *argv], signal_handler_options=SignalHandlerOptions.NO)
+    init_ros(args=['player', *argv], signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

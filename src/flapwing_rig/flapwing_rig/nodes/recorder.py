@@ -106,8 +106,8 @@ from flapwing_sim.ros_common import (
     StatusReport,
     declare_typed,
     draining_subscription,
+    init_ros,
     make_taker,
-    use_writer_profile,
 )
 
 NODE_NAME = 'recorder'
@@ -832,8 +832,7 @@ def main(args: Sequence[str] | None = None) -> int:
         0 after a clean finish, 1 if writing failed, 2 if the parameters are invalid.
     """
     argv = list(sys.argv if args is None else ['recorder', *args])
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    init_ros(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -87,9 +87,9 @@ from flapwing_sim.ros_common import (
     DiagnosticsPublisher,
     StatusReport,
     cycle_qos,
+    init_ros,
     sample_qos,
     spin_node,
-    use_writer_profile,
 )
 
 __all__ = ['LinkState', 'RigNode', 'RigNodeConfig', 'main']
@@ -992,8 +992,7 @@ class RigNode(LifecycleNode):
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run flapwing_rig rig``; returns the exit status (2: bad parameter)."""
     args = list(sys.argv if argv is None else ['rig', *argv])
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=args)
+    init_ros(args=args)
     try:
         node = RigNode()
     except ConfigError as err:

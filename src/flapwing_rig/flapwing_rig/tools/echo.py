@@ -69,10 +69,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_in = list(sys.argv[1:] if argv is None else argv)
     ros_args = rclpy.utilities.remove_ros_args(['echo', *args_in])[1:]
     args = build_parser().parse_args(ros_args)
-    from flapwing_sim.ros_common import use_writer_profile
+    from flapwing_sim.ros_common import init_ros
 
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=['echo', *args_in])
+    init_ros(args=['echo', *args_in])
     node = rclpy.create_node('echo', start_parameter_services=False)
     try:
         topic = node.resolve_topic_name(args.topic)

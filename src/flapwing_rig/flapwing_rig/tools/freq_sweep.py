@@ -243,10 +243,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'freq_sweep: error: {err}', file=sys.stderr)
         return 2
     # Our own signal handling: the motor must get a STOP before the ROS context goes away.
-    from flapwing_sim.ros_common import use_writer_profile
+    from flapwing_sim.ros_common import init_ros
 
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=['freq_sweep', *args_in], signal_handler_options=SignalHandlerOptions.NO)
+    init_ros(args=['freq_sweep', *args_in], signal_handler_options=SignalHandlerOptions.NO)
     previous = {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return _run(args, freqs)

@@ -94,9 +94,9 @@ from flapwing_sim.ros_common import (
     cycle_qos,
     declare_typed,
     draining_subscription,
+    init_ros,
     sample_qos,
     spin_node,
-    use_writer_profile,
 )
 
 __all__ = ['NODE_PARAMS', 'EstimatorConfig', 'EstimatorNode', 'NodeParam', 'main']
@@ -778,8 +778,7 @@ def main(args: Sequence[str] | None = None) -> int:
     Returns:
         0 after a clean shutdown, 2 if the parameters are invalid.
     """
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=None if args is None else [NODE_NAME, *args])
+    init_ros(args=None if args is None else [NODE_NAME, *args])
     try:
         node = EstimatorNode()
     except ParameterError as err:

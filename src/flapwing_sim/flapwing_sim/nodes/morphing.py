@@ -63,8 +63,8 @@ from flapwing_sim.ros_common import (
     NodeParam,
     cycle_qos,
     declare_typed,
+    init_ros,
     spin_node,
-    use_writer_profile,
 )
 
 __all__ = ['NODE_PARAMS', 'MorphingConfig', 'MorphingNode', 'main']
@@ -358,8 +358,7 @@ def main(args: Sequence[str] | None = None) -> int:
     Returns:
         0 after a clean shutdown, 2 if the parameters or the schedule are invalid.
     """
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=None if args is None else [NODE_NAME, *args])
+    init_ros(args=None if args is None else [NODE_NAME, *args])
     try:
         node = MorphingNode()
     except ParameterError as err:

@@ -176,9 +176,9 @@ from flapwing_sim.ros_common import (
     StatusReport,
     cycle_qos,
     declare_typed,
+    init_ros,
     sample_qos,
     spin_node,
-    use_writer_profile,
 )
 
 __all__ = ['NODE_PARAMS', 'SamplePacer', 'SimulatorConfig', 'SimulatorNode', 'main']
@@ -953,8 +953,7 @@ def main(args: Sequence[str] | None = None) -> int:
     # a Python no-op there (instead of the default action, terminate) lets the executor return
     # and the node shut down cleanly, as on SIGINT.
     signal.signal(signal.SIGTERM, lambda signum, frame: None)
-    use_writer_profile()  # Fast DDS reads it when rclpy.init creates the participant
-    rclpy.init(args=None if args is None else [NODE_NAME, *args])
+    init_ros(args=None if args is None else [NODE_NAME, *args])
     try:
         node = SimulatorNode()
     except (ParameterError, SolverError) as err:
