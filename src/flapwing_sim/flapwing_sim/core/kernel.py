@@ -156,25 +156,32 @@ STRIP_FIELDS = ('lift_factor', 'drag_factor', 'arm_lift', 'arm_drag')
 NODE_FIELDS = ('inertial_drive', 'first_moment', 'span_mass_moment', 'weights', 'x_cg', 'y')
 
 
-# Rows of the per-strip scratch ``work`` (7, N) shared by the force and the outputs.
-_SIN, _COS, _INFLOW, _NORMAL, _TANGENTIAL, _SPEED, _TAU = range(7)
-_WORK_ROWS = 7
+# Rows of the per-strip scratch ``work`` (8, N) shared by the force and the outputs.
+_SIN, _COS, _INFLOW, _NORMAL, _TANGENTIAL, _SPEED, _TAU, _ACCEL = range(8)
+_WORK_ROWS = 8
 
 
 @_compiled(inline='always')
 def _nodal_twist(
     eta: FloatArray, modes_out: FloatArray, phi: FloatArray, rate: FloatArray
 ) -> None:
-    """Nodal twist and rate (N,) of a modal state [eta, eta'] (2m,): phi = eta @ modes_out."""
+    """Nodal twist and rate (N,) of a modal state [eta, eta'] (2m,): phi = eta @ modes_out.
+
+    Mode-outer, node-inner: the inner loop runs along a contiguous row of ``modes_out`` and
+    vectorises; each node still sums its modes in order 0..m-1, so the numbers are those of
+    the node-outer dot products bit for bit (measured: every column of the 41 x 41 sweep).
+    """
     m = modes_out.shape[0]
-    for p in range(modes_out.shape[1]):
-        acc_phi = 0.0
-        acc_rate = 0.0
-        for j in range(m):
-            acc_phi += eta[j] * modes_out[j, p]
-            acc_rate += eta[m + j] * modes_out[j, p]
-        phi[p] = acc_phi
-        rate[p] = acc_rate
+    n = modes_out.shape[1]
+    for p in range(n):
+        phi[p] = 0.0
+        rate[p] = 0.0
+    for j in range(m):
+        e = eta[j]
+        v = eta[m + j]
+        for p in range(n):
+            phi[p] += e * modes_out[j, p]
+            rate[p] += v * modes_out[j, p]
 
 
 @_compiled(inline='always')
@@ -191,7 +198,7 @@ def _strip_wind(
 
     The kinematics of :func:`flapwing_sim.core.kinematics.harmonic_flap` and the wind of
     :func:`flapwing_sim.core.aero.relative_wind` at nodal twist ``phi`` and rate ``rate`` (N,):
-    fills rows ``_SIN`` .. ``_SPEED`` of ``work`` (7, N). The force of a step and the outputs
+    fills rows ``_SIN`` .. ``_SPEED`` of ``work`` (8, N). The force of a step and the outputs
     of the same state share them, so both see the same numbers.
 
     Returns:
@@ -237,7 +244,7 @@ def _modal_force(
     """Modal force g = modes_in @ tau of case c at nodal twist/rate and flap phase theta.
 
     tau is the twisting moment per span (:func:`flapwing_sim.core.loads.twisting_moment`) with
-    the flap kinematics and relative wind of :func:`_strip_wind` (left in ``work`` (7, N),
+    the flap kinematics and relative wind of :func:`_strip_wind` (left in ``work`` (8, N),
     tau in its row ``_TAU``). Returns the flap kinematics.
     """
     n = phi.shape[0]
@@ -415,7 +422,7 @@ def _advance_case(
     """Advance case c by ``steps`` steps (see :func:`advance_kernel`); returns its newest slot.
 
     Records (when ``record``) go to rows ``r0 .. r0 + steps - 1`` of ``rec_state`` and
-    ``rec_force``; ``phi``, ``rate`` (N,), ``work`` (7, N) and ``new`` (2m,) are scratch.
+    ``rec_force``; ``phi``, ``rate`` (N,), ``work`` (8, N) and ``new`` (2m,) are scratch.
     Rows ``r0 + 1 .. out_end - 1`` of the outputs ``flap``, ``fields`` and ``loads`` (the
     states after steps, that is before the next ones; layouts of :func:`cycles_kernel`) are
     evaluated on the way, from the strip wind the step's force already computed
@@ -611,15 +618,24 @@ def _row_loads(
 ) -> None:
     """Outputs of case c at a state (2m,) with force (m,), from its strip wind in ``work``.
 
-    ``phi``, ``rate`` (N,) are the nodal twist and rate of the state and ``work`` (7, N) its
+    ``phi``, ``rate`` (N,) are the nodal twist and rate of the state and ``work`` (8, N) its
     wind (:func:`_strip_wind` at the same phase). Writes flap (3,), fields (4, N) and loads
-    (5,) as :func:`outputs_kernel` describes; ``modal`` (m,) is scratch space.
+    (5,) as :func:`outputs_kernel` describes; ``modal`` (m,) and the row ``_ACCEL`` of ``work``
+    are scratch space.
     """
     m = modes_out.shape[0]
     n = modes_out.shape[1]
     u = case_data[c, 3]
     for j in range(m):
         modal[j] = (force[j] - modal_omega2[c, j] * state[j]) * resolved[c, j]
+    # nodal twist acceleration phi_tt = modal @ modes_out, mode-outer (see _nodal_twist)
+    accel = work[_ACCEL]
+    for p in range(n):
+        accel[p] = 0.0
+    for j in range(m):
+        a = modal[j]
+        for p in range(n):
+            accel[p] += a * modes_out[j, p]
     flap[0] = angle
     flap[1] = flap_rate
     flap[2] = flap_acc
@@ -628,9 +644,7 @@ def _row_loads(
     normal_sum = 0.0
     hinge_sum = 0.0
     for p in range(n):
-        acc = 0.0
-        for j in range(m):
-            acc += modal[j] * modes_out[j, p]
+        acc = accel[p]
         fields[0, p] = phi[p]
         fields[1, p] = rate[p]
         fields[2, p] = acc
@@ -692,7 +706,7 @@ def _output_row(
     """Outputs of one state (2m,) with force (m,) of case c (see :func:`outputs_kernel`).
 
     Writes flap (3,), fields (4, N) and loads (5,); ``modal`` (m,), ``phi``, ``rate`` (N,)
-    and ``work`` (7, N) are scratch space.
+    and ``work`` (8, N) are scratch space.
     """
     _nodal_twist(state, modes_out, phi, rate)
     angle, flap_rate, flap_acc = _strip_wind(c, theta, phi, rate, case_data, node_data, work)
