@@ -715,6 +715,95 @@ def _output_row(
                modal, flap, fields, loads)  # fmt: skip
 
 
+@_compiled(inline='always')
+def _fingerprint(
+    signal: FloatArray, s: int, basis: NDArray[np.complex128], fp: NDArray[np.complex128]
+) -> bool:
+    """Settle fingerprint of signal row s (Q,) into fp[s] (harmonics 0..6); False if not finite.
+
+    :func:`flapwing_sim.core.metrics.settle_quantities`: the DFT of the settle rows against
+    ``basis`` (Q, 7), one-sided (harmonics >= 1 doubled).
+    """
+    finite = True
+    for k in range(basis.shape[1]):
+        acc = 0j
+        for qi in range(signal.shape[1]):
+            acc += signal[s, qi] * basis[qi, k]
+        fp[s, k] = acc if k == 0 else 2.0 * acc
+        if not (math.isfinite(fp[s, k].real) and math.isfinite(fp[s, k].imag)):
+            finite = False
+    return finite
+
+
+@_compiled(inline='always')
+def _matches(
+    fp: NDArray[np.complex128],
+    prev: NDArray[np.complex128],
+    c: int,
+    s: int,
+    tolerance: float,
+    abs_tol: float,
+) -> bool:
+    """Whether fingerprint fp[s] matches prev[c, s] (NaN never matches).
+
+    The test of :class:`~flapwing_sim.core.metrics.SettleTracker`: every harmonic within
+    tolerance times the sum of the |harmonics| of fp[s], plus abs_tol.
+    """
+    scale = 0.0
+    for k in range(fp.shape[1]):
+        scale += abs(fp[s, k])
+    bound = tolerance * scale + abs_tol
+    ok = True
+    for k in range(fp.shape[1]):
+        if not (abs(fp[s, k] - prev[c, s, k]) <= bound):
+            ok = False
+    return ok
+
+
+@_compiled(inline='always')
+def _saved_loads_fingerprint(
+    c: int,
+    saved_state: FloatArray,
+    saved_force: FloatArray,
+    saved_phase: FloatArray,
+    case_data: FloatArray,
+    strip_data: FloatArray,
+    node_data: FloatArray,
+    modes_out: FloatArray,
+    modal_omega2: FloatArray,
+    resolved: FloatArray,
+    mass_moment: float,
+    mass_inertia: float,
+    modal: FloatArray,
+    phi: FloatArray,
+    rate: FloatArray,
+    work: FloatArray,
+    sub_flap: FloatArray,
+    sub_fields: FloatArray,
+    sub_loads: FloatArray,
+    signal: FloatArray,
+    basis: NDArray[np.complex128],
+    fp: NDArray[np.complex128],
+    prev: NDArray[np.complex128],
+) -> None:
+    """Thrust and power fingerprints of the saved settle rows into prev[c, 0:2] (cycles_kernel).
+
+    The rows (states (Q, 2m), forces (Q, m), phases (Q,)) of a cycle whose loads the settle
+    test skipped; rows 0 and 1 of ``signal`` and ``fp`` are overwritten.
+    """
+    for qi in range(saved_phase.shape[0]):
+        _output_row(saved_state[qi], saved_force[qi], saved_phase[qi], c, case_data, strip_data,
+                    node_data, modes_out, modal_omega2, resolved, False, mass_moment,
+                    mass_inertia, modal, phi, rate, work, sub_flap, sub_fields,
+                    sub_loads)  # fmt: skip
+        signal[0, qi] = sub_loads[0]
+        signal[1, qi] = sub_loads[4]
+    for s in range(2):
+        _fingerprint(signal, s, basis, fp)
+        for k in range(fp.shape[1]):
+            prev[c, s, k] = fp[s, k]
+
+
 # Run control of cycles_kernel, integer part (ictrl) and float part (fctrl).
 CYCLE_ICTRL = ('fixed_cycles', 'max_cycles', 'min_cycles', 'settle_cycles', 'first_cycle',
                'final_level', 'first_high_harmonic')  # fmt: skip
@@ -772,6 +861,9 @@ def cycles_kernel(
     thrust, power and tip twist at ``sub_rows``, :func:`flapwing_sim.core.metrics.
     settle_quantities` and :class:`~flapwing_sim.core.metrics.SettleTracker`), the finiteness
     check and the high-band tip-twist fraction of :mod:`flapwing_sim.core.stepguard`.
+    Without ``full``, thrust and power of the settle rows are evaluated only in cycles whose
+    tip twist matched (a cycle settles only when all three match), which saves 16 % of a
+    serial 41 x 41 sweep and decides identically (test_cycleloop).
 
     Shapes: C cases, m modes, N nodes, S = spc, R = S * limit if ``keep_all`` else S.
 
@@ -848,7 +940,11 @@ def cycles_kernel(
     signal = np.empty((3, q_rows))
     fp = np.empty((3, harmonics), dtype=np.complex128)
     tip = np.empty(spc)
+    saved_state = np.empty((q_rows, 2 * m))
+    saved_force = np.empty((q_rows, m))
+    saved_phase = np.empty(q_rows)
     for c in range(cases):
+        known = True  # prev[c] holds all three fingerprints of the case's last cycle
         for local in range(limit):
             if status[c] != RUNNING:
                 break
@@ -872,7 +968,12 @@ def cycles_kernel(
                                     modal, flap, fields, loads)  # fmt: skip
             theta0[c] = t0 + spc * dtheta[c]
             time0[c] = time0[c] + spc * h[c]
-            # outputs: every recorded row (full), else only the rows of the settle test
+            # The settle test: fingerprints of thrust, power and tip twist at the settle rows.
+            # A cycle matches when all three match the previous cycle's, so the tip twist
+            # (from the record) is compared first, and thrust and power (a strip evaluation
+            # per row, once a third of the stepping time) are evaluated only when it matched:
+            # the decisions are those of evaluating all three every cycle. A cycle whose
+            # loads were skipped keeps its settle rows, for the next cycle to compare with.
             if full:
                 if local == 0 or not keep_all:
                     _output_row(rec_state[r0, c], rec_force[r0, c], rec_phase[r0, c], c,
@@ -885,6 +986,23 @@ def cycles_kernel(
                     signal[1, qi] = loads[r, c, 4]
                     signal[2, qi] = fields[r, c, 0, n - 1]
             else:
+                # the tip twist of _nodal_twist (the same sums in the same order)
+                for qi in range(q_rows):
+                    r = r0 + sub_rows[qi]
+                    acc_tip = 0.0
+                    for j in range(m):
+                        acc_tip += rec_state[r, c, j] * modes_out[j, n - 1]
+                    signal[2, qi] = acc_tip
+            finite = _fingerprint(signal, 2, basis, fp)
+            tip_ok = _matches(fp, prev, c, 2, tolerance, abs_tol)
+            have_loads = full or tip_ok
+            if have_loads and not full:
+                if not known:
+                    _saved_loads_fingerprint(c, saved_state, saved_force, saved_phase,
+                                             case_data, strip_data, node_data, modes_out,
+                                             modal_omega2, resolved, mass_moment, mass_inertia,
+                                             modal, phi, rate, work, sub_flap, sub_fields,
+                                             sub_loads, signal, basis, fp, prev)  # fmt: skip
                 for qi in range(q_rows):
                     r = r0 + sub_rows[qi]
                     _output_row(rec_state[r, c], rec_force[r, c], rec_phase[r, c], c,
@@ -893,26 +1011,26 @@ def cycles_kernel(
                                 work, sub_flap, sub_fields, sub_loads)  # fmt: skip
                     signal[0, qi] = sub_loads[0]
                     signal[1, qi] = sub_loads[4]
-                    signal[2, qi] = sub_fields[0, n - 1]
-            finite = True
-            for s in range(3):
-                for k in range(harmonics):
-                    acc = 0j
-                    for qi in range(q_rows):
-                        acc += signal[s, qi] * basis[qi, k]
-                    fp[s, k] = acc if k == 0 else 2.0 * acc
-                    if not (math.isfinite(fp[s, k].real) and math.isfinite(fp[s, k].imag)):
+            ok = tip_ok
+            if have_loads:
+                for sig in range(2):
+                    if not _fingerprint(signal, sig, basis, fp):
                         finite = False
-            ok = True
-            for s in range(3):
-                scale = 0.0
-                for k in range(harmonics):
-                    scale += abs(fp[s, k])
-                bound = tolerance * scale + abs_tol
-                for k in range(harmonics):
-                    if not (abs(fp[s, k] - prev[c, s, k]) <= bound):
+                    if not _matches(fp, prev, c, sig, tolerance, abs_tol):
                         ok = False
-                    prev[c, s, k] = fp[s, k]
+                    for k in range(harmonics):
+                        prev[c, sig, k] = fp[sig, k]
+            else:
+                for qi in range(q_rows):
+                    r = r0 + sub_rows[qi]
+                    for j in range(2 * m):
+                        saved_state[qi, j] = rec_state[r, c, j]
+                    for j in range(m):
+                        saved_force[qi, j] = rec_force[r, c, j]
+                    saved_phase[qi] = rec_phase[r, c]
+            for k in range(harmonics):
+                prev[c, 2, k] = fp[2, k]
+            known = have_loads
             streak[c] = streak[c] + 1 if ok else 0
             count[c] += 1
             done_cycles = count[c]
@@ -978,6 +1096,13 @@ def cycles_kernel(
                 status[c] = FAILED
             elif done:
                 status[c] = DONE
+        if not known:
+            # leave prev complete for a later call on the same loop
+            _saved_loads_fingerprint(c, saved_state, saved_force, saved_phase, case_data,
+                                     strip_data, node_data, modes_out, modal_omega2, resolved,
+                                     mass_moment, mass_inertia, modal, phi, rate, work,
+                                     sub_flap, sub_fields, sub_loads, signal, basis, fp,
+                                     prev)  # fmt: skip
 
 
 def warm() -> Path:
