@@ -188,6 +188,27 @@ def test_cycle_without_a_settled_counterpart_at_a_finer_step_is_not_settled():
     assert b.cycles_run == r.cycles_run
 
 
+def test_an_unsettled_run_is_not_refined_for_broadband_content_below_the_early_bound():
+    # A soft wing at 8.1 Hz (41 x 41 sweep cell 1073) never settles: its tip twist is chaotic,
+    # with 18 % of its energy above S/4 in the last cycle: far below a spurious oscillation's
+    # 99 % (EARLY_FRACTION 0.5 catches those in every cycle), above the 1 % a returned settled
+    # cycle must meet. Refining it (up to 8x) ended in a "spurious oscillation persists"
+    # error; it is returned not settled at the automatic step, without an error.
+    p = ModelParams().with_values({
+        'vehicle.torsional_stiffness': 0.004843181005337832,
+        'kinematics.frequency': 8.116902097686664,
+    })  # fmt: skip
+    r = run(p, with_aoa=False)
+    assert (r.settled, r.final.settled) == (False, False)
+    assert r.cycles_run == p.numerics.max_cycles
+    assert r.steps_per_cycle == steps_per_cycle(p)
+    band = stepguard.high_band_fraction(r.twist[r.cycle_rows(-1), -1][:, None])[0]
+    assert stepguard.FINAL_FRACTION < band < stepguard.EARLY_FRACTION
+    (b,) = run_batch([p])
+    assert (b.settled, b.error, b.steps_per_cycle) == (False, None, r.steps_per_cycle)
+    assert b.cycles_run == r.cycles_run
+
+
 # A valid case from a random probe of the parameter ranges (issue 13): a small, stiff,
 # fast-flapping wing in dense air whose state becomes non-finite in cycle 0 at the automatic
 # 40 steps and at 80, and settles at 160 (the 4x-finer step agrees to 6e-6).

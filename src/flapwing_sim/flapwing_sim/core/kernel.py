@@ -1077,9 +1077,13 @@ def cycles_kernel(
             band = high / (total + floor)
             if not math.isfinite(band):
                 band = 1.0
+            # A returned cycle must be clean (final_fraction) when it is returned as settled
+            # or as the last of a fixed count. A run that ends unsettled at max_cycles returns
+            # no settled cycle: only the transient bound (early) applies to it, as to every
+            # cycle (stepguard: what refining such runs bought, and what it cost).
             spurious = finite and (
                 (done_cycles - 1 >= first_cycle and band > early)
-                or (done and band > final_fraction)
+                or (done and (settled or fixed > 0) and band > final_fraction)
             )
             failed = False
             if final_level:

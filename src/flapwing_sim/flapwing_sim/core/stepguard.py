@@ -11,10 +11,16 @@ solution has next to none (measured: fraction 0.99 for the spurious cycles of kn
 
 The guard evaluates that fraction for every case after every cycle and marks a case
 *spurious* when it is above :data:`EARLY_FRACTION` from cycle :data:`FIRST_CYCLE` on, or above
-:data:`FINAL_FRACTION` in the cycle that would be returned (settled, or the last one). The
-runner (:mod:`flapwing_sim.core.simulation`) then runs the case again with twice the steps per
-cycle, up to :data:`MAX_REFINE` doublings, and otherwise stops with an error naming the
-parameters; a spurious cycle is never returned as settled.
+:data:`FINAL_FRACTION` in a cycle returned as settled (or as the last of a fixed number of
+cycles). A run that ends unsettled at ``numerics.max_cycles`` is held to EARLY_FRACTION only:
+it returns no settled cycle, and its broadband content is physical, not step-scale (until
+issue 13's ninth session it was refined as well: on the 41 x 41 default sweep that was 90
+chaotic soft-wing cases run again at up to 8x, 2.8 M of 5.9 M case-steps, for 5 that then
+settled at 64 or 128 steps, and 2 "spurious oscillation persists" errors at 256 steps for
+cases with 5.8 and 17.7 % of their energy above S/4 at 32, not a spurious oscillation's
+99 %). The runner (:mod:`flapwing_sim.core.simulation`) then runs a spurious case again
+with twice the steps per cycle, up to :data:`MAX_REFINE` doublings, and otherwise stops with
+an error naming the parameters; a spurious cycle is never returned as settled.
 
 A settled case also passes the *step check* (issue 13: no settled result more than 1 % from
 a 4x finer step): the run continues from its settled state with twice the steps per cycle
