@@ -92,8 +92,12 @@ fi
 # 5. Compile the model kernels (numba) into the on-disk cache once, here, so that the first
 #    node or `model` call compiles nothing (flapwing_sim/core/kernel.py: cache location). The
 #    installed package and the source tree (benchmarks) import the kernel from different paths,
-#    and numba keys its cache by path: warm both. Repeated only after a rebuild.
-if [[ ! -f "$stamps/kernel" || "$stamps/build" -nt "$stamps/kernel" ]]; then
+#    and numba keys its cache by path: warm both. Repeated after a rebuild or an edit of the
+#    kernel module (numba then recompiles, about 30 s a path: a node started by a test would
+#    spend that in its start-up and miss its ready timeout).
+kernel_src="$here/src/flapwing_sim/flapwing_sim/core/kernel.py"
+if [[ ! -f "$stamps/kernel" || "$stamps/build" -nt "$stamps/kernel" \
+      || "$kernel_src" -nt "$stamps/kernel" ]]; then
   log "compiling the model kernels into the cache (first time about 30 s)"
   (set +u; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; source scripts/env.sh; set -u
    python -c 'from flapwing_sim.core.kernel import main; main()'
