@@ -392,9 +392,11 @@ class TorsionSolver:
             loop.fields, loop.loads, loop.flags,
         )  # fmt: skip
         if np.any(slot != slot[0]):
-            # one newest slot for all cases: rotate each ring (cyclic order kept)
-            for c in range(self.n_cases):
-                self._slots[c] = np.roll(self._slots[c], -int(slot[c]), axis=0)
+            # one newest slot for all cases: rotate each ring (cyclic order kept), slot[c] to 0
+            ring = (np.arange(3)[None, :] + slot[:, None]) % 3
+            self._slots = np.ascontiguousarray(
+                np.take_along_axis(self._slots, ring[:, :, None], axis=1)
+            )
             slot[:] = 0
         self._slot = int(slot[0])
         if np.any(loop.count > 0):

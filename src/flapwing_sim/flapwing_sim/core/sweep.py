@@ -354,6 +354,9 @@ def _case_from(base: ModelParams, values: Mapping[str, float]) -> ModelParams:
             spec = SPECS_BY_KEY[key]
             dotted[key] = round(value) if spec.type is int else value  # Axis checked: integral
     p = base.with_values(dotted) if dotted else base
+    # f and GJ are applied in one with_values (a sweep builds every case); f is validated
+    # first, so an invalid f gives the error it gave when applied on its own.
+    mapped: dict[str, object] = {}
     if 'f_R' in values:
         u = p.flight.forward_speed
         course = p.kinematics.course
@@ -364,16 +367,17 @@ def _case_from(base: ModelParams, values: Mapping[str, float]) -> ModelParams:
             )
             raise ParameterError(msg)
         f = values['f_R'] * u / (p.vehicle.span * course)
-        p = p.with_values({'kinematics.frequency': f})
+        f = float(SPECS_BY_KEY['kinematics.frequency'].validate(f))
+        mapped['kinematics.frequency'] = f
     if 'k_W' in values:
-        f = p.kinematics.frequency
+        f = cast('float', mapped.get('kinematics.frequency', p.kinematics.frequency))
         if f <= 0.0:
             msg = f'sweep axis k_W = {values["k_W"]:g} is undefined for kinematics.frequency = 0'
             raise ParameterError(msg)
         v = p.vehicle
         gj = values['k_W'] * v.wing_mass * f * f * v.wing_area**1.5
-        p = p.with_values({'vehicle.torsional_stiffness': gj})
-    return p
+        mapped['vehicle.torsional_stiffness'] = gj
+    return p.with_values(mapped) if mapped else p
 
 
 def reduced_frequency(p: ModelParams) -> float:
