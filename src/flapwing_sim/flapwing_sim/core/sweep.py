@@ -459,8 +459,9 @@ def default_chunk_size(cases: int) -> int:
     The y-major order (:func:`run_sweep`) puts the cases that never settle (the chaotic
     soft-wing corner, 13 % of the default grid but 75 % of its cycles), neighbours in k_W,
     into a few long chunks; with the compiled kernel it changes which chunks are long, not
-    the total work. On the default 41 x 41 grid with 2 workers, chunks of 128, 64, 32 and 16
-    took 1.72-1.87 s each (one process, kernels loaded, repeated runs), so the size stays.
+    the total work. On the default 41 x 41 grid with 2 workers, chunks of 128, 64, 48 and 32
+    took 0.87-0.91, 0.84-0.92, 0.84-1.03 and 0.97-1.06 s (best and median of 4 interleaved
+    runs, one process, kernels loaded), so the size stays.
     """
     return int(min(128, max(32, math.ceil(cases / 8))))
 
