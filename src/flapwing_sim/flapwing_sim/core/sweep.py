@@ -521,28 +521,28 @@ METRIC_COLUMNS: tuple[str, ...] = tuple(_metric_names())
 RUN_COLUMNS = ('settled', 'cycles_run', 'steps_per_cycle', 'error')
 
 
+# (metric field, is a harmonics tuple) in METRIC_COLUMNS order
+_METRIC_FIELDS = tuple(
+    (f.name, f.name.endswith('_harmonics'))
+    for f in fields(CycleMetrics)
+    if f.name not in _SKIPPED_METRICS
+)
+
+
 def _columns_from(results: Sequence[CaseResult]) -> Table:
-    cols: dict[str, list[Any]] = {name: [] for name in (*METRIC_COLUMNS, *RUN_COLUMNS)}
-    for r in results:
-        m = r.metrics
-        for f in fields(CycleMetrics):
-            if f.name in _SKIPPED_METRICS:
-                continue
-            value = getattr(m, f.name)
-            if f.name.endswith('_harmonics'):
-                for k in range(HARMONICS + 1):
-                    cols[f'{f.name}_{k}'].append(value[k])
-            else:
-                cols[f.name].append(value)
-        cols['settled'].append(r.settled)
-        cols['cycles_run'].append(r.cycles_run)
-        cols['steps_per_cycle'].append(r.steps_per_cycle)
-        cols['error'].append(r.error or '')
-    table: Table = {name: np.asarray(cols[name], dtype=float) for name in METRIC_COLUMNS}
-    table['settled'] = np.asarray(cols['settled'], dtype=bool)
-    table['cycles_run'] = np.asarray(cols['cycles_run'], dtype=np.int64)
-    table['steps_per_cycle'] = np.asarray(cols['steps_per_cycle'], dtype=np.int64)
-    table['error'] = np.asarray(cols['error'], dtype=str)
+    table: Table = {}
+    for name, harmonics in _METRIC_FIELDS:
+        values = np.asarray([getattr(r.metrics, name) for r in results], dtype=float)
+        if harmonics:
+            values = values.reshape(len(results), HARMONICS + 1)
+            for k in range(HARMONICS + 1):
+                table[f'{name}_{k}'] = np.ascontiguousarray(values[:, k])
+        else:
+            table[name] = values
+    table['settled'] = np.asarray([r.settled for r in results], dtype=bool)
+    table['cycles_run'] = np.asarray([r.cycles_run for r in results], dtype=np.int64)
+    table['steps_per_cycle'] = np.asarray([r.steps_per_cycle for r in results], dtype=np.int64)
+    table['error'] = np.asarray([r.error or '' for r in results], dtype=str)
     return table
 
 
