@@ -968,6 +968,13 @@ def cycles_kernel(
                                     modal, flap, fields, loads)  # fmt: skip
             theta0[c] = t0 + spc * dtheta[c]
             time0[c] = time0[c] + spc * h[c]
+            # tip twist of every step of the cycle, for the settle test and the step guard
+            # (the sums of _nodal_twist, in the same order)
+            for i in range(spc):
+                acc_tip = 0.0
+                for j in range(m):
+                    acc_tip += rec_state[r0 + i, c, j] * modes_out[j, n - 1]
+                tip[i] = acc_tip
             # The settle test: fingerprints of thrust, power and tip twist at the settle rows.
             # A cycle matches when all three match the previous cycle's, so the tip twist
             # (from the record) is compared first, and thrust and power (a strip evaluation
@@ -986,13 +993,8 @@ def cycles_kernel(
                     signal[1, qi] = loads[r, c, 4]
                     signal[2, qi] = fields[r, c, 0, n - 1]
             else:
-                # the tip twist of _nodal_twist (the same sums in the same order)
                 for qi in range(q_rows):
-                    r = r0 + sub_rows[qi]
-                    acc_tip = 0.0
-                    for j in range(m):
-                        acc_tip += rec_state[r, c, j] * modes_out[j, n - 1]
-                    signal[2, qi] = acc_tip
+                    signal[2, qi] = tip[sub_rows[qi]]
             finite = _fingerprint(signal, 2, basis, fp)
             tip_ok = _matches(fp, prev, c, 2, tolerance, abs_tol)
             have_loads = full or tip_ok
@@ -1043,12 +1045,7 @@ def cycles_kernel(
                     if not math.isfinite(slots[c, a, j]):
                         finite = False
             done = (done_cycles >= fixed) if fixed > 0 else (settled or done_cycles >= max_cycles)
-            # step guard: high-band fraction of the tip twist over the cycle
-            for i in range(spc):
-                acc_tip = 0.0
-                for j in range(m):
-                    acc_tip += rec_state[r0 + i, c, j] * modes_out[j, n - 1]
-                tip[i] = acc_tip
+            # step guard: high-band fraction of the tip twist over the cycle (``tip``, above)
             # Energy of harmonics 1..S/2 by Parseval (O(S)) less that of the low harmonics
             # 1..first_high-1 by direct sums: a quarter of the O(S^2) DFT of every harmonic.
             mean = 0.0
