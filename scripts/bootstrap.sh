@@ -14,6 +14,13 @@ cd "$here"
 venv="$here/.venv"
 stamps="$here/.stamps"
 mkdir -p "$stamps"
+# One set-up at a time: two shells (or a test run and a demo) starting together would otherwise
+# run pip or colcon over each other's files.
+exec 9>"$stamps/lock"
+if ! flock -n 9; then
+  printf '[bootstrap] waiting for another set-up in this workspace to finish\n'
+  flock 9
+fi
 log() { printf '[bootstrap] %s\n' "$*"; }
 py=${FLAPWING_PYTHON:-python3.11}
 
