@@ -2,7 +2,8 @@
 # Idempotent set-up of the flapwing workspace on a machine with only Python 3.11, pip and apt:
 #   0. the Debian packages of scripts/apt-packages.txt (AVR toolchain, simavr, chromium);
 #   1. a venv in .venv with the pinned ROS 2 Jazzy wheels and tools (requirements/jazzy.txt);
-#   2. the one CMake-export patch the interface wheels need (docs: ../shared/docs/environment.md);
+#   2. the one CMake-export patch the interface wheels need (their exported targets name the
+#      wheels' build machine; step 2 below);
 #   3. colcon build --symlink-install of src/ into install/;
 #   4. the firmware ELF/HEX and its simavr harness (make -C firmware; incremental).
 #   5. the numba kernels of the model compiled into their on-disk cache.

@@ -83,7 +83,7 @@ ETD_LIMIT = 2.0
 # bisection on a set of extreme cases (fast flight at low frequency, hover at 20 Hz, light,
 # large, dense-air and far-aft-CG wings, small tip chord): the ratio rate*T/steps at the
 # stability limit was >= 1.84 in all of them, so 1.2 keeps a 1.5x margin.
-# (tests/unit/sim/test_solver.py::test_stability_extremes keeps this honest.)
+# (tests/unit/sim/test_model_convergence.py::test_stability_extremes keeps this honest.)
 EXPLICIT_RATE_LIMIT = 1.2
 
 
