@@ -517,7 +517,7 @@ class BagWriter:
             return self._written
 
     def abort(self) -> None:
-        """Stop without finalising: no footer, no metadata.yaml (a crash, for tests/recovery)."""
+        """Stop without finalising: no footer, no metadata.yaml (a crash, for recovery tests)."""
         self._stop_flusher()
         with self._lock:
             if self._segment is not None:

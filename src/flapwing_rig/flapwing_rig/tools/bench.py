@@ -6,7 +6,7 @@ rig node, ``stop_first``) first. Ctrl-C stops the graph the same way.
 
 Example::
 
-    ros2 run flapwing_rig bench install/flapwing_rig/share/flapwing_rig/config/bench_graph.yaml
+    ros2 run flapwing_rig bench my_graph.yaml   (the format flapwing_rig.graph.load_graph reads)
 """
 
 from __future__ import annotations
