@@ -8,6 +8,7 @@ failures (pyserial, ``OSError``) are translated at the device boundary with ``ra
 from __future__ import annotations
 
 __all__ = [
+    'CalibrationError',
     'ConfigError',
     'DeviceError',
     'DeviceLostError',
@@ -47,3 +48,7 @@ class DeviceTimeoutError(DeviceError, TimeoutError):
 
 class ProtocolVersionError(DeviceError):
     """The device speaks a protocol version this host does not support."""
+
+
+class CalibrationError(ValueError):
+    """A calibration plan, measurement or file is invalid (the message names file and key)."""
