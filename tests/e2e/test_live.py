@@ -228,12 +228,109 @@ def listener(ros_context: Any, graph: Graph) -> Iterator[Listener]:
 
 
 def test_servers_listen_on_loopback_only(graph: Graph) -> None:
+    import ipaddress
+
     proc = psutil.Process(graph.live.pid)
     listening = [c for c in proc.net_connections(kind='inet') if c.status == psutil.CONN_LISTEN]
-    ports = {c.laddr.port for c in listening}
-    assert {graph.ws_port, graph.http_port} <= ports, listening
-    assert {c.laddr.ip for c in listening} == {'127.0.0.1'}, listening
+    ports = {c.laddr.port: c.laddr.ip for c in listening}
+    # The public ports on 127.0.0.1; the SDK server behind the gate on a random 127/8 address.
+    assert ports.get(graph.ws_port) == '127.0.0.1', listening
+    assert ports.get(graph.http_port) == '127.0.0.1', listening
+    assert all(ipaddress.ip_address(c.laddr.ip).is_loopback for c in listening), listening
     assert 'is not loopback' not in graph.logs['live'].read_text()
+
+
+async def _handshake(
+    graph: Graph, host: str = '127.0.0.1', **kwargs: Any
+) -> tuple[int | None, str]:
+    """Open a WebSocket (real client); (HTTP status if refused else None, first message).
+
+    ``host`` other than 127.0.0.1: the client believes the server is that name (DNS rebinding)
+    and sends it as ``Host``; the TCP connection goes to 127.0.0.1 all the same.
+    """
+    import socket
+
+    import websockets
+
+    uri = f'ws://{host}:{graph.ws_port}'
+    if host != '127.0.0.1':
+        kwargs['sock'] = socket.create_connection(('127.0.0.1', graph.ws_port), timeout=10.0)
+    try:
+        async with websockets.connect(uri, subprotocols=SUBPROTOCOLS, **kwargs) as ws:
+            first = await asyncio.wait_for(ws.recv(), 30.0)
+            return None, str(first)
+    except websockets.exceptions.InvalidStatus as err:
+        return err.response.status_code, err.response.body.decode(errors='replace')
+
+
+def _http_get(port: int, host: str) -> int:
+    import http.client
+
+    conn = http.client.HTTPConnection('127.0.0.1', port, timeout=10.0)
+    try:
+        conn.request('GET', '/config.json', headers={'Host': host})
+        return conn.getresponse().status
+    finally:
+        conn.close()
+
+
+def test_foreign_origin_and_host_are_refused(graph: Graph, ros_context: Any) -> None:
+    """Cross-site WebSocket hijacking, DNS rebinding: refused, logged, counted (/diagnostics)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+
+    # The bench page's own origin (and a program without Origin) are served.
+    own = f'http://127.0.0.1:{graph.http_port}'
+    status, first = asyncio.run(_handshake(graph, origin=own))
+    assert status is None, (status, first)
+    assert json.loads(first)['op'] == 'serverInfo', first
+    status, first = asyncio.run(_handshake(graph))
+    assert status is None, (status, first)
+    assert json.loads(first)['op'] == 'serverInfo', first
+    assert _http_get(graph.http_port, f'127.0.0.1:{graph.http_port}') == 200
+    assert _http_get(graph.http_port, f'localhost:{graph.http_port}') == 200
+    # A foreign page: refused before the SDK server sees anything.
+    status, body = asyncio.run(_handshake(graph, origin='http://evil.example'))
+    assert status == 403, (status, body)
+    assert 'evil.example' in body, body
+    status, body = asyncio.run(_handshake(graph, host='evil.example', origin=own))
+    assert status == 403, (status, body)
+    assert _http_get(graph.http_port, 'evil.example:8766') == 403
+    assert wait(lambda: 'refused: ' in graph.logs['live'].read_text(), 10.0)
+    assert "Origin 'http://evil.example' is not allowed" in graph.logs['live'].read_text()
+    # The counters on /diagnostics.
+    node = rclpy.create_node('live_e2e_diag', context=ros_context)
+    seen: list[dict[str, str]] = []
+    fqn = f'{graph.ns}/live: access'
+
+    def on_diag(msg: Any) -> None:
+        seen.extend(
+            {'level': str(st.level[0]), **{kv.key: kv.value for kv in st.values}}
+            for st in msg.status
+            if st.name == fqn
+        )
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not (
+            seen and int(seen[-1]['http_refused_host']) >= 1
+        ):
+            executor.spin_once(timeout_sec=0.2)
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+    assert seen, 'no access status on /diagnostics'
+    last = seen[-1]
+    assert int(last['websocket_refused_origin']) >= 1, last
+    assert int(last['websocket_refused_host']) >= 1, last
+    assert int(last['http_refused_host']) >= 1, last
+    assert int(last['websocket_accepted']) >= 2, last
+    assert last['level'] == '1', last  # WARN: someone was refused
 
 
 def _service_request(service_id: int, call_id: int) -> bytes:

@@ -19,6 +19,14 @@
     topic_regex: '.*'             # relay only topics matching this (Python re.search)
     rig_node: rig                 # rig node name: lifecycle state, rig/stop, rig/tare
     service_timeout_s: 2.0        # a STOP/TARE call through the server fails after this [s]
+    # Who is served (docs/live.md "Who may connect"): requests must name a loopback host (or one
+    # of allowed_hosts); WebSocket clients must come from the bench page's own origin
+    # (http://<loopback name>:<http_port>) or one of allowed_origins. Others get 403, a log line
+    # and a count on /diagnostics. E.g. the Foxglove web app: ['https://app.foxglove.dev'].
+    allowed_origins: []           # extra origins (scheme://host[:port]) of WebSocket clients
+    allowed_hosts: []             # extra host names (the bench PC's name if address is not loopback)
+    allow_no_origin: true         # serve clients without Origin (programs; browsers always send one)
+    diagnostics_period_s: 1.0     # /diagnostics status of the refusal counters [s]
     page_topics:                  # what the bench page shows (relative to the namespace)
       - sim/wrench
       - rig/wrench

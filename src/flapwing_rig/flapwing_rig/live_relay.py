@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from flapwing_rig.errors import ConfigError
+from flapwing_rig.live_access import AccessPolicy
 
 __all__ = [
     'PAGE_FIELDS',
@@ -111,6 +112,13 @@ class LiveConfig:
         page_topics: Topics the page shows (relative names resolve in the node's namespace).
         rig_node: Name of the rig node (its lifecycle state, ``rig/stop``, ``rig/tare``).
         service_timeout_s: A service call through the server fails after this [s].
+        allowed_origins: Origins besides the bench page's own whose WebSocket clients are served
+            (e.g. ``https://app.foxglove.dev``); see :mod:`flapwing_rig.live_access`.
+        allowed_hosts: Host names besides the loopback ones that requests may name (the bench
+            PC's name when ``address`` is not loopback).
+        allow_no_origin: Serve WebSocket clients that send no ``Origin`` (programs; browsers
+            always send one).
+        diagnostics_period_s: Period of the node's ``/diagnostics`` status (refusal counts) [s].
     """
 
     address: str = '127.0.0.1'
@@ -136,6 +144,10 @@ class LiveConfig:
     )
     rig_node: str = 'rig'
     service_timeout_s: float = 2.0
+    allowed_origins: tuple[str, ...] = ()
+    allowed_hosts: tuple[str, ...] = ()
+    allow_no_origin: bool = True
+    diagnostics_period_s: float = 1.0
 
     def __post_init__(self) -> None:
         """Validate every field; raise :class:`ConfigError` naming the parameter and range."""
@@ -160,6 +172,7 @@ class LiveConfig:
             'discovery_period_s': (0.05, 60.0),
             'poll_period_s': (0.001, 0.1),
             'service_timeout_s': (0.1, 60.0),
+            'diagnostics_period_s': (0.1, 60.0),
         }
         for name, (lo, hi) in ranges.items():
             value = getattr(self, name)
@@ -169,6 +182,8 @@ class LiveConfig:
         if not self.rig_node:
             msg = 'rig_node must name the rig node (e.g. rig)'
             raise ConfigError(msg)
+        # Validates allowed_origins / allowed_hosts (ConfigError naming the parameter).
+        AccessPolicy(self.http_port, self.allowed_hosts, self.allowed_origins)
 
 
 def header_stamp_s(cdr: bytes) -> float:

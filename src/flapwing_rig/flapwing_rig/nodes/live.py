@@ -26,7 +26,12 @@ What it does (the way foxglove_bridge does it, with the ``foxglove-sdk`` server)
   emergency stop**: it is a request over the network and through the ROS graph; the bench needs
   its own hardware emergency stop.
 
-Servers bind ``address`` (127.0.0.1 by default; any other address logs a warning).
+Servers bind ``address`` (127.0.0.1 by default; any other address logs a warning). Both answer
+only requests whose ``Host`` is a loopback name (or one of ``allowed_hosts``), and the WebSocket
+only clients whose ``Origin`` is the bench page's own (or one of ``allowed_origins``): a web page
+of another site open in the bench PC's browser cannot drive STOP/TARE
+(:mod:`flapwing_rig.live_access` says how and why; refusals are logged and counted on
+``/diagnostics``).
 """
 
 from __future__ import annotations
@@ -49,14 +54,22 @@ from ament_index_python.packages import get_package_share_directory
 from foxglove import Channel, Schema
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from lifecycle_msgs.srv import GetState
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
 from std_srvs.srv import Trigger
 
 from flapwing_rig.bags.errors import MessageDefinitionError
 from flapwing_rig.bags.typestore import ensure_type, flapwing_typestore, message_definition
 from flapwing_rig.errors import ConfigError
+from flapwing_rig.live_access import (
+    AccessCounters,
+    AccessPolicy,
+    WebSocketGate,
+    random_loopback_address,
+)
 from flapwing_rig.live_relay import (
     DIAGNOSTICS_TYPE,
     LATEST_TYPES,
@@ -73,7 +86,16 @@ from flapwing_rig.live_relay import (
 )
 from flapwing_rig.nodes.recorder import subscription_qos
 from flapwing_rig.tools.echo import message_class
-from flapwing_sim.ros_common import declare_typed, init_ros, make_taker, spin_node
+from flapwing_sim.ros_common import (
+    OK,
+    WARN,
+    DiagnosticsPublisher,
+    StatusReport,
+    declare_typed,
+    init_ros,
+    make_taker,
+    spin_node,
+)
 
 __all__ = ['LiveNode', 'declare_config', 'main']
 
@@ -183,7 +205,44 @@ def declare_config(node: Node) -> LiveConfig:
             min_value=0.1,
             max_value=60.0,
         ),
+        allowed_origins=_string_list(
+            node,
+            'allowed_origins',
+            'Origins besides the bench page own whose WebSocket clients are served '
+            '(scheme://host[:port], e.g. https://app.foxglove.dev)',
+        ),
+        allowed_hosts=_string_list(
+            node,
+            'allowed_hosts',
+            'Host names besides the loopback ones that HTTP and WebSocket requests may name',
+        ),
+        allow_no_origin=p(
+            'allow_no_origin',
+            d.allow_no_origin,
+            'Serve WebSocket clients that send no Origin header (programs; browsers send one)',
+        ),
+        diagnostics_period_s=p(
+            'diagnostics_period_s',
+            d.diagnostics_period_s,
+            'Period of the /diagnostics status with the refused-request counts',
+            unit='s',
+            min_value=0.1,
+            max_value=60.0,
+        ),
     )
+
+
+def _string_list(node: Node, name: str, description: str) -> tuple[str, ...]:
+    """A string-array parameter that defaults to empty (declared without a value).
+
+    ``declare_parameter(name, [])`` would type it as a byte array, and a YAML list of strings
+    would then be refused; declaring the type alone keeps both ``[]`` and a list of strings.
+    """
+    desc = ParameterDescriptor(
+        description=description, read_only=True, type=ParameterType.PARAMETER_STRING_ARRAY
+    )
+    value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, desc).value
+    return tuple(str(v) for v in (value or ()))
 
 
 @dataclass
@@ -260,10 +319,13 @@ class LiveNode(Node):
             self._service(f'{ns}/{cfg.rig_node}/stop', self._stop_client),
             self._service(f'{ns}/{cfg.rig_node}/tare', self._tare_client),
         ]
+        # The SDK server listens on a random loopback address and port that only the gate
+        # forwards to (flapwing_rig.live_access: the SDK cannot check Origin itself).
+        backend = random_loopback_address()
         self.server = foxglove.start_server(
             name='flapwing live',
-            host=cfg.address,
-            port=cfg.port,
+            host=backend,
+            port=0,
             capabilities=[Capability.Services],
             supported_encodings=['cdr', 'json'],
             services=services,
@@ -271,8 +333,31 @@ class LiveNode(Node):
             context=self._fx,
             message_backlog_size=cfg.message_backlog,
         )
-        self.http = _start_http(cfg.address, cfg.http_port, self._page_config)
+        self.access = AccessCounters()
+        self.http = _start_http(
+            cfg.address, cfg.http_port, self._page_config, self._host_ok, self._refused_http
+        )
         self.http_port = int(self.http.server_address[1])
+        self.policy = AccessPolicy(
+            self.http_port, cfg.allowed_hosts, cfg.allowed_origins, cfg.allow_no_origin
+        )
+        try:
+            self.gate = WebSocketGate(
+                cfg.address,
+                cfg.port,
+                (backend, int(self.server.port)),
+                self.policy,
+                self.access,
+                self._log_refusal,
+            )
+        except OSError:
+            self.server.stop()
+            self.http.shutdown()
+            self.http.server_close()
+            raise
+        self.ws_port = self.gate.port
+        self._diagnostics = DiagnosticsPublisher(self, period_s=cfg.diagnostics_period_s)
+        self._diagnostics.add('access', self._access_status)
         warning = bind_warning(cfg.address)
         if warning is not None:
             log.warning(warning)
@@ -286,7 +371,7 @@ class LiveNode(Node):
             timer.cancel()
         self._discover()
         log.info(
-            f'live: Foxglove WebSocket ws://{cfg.address}:{self.server.port} '
+            f'live: Foxglove WebSocket ws://{cfg.address}:{self.ws_port} '
             f'bench page http://{cfg.address}:{self.http_port}/ '
             '(STOP there is not an emergency stop)'
         )
@@ -541,7 +626,7 @@ class LiveNode(Node):
     def _page_config(self) -> dict[str, Any]:
         ns = self.get_namespace().rstrip('/')
         return {
-            'ws_port': int(self.server.port),
+            'ws_port': int(self.ws_port),
             'namespace': ns or '/',
             'page_channel': self.page_channel.topic(),
             'stop_service': f'{ns}/{self.config.rig_node}/stop',
@@ -549,9 +634,47 @@ class LiveNode(Node):
             'rig_node': self._rig_fqn,
         }
 
+    # ------------------------------------------------------------------ access control
+    def _host_ok(self, host: str | None) -> bool:
+        # Until the policy exists (the HTTP server is bound first) nothing is served.
+        policy = getattr(self, 'policy', None)
+        return policy is not None and policy.host_ok(host)
+
+    def _refused_http(self, why: str) -> None:
+        self.access.count('http_refused_host', why)
+        self._log_refusal(why)
+
+    def _log_refusal(self, why: str) -> None:
+        # Server threads; throttled so that a page retrying in a loop cannot flood the log
+        # (the counters on /diagnostics count every refusal).
+        self.get_logger().warning(f'refused: {why}', throttle_duration_sec=1.0)
+
+    def _access_status(self, rep: StatusReport) -> StatusReport:
+        a = self.access
+        with a.lock:
+            refused = a.refused()
+            rep.values = {
+                'websocket_accepted': str(a.websocket_accepted),
+                'websocket_refused_origin': str(a.websocket_refused_origin),
+                'websocket_refused_host': str(a.websocket_refused_host),
+                'websocket_bad_request': str(a.websocket_bad_request),
+                'http_refused_host': str(a.http_refused_host),
+                'last_refused': a.last_refused,
+                'allowed_origins': ' '.join(self.config.allowed_origins) or '(page only)',
+                'allowed_hosts': ' '.join(self.config.allowed_hosts) or '(loopback only)',
+            }
+        if refused:
+            rep.level = WARN
+            rep.message = f'{refused} requests refused (foreign Origin or Host)'
+        else:
+            rep.level = OK
+            rep.message = 'no request refused'
+        return rep
+
     def close(self) -> None:
         """Stop both servers and destroy the relay node."""
         self._relay.destroy_node()
+        self.gate.close()
         self.server.stop()
         self.http.shutdown()
         self.http.server_close()
@@ -573,13 +696,29 @@ def _static_dir() -> Path:
 
 
 def _start_http(
-    address: str, port: int, config: Callable[[], dict[str, Any]]
+    address: str,
+    port: int,
+    config: Callable[[], dict[str, Any]],
+    host_ok: Callable[[str | None], bool],
+    on_refuse: Callable[[str], None],
 ) -> http.server.ThreadingHTTPServer:
-    """Serve the bench page's files and ``/config.json`` in a daemon thread."""
+    """Serve the bench page's files and ``/config.json`` in a daemon thread.
+
+    A request whose ``Host`` header ``host_ok`` refuses gets 403 (DNS rebinding: a foreign
+    name resolved to this machine) and ``on_refuse`` is called with the reason.
+    """
     root = _static_dir()
 
     class Handler(http.server.BaseHTTPRequestHandler):
         def do_GET(self) -> None:
+            host = self.headers.get('Host')
+            if not host_ok(host):
+                on_refuse(
+                    f'HTTP {self.path[:80]!r} from {self.client_address} refused: '
+                    f'Host {host!r} is not allowed'
+                )
+                self.send_error(403, 'Host not allowed (see docs/live.md: allowed_hosts)')
+                return
             path = self.path.split('?', 1)[0]
             if path == '/config.json':
                 body, ctype = json.dumps(config()).encode(), 'application/json'
