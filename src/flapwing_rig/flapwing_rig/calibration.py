@@ -33,7 +33,10 @@ import numpy.typing as npt
 from flapwing_rig.errors import CalibrationError
 
 __all__ = [
+    'CALIBRATION_KEYS',
+    'IDENTITY_KEYS',
     'STANDARD_GRAVITY',
+    'CalibrationFile',
     'FlapFit',
     'FlapStep',
     'LoadFit',
@@ -52,6 +55,7 @@ __all__ = [
     'forces_from_counts',
     'load_plan',
     'parse_plan',
+    'read_calibration_file',
 ]
 
 STANDARD_GRAVITY: Final = 9.80665
@@ -857,3 +861,98 @@ def fit_motor(voltages_v: Sequence[float], frequencies_hz: Sequence[float]) -> M
     full = np.full(v.size, math.nan)
     full[use] = resid
     return MotorFit(k, k_se, -a / k, d_se, tuple(float(r) for r in full))
+
+
+# ---------------------------------------------------------------------------------------------
+# The calibration file
+# ---------------------------------------------------------------------------------------------
+CALIBRATION_KEYS: Final = {
+    'load_scale_n_per_count': 2,
+    'load_offset_counts': 2,
+    'crosstalk_matrix': 4,
+    'flap_scale_rad_per_count': 0,
+    'flap_offset_counts': 0,
+    'tach_pulses_per_cycle': 0,
+    'motor_hz_per_v': 0,
+    'motor_deadband_v': 0,
+}
+"""Keys of the file's ``calibration:`` mapping and their list length (0: a scalar). All but the
+motor's are the rig node's ``calibration.*`` parameters; ``motor_*`` are the firmware's
+feed-forward constants."""
+IDENTITY_KEYS: Final = ('model', 'firmware', 'device_id')
+
+
+@dataclass(frozen=True)
+class CalibrationFile:
+    """What the rig node takes from a ``calibration.yaml``.
+
+    Attributes:
+        path: The file.
+        values: Validated ``calibration:`` values by key (a subset of :data:`CALIBRATION_KEYS`).
+        identity: The device it was measured on (``model``, ``firmware`` 'a.b.c', ``device_id``).
+        created: The file's date and time (ISO 8601), '' if absent.
+    """
+
+    path: str
+    values: dict[str, Any]
+    identity: dict[str, Any]
+    created: str = ''
+
+    def identity_mismatch(self, model: str, firmware: str, device_id: int) -> list[str]:
+        """Differences from a device's HELLO identity (empty: the same device)."""
+        now = {'model': model, 'firmware': firmware, 'device_id': device_id}
+        return [
+            f'{k} {self.identity.get(k)!r} in the file, {now[k]!r} on the device'
+            for k in IDENTITY_KEYS
+            if k in self.identity and str(self.identity[k]) != str(now[k])
+        ]
+
+
+def read_calibration_file(path: str | Path) -> CalibrationFile:
+    """Read and validate a calibration file written by ``calibrate``.
+
+    Raises:
+        CalibrationError: Missing or unreadable file, no ``calibration:`` mapping, an unknown
+            key or a malformed value; the message names the file and the key.
+    """
+    import yaml
+
+    p = Path(path)
+    where = f'calibration file {str(p)!r}'
+    if not p.is_file():
+        msg = f'{where} does not exist'
+        raise CalibrationError(msg)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        msg = f'{where}: {err}'
+        raise CalibrationError(msg) from err
+    if not isinstance(data, Mapping) or not isinstance(data.get('calibration'), Mapping):
+        msg = f'{where}: key calibration: missing or not a mapping'
+        raise CalibrationError(msg)
+    values: dict[str, Any] = {}
+    for key, value in data['calibration'].items():
+        if key not in CALIBRATION_KEYS:
+            msg = f'{where}: key calibration.{key} is unknown; valid: {sorted(CALIBRATION_KEYS)}'
+            raise CalibrationError(msg)
+        size = CALIBRATION_KEYS[key]
+        if size:
+            if not isinstance(value, list) or len(value) != size:
+                msg = f'{where}: key calibration.{key}={value!r} must be a list of {size} numbers'
+                raise CalibrationError(msg)
+            values[key] = tuple(
+                _number(f'{where}: key calibration.{key}[{i}]', v) for i, v in enumerate(value)
+            )
+        elif key == 'tach_pulses_per_cycle':
+            if isinstance(value, bool) or not isinstance(value, int):
+                msg = f'{where}: key calibration.{key}={value!r} must be an integer'
+                raise CalibrationError(msg)
+            values[key] = value
+        else:
+            values[key] = _number(f'{where}: key calibration.{key}', value)
+    device = data.get('device') or {}
+    if not isinstance(device, Mapping):
+        msg = f'{where}: key device: must be a mapping'
+        raise CalibrationError(msg)
+    identity = {k: device[k] for k in IDENTITY_KEYS if k in device}
+    return CalibrationFile(str(p), values, identity, str(data.get('created', '')))

@@ -12,18 +12,36 @@ from typing import Any
 
 from flapwing_msgs.msg import CycleMetrics, FlapState, MotorCommand, Power
 from geometry_msgs.msg import WrenchStamped
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from flapwing_rig.signal_chain import CycleResult
 
 __all__ = [
+    'RAW_FIELDS',
     'cycle_metrics',
     'fill_flap_state',
     'fill_power',
     'fill_wrench',
     'motor_command',
     'motor_command_fields',
+    'raw_message',
+    'raw_rows',
     'set_stamp',
 ]
+
+RAW_FIELDS = (
+    'device_time_us',
+    'load_x_counts',
+    'load_z_counts',
+    'flap_counts',
+    'tach_count',
+    'tach_period_us',
+    'motor_voltage_mv',
+    'motor_current_ma',
+    'status',
+)
+"""Columns of ``rig/raw`` (std_msgs/Float64MultiArray, one row per SAMPLE; float64 holds every
+int32/uint32 field exactly)."""
 
 _NS = 1_000_000_000
 
@@ -117,3 +135,22 @@ def motor_command_fields(msg: MotorCommand) -> tuple[int, float, float]:
 def motor_command(mode: int, value: float = 0.0, ramp_rate: float = 0.0) -> MotorCommand:
     """A MotorCommand message (header left for the sender to stamp)."""
     return MotorCommand(mode=mode, value=float(value), ramp_rate=float(ramp_rate))
+
+
+def raw_message(rows: list[tuple[int, ...]]) -> Float64MultiArray:
+    """``rig/raw``: the raw SAMPLE fields of a batch, rows x :data:`RAW_FIELDS` (row-major)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label='samples', size=len(rows), stride=len(rows) * len(RAW_FIELDS)),
+        MultiArrayDimension(label=','.join(RAW_FIELDS), size=len(RAW_FIELDS),
+                            stride=len(RAW_FIELDS)),
+    ]  # fmt: skip
+    msg.data = [float(v) for row in rows for v in row]
+    return msg
+
+
+def raw_rows(msg: Float64MultiArray) -> list[tuple[float, ...]]:
+    """Rows of a ``rig/raw`` message (see :data:`RAW_FIELDS`)."""
+    n = len(RAW_FIELDS)
+    data = list(msg.data)
+    return [tuple(data[i : i + n]) for i in range(0, len(data) - n + 1, n)]

@@ -40,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter
 
+from flapwing_rig.devices.applied_load import AppliedLoadFile
 from flapwing_rig.devices.load_model import HarmonicLoadModel, LoadModel
 from flapwing_rig.errors import ConfigError
 from flapwing_rig.protocol import (
@@ -374,6 +375,8 @@ class VirtualRigConfig:
         faults: Fault injection.
         seed: Seed of the random generator (None: fresh entropy).
         noise_scale: Multiplies every noise and drift term (0: noiseless, deterministic physics).
+        load_file: Known static load file polled every 20 ms of device time (calibration;
+            flapwing_rig.devices.applied_load; '' none).
     """
 
     motor: MotorParams = field(default_factory=MotorParams)
@@ -383,6 +386,7 @@ class VirtualRigConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     seed: int | None = 0
     noise_scale: float = 1.0
+    load_file: str = ''
 
     def __post_init__(self) -> None:
         _check('VirtualRigConfig', 'noise_scale', self.noise_scale, 0.0, 1e3)
@@ -519,6 +523,11 @@ class VirtualRig:
         # Fault switches set by tests / tools (in addition to the FaultConfig schedule).
         self._force_stall = False
         self._force_saturation: str | None = None
+        # Known static load (calibration): added to the wing loads before the sensor model.
+        self._applied = np.zeros(2)
+        self._flap_hold: float | None = None
+        self._load_file = AppliedLoadFile(cfg.load_file) if cfg.load_file else None
+        self._load_poll_k = 0
         self._stats: dict[str, int] = dict.fromkeys(RigStats.__dataclass_fields__, 0)
 
     # ------------------------------------------------------------------ public API
@@ -619,6 +628,7 @@ class VirtualRig:
         with self._lock:
             if n_samples <= 0:
                 return self._emit([])
+            self._poll_load_file()
             frames = self._simulate(n_samples, emit=self._streaming and self._link_up)
             return self._emit(frames)
 
@@ -627,6 +637,28 @@ class VirtualRig:
         with self._lock:
             self._stats['overruns'] += frames
             self._tx_overrun = True
+
+    def apply_load(
+        self, force_x_n: float, force_z_n: float, flap_deg: float | None = None
+    ) -> None:
+        """Hang a known static load on the load cell (and optionally hold the wing at an angle).
+
+        Args:
+            force_x_n: Force along x (thrust) [N], added to the wing loads before the sensor.
+            force_z_n: Force along z (lift) [N].
+            flap_deg: Hold the flap angle here [deg] (None: the mechanism's angle).
+        """
+        with self._lock:
+            self._applied = np.array([float(force_x_n), float(force_z_n)])
+            self._flap_hold = None if flap_deg is None else math.radians(flap_deg)
+
+    def _poll_load_file(self) -> None:
+        if self._load_file is None or self._k < self._load_poll_k:
+            return
+        self._load_poll_k = self._k + max(1, round(0.02 * self.sample_rate_hz))
+        load = self._load_file.poll()
+        if load is not None:
+            self.apply_load(load.force_x_n, load.force_z_n, load.flap_deg)
 
     def set_stall(self, stalled: bool) -> None:
         """Jam (True) or free (False) the mechanism, in addition to the fault schedule."""
@@ -922,7 +954,7 @@ class VirtualRig:
             # The bench model's window (flapwing_sim.core.bench): 1 over most of the downstroke.
             gap = mech.backlash_fraction * self._peak_thrust(float(np.mean(f_arr)))
             thrust -= gap * backlash_window(ph_load)
-        loads = np.vstack([thrust, np.asarray(lift, dtype=float)])
+        loads = np.vstack([thrust, np.asarray(lift, dtype=float)]) + self._applied[:, None]
         y, self._zi = lfilter(self._b, self._a, loads, axis=1, zi=self._zi)
         measured = sensor.crosstalk_matrix @ y
         if ns > 0:
@@ -969,6 +1001,8 @@ class VirtualRig:
         self._status = Status(int(status_arr[-1]))
         # Flap sensor on the hinge: harmonic profile (paper Eq. 5).
         gamma = mech.amplitude_rad * np.sin(ph_arr) + mech.mean_angle_rad
+        if self._flap_hold is not None:  # the wing held at a stop (calibration)
+            gamma = np.full(n, self._flap_hold)
         flap = gamma * sensor.flap_counts_per_rad + sensor.flap_offset_counts
         # Electrical side: wing power through the mechanism plus friction (paper Sec. 6).
         friction = motor.friction_power_w * (1.0 - np.exp(-f_arr / motor.friction_onset_hz))

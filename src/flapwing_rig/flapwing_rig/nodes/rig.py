@@ -51,6 +51,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from flapwing_rig.command_path import INFO, RejectLogThrottle, command_log, unavailable_reason
@@ -60,10 +61,15 @@ from flapwing_rig.conversions import (
     fill_power,
     fill_wrench,
     motor_command_fields,
+    raw_message,
 )
 from flapwing_rig.devices import StreamingDevice, make_device
-from flapwing_rig.errors import ConfigError, DeviceError, DeviceLostError
-from flapwing_rig.nodes.rig_params import RigNodeConfig, declare_rig_parameters
+from flapwing_rig.errors import CalibrationError, ConfigError, DeviceError, DeviceLostError
+from flapwing_rig.nodes.rig_params import (
+    RigNodeConfig,
+    apply_calibration_file,
+    declare_rig_parameters,
+)
 from flapwing_rig.protocol import (
     Ack,
     Capability,
@@ -146,7 +152,7 @@ class RigNode(LifecycleNode):
     def __init__(self, node_name: str = 'rig', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         try:
-            cfg = self.config = declare_rig_parameters(self)
+            cfg = self.config = self._base_config = declare_rig_parameters(self)
         except ConfigError:
             LifecycleNode.destroy_node(self)  # release the half-built node's handles
             raise
@@ -224,9 +230,15 @@ class RigNode(LifecycleNode):
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         """Open the device, run the handshake, check the protocol; start polling."""
-        cfg = self.config
         log = self.get_logger()
         self._closing = False
+        try:  # calibration_file: its values over calibration.* (read at every configure)
+            self.config, cal_file = apply_calibration_file(self._base_config)
+        except CalibrationError as err:
+            log.error(f'configure: {err}')
+            return TransitionCallbackReturn.FAILURE
+        cfg = self.config
+        self.flap = FlapTracker(cfg.calibration, cfg.flap_phase_offset_rad, cfg.flap_rate_window)
         try:
             device = make_device(cfg.device)
         except (ConfigError, DeviceError, OSError) as err:
@@ -244,6 +256,18 @@ class RigNode(LifecycleNode):
             device.close()
             log.error(f'configure: {problem}')
             return TransitionCallbackReturn.FAILURE
+        if cal_file is not None:
+            firmware = '.'.join(map(str, hello.firmware))
+            diff = cal_file.identity_mismatch(hello.model, firmware, hello.device_id)
+            if diff:
+                log.warning(
+                    f'calibration file {cal_file.path!r} was measured on another device '
+                    f'({"; ".join(diff)}): loaded anyway, recalibrate this device'
+                )
+            log.info(
+                f'calibration from {cal_file.path!r} ({cal_file.created or "undated"}): '
+                f'{", ".join(sorted(cal_file.values))}'
+            )
         self.device = device
         self._create_interfaces()
         self._connected(hello)
@@ -354,6 +378,8 @@ class RigNode(LifecycleNode):
             'flap_state': self.create_lifecycle_publisher(FlapState, 'rig/flap_state', sq),
             'power': self.create_lifecycle_publisher(Power, 'rig/power', sq),
             'cycle': self.create_lifecycle_publisher(CycleMetrics, 'rig/cycle', cycle_qos()),
+            # Raw SAMPLE fields per poll batch (calibration); built only while subscribed.
+            'raw': self.create_lifecycle_publisher(Float64MultiArray, 'rig/raw', sq),
         }
         tare_group = MutuallyExclusiveCallbackGroup()  # the tare coroutine waits on the poll timer
         self._rig_entities = [
@@ -527,11 +553,21 @@ class RigNode(LifecycleNode):
             if not stamps:  # the clock of a new link is settling: hold these samples back
                 self.samples_settling += len(times)
         k = 0
+        raw_pub = self._rig_pubs.get('raw') if stamps and self.active else None
+        raw: list[tuple[int, ...]] | None = None
+        if raw_pub is not None and raw_pub.get_subscription_count() > 0:
+            raw = []
         for frame in frames:
             if type(frame) is Sample:
                 if not stamps:
                     self._last_device_seq = frame.seq
                     continue
+                if raw is not None:
+                    raw.append(
+                        (frame.device_time_us, frame.load_x_counts, frame.load_z_counts,
+                         frame.flap_counts, frame.tach_count, frame.tach_period_us,
+                         frame.motor_voltage_mv, frame.motor_current_ma, int(frame.status))
+                    )  # fmt: skip
                 self._sample(frame, stamps[k])
                 k += 1
                 if self.link is not LinkState.UP:
@@ -543,6 +579,8 @@ class RigNode(LifecycleNode):
             elif type(frame) is Hello:
                 self._hello_frame(frame, self._last_device_seq)
             self._last_device_seq = frame.seq
+        if raw and raw_pub is not None and self.active:
+            raw_pub.publish(raw_message(raw))
 
     def _sample(self, s: Sample, stamp_ns: int) -> None:
         # Hot path (2 kHz): plain ints for the status bits (IntFlag arithmetic is slow).

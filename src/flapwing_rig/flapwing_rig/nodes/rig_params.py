@@ -19,15 +19,16 @@ from typing import Any, Final
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.lifecycle import Node as LifecycleNode
 
+from flapwing_rig.calibration import CalibrationFile, read_calibration_file
 from flapwing_rig.devices import DeviceConfig
 from flapwing_rig.devices.config import VirtualDeviceConfig
 from flapwing_rig.devices.virtual_rig import VirtualRigConfig
-from flapwing_rig.errors import ConfigError
+from flapwing_rig.errors import CalibrationError, ConfigError
 from flapwing_rig.safety import CommandLimits
 from flapwing_rig.signal_chain import Calibration
 from flapwing_sim.ros_common import declare_typed
 
-__all__ = ['RigNodeConfig', 'declare_rig_parameters']
+__all__ = ['RigNodeConfig', 'apply_calibration_file', 'declare_rig_parameters']
 
 _RCL_PARAMETERS: Final = ('use_sim_time', 'start_type_description_service')
 _TWO_PI: Final = 2.0 * math.pi
@@ -67,6 +68,8 @@ class RigNodeConfig:
         estimate_mechanical_power: Publish an estimate of the mechanical power.
         friction_power_w: Frictional power subtracted for the estimate [W].
         mechanism_efficiency: Mechanism efficiency of the estimate [-].
+        calibration_file: A ``calibration.yaml`` written by ``calibrate`` ('' none): read at
+            configure, its values override ``calibration.*``.
     """
 
     device: DeviceConfig
@@ -97,6 +100,7 @@ class RigNodeConfig:
     estimate_mechanical_power: bool = False
     friction_power_w: float = 4.8
     mechanism_efficiency: float = 0.8
+    calibration_file: str = ''
 
 
 # ---------------------------------------------------------------------------------------------
@@ -523,6 +527,12 @@ def declare_rig_parameters(node: LifecycleNode) -> RigNodeConfig:
             lo=0.01,
             hi=1.0,
         ),
+        calibration_file=p(
+            'calibration_file',
+            c.calibration_file,
+            "calibration.yaml written by `calibrate` ('' none): read at configure, its "
+            'calibration: values override calibration.*',
+        ),
     )
     if config.reconnect_backoff_initial_s > config.reconnect_backoff_max_s:
         msg = (
@@ -548,3 +558,22 @@ def declare_rig_parameters(node: LifecycleNode) -> RigNodeConfig:
     if unknown:
         node.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
     return config
+
+
+def apply_calibration_file(config: RigNodeConfig) -> tuple[RigNodeConfig, CalibrationFile | None]:
+    """``config`` with the values of its ``calibration_file`` (if any) over ``calibration.*``.
+
+    Raises:
+        CalibrationError: Missing or malformed file; the message names the file and the key.
+    """
+    if not config.calibration_file:
+        return config, None
+    cal_file = read_calibration_file(config.calibration_file)
+    fields = {f.name for f in dataclasses.fields(Calibration)}
+    values = {k: v for k, v in cal_file.values.items() if k in fields}
+    try:
+        calibration = dataclasses.replace(config.calibration, **values)
+    except ConfigError as err:
+        msg = f'calibration file {cal_file.path!r}: key {err}'
+        raise CalibrationError(msg) from None
+    return dataclasses.replace(config, calibration=calibration), cal_file

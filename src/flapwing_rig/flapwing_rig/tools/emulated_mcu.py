@@ -143,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument('--supply-v', type=float, default=15.0, help='motor supply [V] (1-32)')
     g.add_argument(
+        '--load-file',
+        type=Path,
+        help='known static loads: poll this JSON file (written by `calibrate --load-file`) and '
+        "hang its load on the plant's load cell",
+    )
+    g.add_argument(
         '--motor-hz-per-volt',
         type=float,
         help='plant motor slope [Hz/V] (default 1.25, the firmware nominal; change it to see'
@@ -160,6 +166,8 @@ def _bench_config(args: argparse.Namespace) -> tuple[McuBenchConfig, str]:
     virtual: dict[str, Any] = {'seed': args.seed, 'load_model': args.load_model}
     if args.noise_scale is not None:
         virtual['noise_scale'] = args.noise_scale
+    if args.load_file is not None:
+        virtual['load_file'] = str(args.load_file)
     if args.motor_hz_per_volt is not None:
         virtual['motor'] = {'hz_per_volt': args.motor_hz_per_volt}
     faults = {

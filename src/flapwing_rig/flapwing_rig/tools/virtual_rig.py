@@ -81,6 +81,12 @@ def build_parser() -> argparse.ArgumentParser:
         '--load-model', help="'harmonic' (default), 'core' (flapwing_sim model) or a .npz table"
     )
     g.add_argument(
+        '--load-file',
+        type=Path,
+        help='known static loads: poll this JSON file ({"force_x_n", "force_z_n", "flap_deg"}, '
+        'written by `calibrate --load-file`) and hang its load on the load cell',
+    )
+    g.add_argument(
         '--bench',
         type=Path,
         help='virtual bench truth (config/virtual_bench.yaml layout; keys left out take the '
@@ -125,6 +131,8 @@ def _rig_config(args: argparse.Namespace) -> tuple[VirtualRigConfig, str]:
         virtual['noise_scale'] = args.noise_scale
     if args.load_model is not None:
         virtual['load_model'] = args.load_model
+    if args.load_file is not None:
+        virtual['load_file'] = str(args.load_file)
     config = DeviceConfig.from_mapping({'virtual': virtual})
     return config.virtual.rig, config.virtual.load_model
 
