@@ -1,6 +1,7 @@
 # flapwing: the two commands of the README, plus their parts.
 #   make test   set up (idempotent) and run ruff, mypy and the three pytest tiers
-#   make demo   set up (idempotent) and run the whole bench graph against the virtual rig
+#   make demo   set up what the demo needs (idempotent) and run the whole bench graph against
+#               the virtual rig
 #   make firmware / make flash PORT=/dev/ttyACM0   the rig microcontroller's firmware
 SHELL := /bin/bash
 # DDS discovery never leaves this machine (hard rule); scripts/env.sh sets the same default.
@@ -16,7 +17,10 @@ lint: bootstrap
 test: bootstrap
 	@bash scripts/test.sh
 
-demo: bootstrap
+# The demo's set-up installs only what the demo needs: no chromium, and the AVR toolchain,
+# simavr and the firmware only with ARGS=--mcu (scripts/bootstrap.sh --demo [--mcu]).
+demo:
+	@bash scripts/bootstrap.sh --demo $(if $(filter --mcu,$(ARGS)),--mcu)
 	@bash scripts/demo.sh $(ARGS)
 
 # The bench microcontroller's firmware (firmware/README.md): ELF + HEX, flash/RAM use printed.

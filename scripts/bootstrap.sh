@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # Idempotent set-up of the flapwing workspace on a machine with only Python 3.11, pip and apt:
-#   0. the Debian packages of scripts/apt-packages.txt (AVR toolchain, simavr, chromium);
+#   0. the Debian packages of scripts/apt-packages.txt (AVR toolchain, simavr, chromium) that
+#      this set-up needs;
 #   1. a venv in .venv with the pinned ROS 2 Jazzy wheels and tools (requirements/jazzy.txt);
 #   2. the one CMake-export patch the interface wheels need (their exported targets name the
 #      wheels' build machine; step 2 below);
 #   3. colcon build --symlink-install of src/ into install/;
 #   4. the firmware ELF/HEX and its simavr harness (make -C firmware; incremental).
 #   5. the numba kernels of the model compiled into their on-disk cache.
+# Usage: bootstrap.sh [--demo [--mcu]]. Without options everything (what `make test` and CI
+# need). --demo: only what `make demo` needs (no Debian package, no firmware); --mcu adds the
+# AVR toolchain, simavr and the firmware build (the demo's --mcu option).
 # Each step is skipped when its inputs have not changed, so a second run on an up-to-date tree
 # takes about a second. On a bench PC with ROS 2 from apt, do not use this script: see README.
 set -euo pipefail
@@ -25,8 +29,27 @@ fi
 log() { printf '[bootstrap] %s\n' "$*"; }
 py=${FLAPWING_PYTHON:-python3.11}
 
-# 0. Debian packages (scripts/apt-packages.txt): the AVR toolchain, simavr, chromium.
-mapfile -t apt_want < <(sed -e 's/#.*//' -e '/^[[:space:]]*$/d' scripts/apt-packages.txt)
+# The set-up's needs: the groups of scripts/apt-packages.txt ("mcu", "test") it installs.
+needs=(mcu test)
+if (($#)); then
+  needs=()
+  for arg in "$@"; do
+    case $arg in
+      --demo) ;;
+      --mcu) needs=(mcu) ;;
+      *) printf 'usage: bootstrap.sh [--demo [--mcu]]\n' >&2; exit 2 ;;
+    esac
+  done
+fi
+needs_group() { local g; for g in "${needs[@]}"; do [[ $g == "$1" ]] && return 0; done; return 1; }
+
+# 0. Debian packages (scripts/apt-packages.txt): the AVR toolchain, simavr, chromium, as needed.
+apt_want=()
+while read -r pkg groups; do
+  for g in $groups; do
+    if needs_group "$g"; then apt_want+=("$pkg"); break; fi
+  done
+done < <(sed -e 's/#.*//' -e '/^[[:space:]]*$/d' scripts/apt-packages.txt)
 apt_missing=()
 for p in "${apt_want[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || apt_missing+=("$p")
@@ -41,8 +64,10 @@ if ((${#apt_missing[@]})); then
   log "installing Debian packages: ${apt_missing[*]}"
   "${sudo_[@]}" apt-get update -qq
   DEBIAN_FRONTEND=noninteractive "${sudo_[@]}" apt-get install -y -qq --no-install-recommends "${apt_missing[@]}" >/dev/null
-else
+elif ((${#apt_want[@]})); then
   log "Debian packages present"
+else
+  log "no Debian package needed for this set-up"
 fi
 
 # 1. venv + pinned wheels (keyed on the requirements file's hash).
@@ -88,8 +113,10 @@ else
   log "workspace build up to date"
 fi
 
-# 4. firmware/ (make is incremental: a no-op when nothing changed).
-if make -s -C firmware all >"$stamps/firmware.log" 2>&1; then
+# 4. firmware/ (make is incremental: a no-op when nothing changed); not for the plain demo.
+if ! needs_group mcu; then
+  log "firmware not needed for this set-up (make demo ARGS=--mcu builds it)"
+elif make -s -C firmware all >"$stamps/firmware.log" 2>&1; then
   log "firmware built: $(grep -m1 '^mega2560' "$stamps/firmware.log" || echo 'up to date')"
 else
   cat "$stamps/firmware.log" >&2
@@ -99,17 +126,17 @@ fi
 
 # 5. Compile the model kernels (numba) into the on-disk cache once, here, so that the first
 #    node or `model` call compiles nothing (flapwing_sim/core/kernel.py: cache location). The
-#    installed package and the source tree (benchmarks) import the kernel from different paths,
-#    and numba keys its cache by path: warm both. Repeated after a rebuild or an edit of the
-#    kernel module (numba then recompiles, about 30 s a path: a node started by a test would
-#    spend that in its start-up and miss its ready timeout).
+#    installed package and the source tree (benchmarks) import the kernel through different
+#    paths; the cache is keyed by the resolved path (flapwing_sim/core/kernel_cache.py), so one
+#    warm-up serves both. Repeated after a rebuild or an edit of the kernel module (numba then
+#    recompiles, about 30 s: a node started by a test would spend that in its start-up and miss
+#    its ready timeout).
 kernel_src="$here/src/flapwing_sim/flapwing_sim/core/kernel.py"
 if [[ ! -f "$stamps/kernel" || "$stamps/build" -nt "$stamps/kernel" \
       || "$kernel_src" -nt "$stamps/kernel" ]]; then
   log "compiling the model kernels into the cache (first time about 30 s)"
   (set +u; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; source scripts/env.sh; set -u
-   python -c 'from flapwing_sim.core.kernel import main; main()'
-   PYTHONPATH="$here/src/flapwing_sim" python -c 'from flapwing_sim.core.kernel import main; main()')
+   python -c 'from flapwing_sim.core.kernel import main; main()')
   touch "$stamps/kernel"
 else
   log "model kernels cached"

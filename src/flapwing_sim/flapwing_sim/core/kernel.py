@@ -14,6 +14,8 @@ Compiled code is cached on disk (``cache=True``). The cache lives in
 ``$FLAPWING_NUMBA_CACHE``, else ``$XDG_CACHE_HOME/flapwing/numba`` (default
 ``~/.cache/flapwing/numba``), set as ``NUMBA_CACHE_DIR`` unless the caller already chose one;
 ``scripts/bootstrap.sh`` warms it (:func:`warm`), so a node or ``model`` call compiles nothing.
+Entries are keyed by the resolved file path (:mod:`flapwing_sim.core.kernel_cache`), so the
+install and the source tree share them.
 
 Every kernel lives in this one module on purpose (it is past the usual size for one concern):
 numba invalidates a cached kernel by its own file's timestamp only, so a kernel that inlined a
@@ -59,6 +61,10 @@ def _cache_dir() -> Path:
 CACHE_DIR = Path(os.environ.setdefault('NUMBA_CACHE_DIR', str(_cache_dir())))
 
 import numba  # noqa: E402  (after NUMBA_CACHE_DIR: numba reads it at import)
+
+from flapwing_sim.core import kernel_cache  # noqa: E402
+
+kernel_cache.install()  # one cache entry whether imported from the install or the source tree
 
 FloatArray = NDArray[np.float64]
 
