@@ -1,8 +1,9 @@
-"""The estimator node in-process: reports with the shift recovered, parameters, trim and push.
+"""The estimator node in-process: reports with the shift recovered, parameters, steps, trim, push.
 
 A probe node publishes synthetic ``sim/wrench``, ``rig/wrench`` and ``rig/flap_state`` streams
 with epoch stamps (the bench delayed by a known shift), a few dozen samples at a time, spinning
-in between so the reliable queues (depth 256) never overflow.
+in between so the reliable queues (depth 256) never overflow, and ``rig/motor_command``
+set-points whose changes end the estimator's steps.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from flapwing_msgs.msg import FlapState, ValidationReport
+from flapwing_msgs.msg import FlapState, MotorCommand, ValidationReport
 from geometry_msgs.msg import WrenchStamped
 from rclpy.parameter import Parameter
 
@@ -62,6 +63,7 @@ class Bench:
         self.pub_sim = self.node.create_publisher(WrenchStamped, 'sim/wrench', qos)
         self.pub_rig = self.node.create_publisher(WrenchStamped, 'rig/wrench', qos)
         self.pub_flap = self.node.create_publisher(FlapState, 'rig/flap_state', qos)
+        self.pub_cmd = self.node.create_publisher(MotorCommand, 'rig/motor_command', cycle_qos())
         self.reports: list[ValidationReport] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.node.create_subscription(
@@ -72,6 +74,17 @@ class Bench:
         self.delay = delay
         self.sim, self.rig = sim, rig
         self.k = 0
+        self.theta = 0.0  # flap phase of sample k [rad]
+        self.frequency: Callable[[float], float] = lambda _t: F
+        self.commands = 0
+
+    def command(self, mode: int, value: float) -> None:
+        """A set-point stamped at the next sample's time (re-sent twice, like a refresh)."""
+        m = MotorCommand(mode=mode, value=float(value))
+        conv.ns_to_time(T0_NS + round(self.k * DT * 1e9), m.header.stamp)
+        for _ in range(2):
+            self.pub_cmd.publish(m)
+        self.commands += 1
 
     def wrench(self, t_ns: int, thrust: float, lift: float) -> WrenchStamped:
         m = WrenchStamped()
@@ -84,9 +97,11 @@ class Bench:
         """Publish the next ``n`` samples of each stream and spin until the estimator has them."""
         k = self.k + np.arange(n)
         t = k * DT
-        theta = 2 * np.pi * F * t
+        f = np.array([self.frequency(float(ti)) for ti in t])
+        theta = self.theta + 2 * np.pi * np.concatenate([[0.0], np.cumsum(f[:-1] * DT)])
+        self.theta = float(theta[-1] + 2 * np.pi * f[-1] * DT)
         sim_x, sim_z = self.sim(theta)
-        rig_x, rig_z = self.rig(theta - 2 * np.pi * F * self.delay)
+        rig_x, rig_z = self.rig(theta - 2 * np.pi * f * self.delay)
         for i in range(n):
             t_ns = T0_NS + round(t[i] * 1e9)
             self.pub_sim.publish(self.wrench(t_ns, sim_x[i], sim_z[i]))
@@ -94,7 +109,7 @@ class Bench:
             fs = FlapState()
             conv.ns_to_time(t_ns, fs.header.stamp)
             fs.flap_phase = float(theta[i] % (2 * np.pi))
-            fs.frequency = F
+            fs.frequency = float(f[i])
             fs.flap_angle = 0.5 * math.sin(theta[i])
             self.pub_flap.publish(fs)
         self.k += n
@@ -136,7 +151,7 @@ def test_reports_recover_the_shift(ros_context: Any, executor: Any) -> None:
         bench.publish(48, est)
     assert spin_until(executor, lambda: len(bench.reports) >= 3, timeout=5.0)
     for r in bench.reports:
-        assert r.status.startswith('ok'), r.status
+        assert r.status == 'trim off', r.status
         # Issue 6 target: the shift within 1 % of a sample period (64 samples/cycle).
         assert r.time_shift == pytest.approx(delay, abs=0.01 * DT)
         assert r.cycles == 2
@@ -192,6 +207,73 @@ def test_live_parameter_changes_are_validated(ros_context: Any, executor: Any) -
     assert est.comparator.window_cycles == 4
 
 
+FREQUENCY_MODE, STOP_MODE = 2, 0  # flapwing_msgs/MotorCommand
+
+
+@pytest.mark.slow  # a few s: one joint identification in the worker process
+def test_steps_cut_at_setpoint_changes_and_status_words(ros_context: Any, executor: Any) -> None:
+    """4 Hz, a 0.5 s ramp, 5 Hz, STOP: two settled steps without the ramp; status words."""
+    est = make_estimator(ros_context, executor, window_cycles=2)
+    bench = Bench(ros_context, executor, delay=DT, sim=analytic, rig=analytic)
+    bench.frequency = lambda t: 4.0 if t < 3.0 else (4.0 + 2.0 * (t - 3.0) if t < 3.5 else 5.0)
+    per_chunk = 48
+    chunks = int(3.0 / DT) // per_chunk
+    for _ in range(chunks):  # no set-point yet: no step can end
+        bench.publish(per_chunk, est)
+    assert spin_until(executor, lambda: len(bench.reports) >= 2, timeout=5.0)
+    assert all(r.status.startswith('pending: no rig/motor_command') for r in bench.reports)
+    assert all(math.isnan(r.trimmed_forward_speed) for r in bench.reports)
+    # Replay the first step with its set-point: a fresh estimator, the same stamps.
+    est.reset('test: start over')
+    assert est.resets == 1
+    assert not est.steps
+    bench.k, bench.theta = 0, 0.0
+    bench.command(FREQUENCY_MODE, 4.0)
+    n_before = len(bench.reports)
+    for _ in range(chunks):
+        bench.publish(per_chunk, est)
+    assert spin_until(executor, lambda: len(bench.reports) >= n_before + 2, timeout=5.0)
+    pending = bench.reports[n_before:]
+    assert all(r.status.startswith('pending: no settled step yet') for r in pending), [
+        r.status for r in pending
+    ]
+    bench.command(FREQUENCY_MODE, 5.0)  # the 4 Hz step ends at t = 3 s; the ramp starts
+    for _ in range(chunks):
+        bench.publish(per_chunk, est)
+    bench.command(STOP_MODE, 0.0)  # the 5 Hz step ends at t = 6 s
+    bench.publish(per_chunk, est)
+    assert spin_until(executor, lambda: len(est.steps) == 2, timeout=5.0), est.step_notes
+    s4, s5 = est.steps
+    assert s4.frequency_hz == pytest.approx(4.0, abs=1e-9)
+    assert s5.frequency_hz == pytest.approx(5.0, abs=1e-9)
+    t4, t5 = s4.time_s - s4.time_s[0], s5.time_s
+    # validate's cut: the steady part minus 3 settling cycles, never the ramp (3.0-3.5 s).
+    t_origin = (T0_NS - (est._origin_ns or 0)) / 1e9
+    assert s4.time_s[0] - t_origin == pytest.approx(3 / 4.0, abs=2 * DT)
+    assert s4.time_s[-1] - t_origin <= 3.0 + 1e-9
+    assert t5[0] - t_origin == pytest.approx(3.5 + 3 / 5.0, abs=0.05)
+    assert t5[-1] - t_origin <= 6.0 + 1e-9
+    assert t4[-1] > 2.0  # the whole steady part, not a 10-cycle window
+
+    # The fit over both steps (analytic loads, not the model): its outcome, in words.
+    def fitted() -> bool:
+        return est._trim.done + est._trim.failed >= 1
+
+    deadline = time.monotonic() + 90.0
+    while time.monotonic() < deadline and not fitted():
+        spin_until(executor, lambda: False, timeout=0.1)
+    assert fitted()
+    n_before = len(bench.reports)
+    for _ in range(6):
+        bench.publish(per_chunk, est)
+    assert spin_until(executor, lambda: len(bench.reports) > n_before, timeout=5.0)
+    last = bench.reports[-1]
+    # Loads that are not the model's: the joint fit cannot explain them.
+    assert last.status.startswith('not identified: '), last.status
+    assert math.isnan(last.trimmed_forward_speed)
+    assert not last.status.startswith('ok')
+
+
 @pytest.mark.slow  # ~6 s: one scan and fit of the model core in the worker thread
 def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -> None:
     """Bench data from the model at U = 4 m/s: the fit finds it and sets the simulator's U."""
@@ -212,6 +294,10 @@ def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -
         return loads
 
     bench = Bench(ros_context, executor, delay=2.3 * DT, sim=wave(wrong), rig=wave(truth))
+    bench.command(FREQUENCY_MODE, F)
+    for _ in range(30):  # 960 samples, 15 cycles: the step's steady part keeps 12
+        bench.publish(32, est)
+    bench.command(FREQUENCY_MODE, F + 1.0)  # a set-point change ends the step
 
     def pushed() -> float:
         return float(fake_sim.get_parameter('flight.forward_speed').value)
@@ -245,4 +331,5 @@ def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -
     last = bench.reports[-1]
     assert last.trimmed_forward_speed == pytest.approx(4.0, rel=0.02)
     assert last.trimmed_forward_speed_std < 0.05
-    assert 'trim from window' in last.status
+    assert last.status.startswith('identified: U = '), last.status
+    assert len(est.steps) == 1

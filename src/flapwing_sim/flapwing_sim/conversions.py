@@ -338,7 +338,13 @@ def validation_report_msg(
 
 import struct  # noqa: E402
 
-__all__ += ['flap_state_from_cdr', 'twist_frequency_from_cdr', 'wrench_from_cdr']
+__all__ += [
+    'flap_state_from_cdr',
+    'flap_state_with_angle_from_cdr',
+    'power_electrical_from_cdr',
+    'twist_frequency_from_cdr',
+    'wrench_from_cdr',
+]
 
 
 def _cdr_header_end(raw: bytes) -> tuple[str, int, int, int]:
@@ -370,6 +376,28 @@ def flap_state_from_cdr(raw: bytes) -> tuple[int, float, float]:
     endian, sec, nsec, off = _cdr_header_end(raw)
     _angle, _rate, phase, freq = struct.unpack_from(endian + 'dddd', raw, off)
     return sec * NS_PER_S + nsec, phase, freq
+
+
+def flap_state_with_angle_from_cdr(raw: bytes) -> tuple[int, float, float, float]:
+    """``(stamp ns, flap_phase [rad], frequency [Hz], flap_angle [rad])`` of a FlapState.
+
+    Raises:
+        struct.error: Truncated or malformed bytes.
+    """
+    endian, sec, nsec, off = _cdr_header_end(raw)
+    angle, _rate, phase, freq = struct.unpack_from(endian + 'dddd', raw, off)
+    return sec * NS_PER_S + nsec, phase, freq, angle
+
+
+def power_electrical_from_cdr(raw: bytes) -> tuple[int, float]:
+    """``(stamp ns, electrical [W])`` of a serialized flapwing_msgs/Power.
+
+    Raises:
+        struct.error: Truncated or malformed bytes.
+    """
+    endian, sec, nsec, off = _cdr_header_end(raw)
+    _mechanical, electrical = struct.unpack_from(endian + 'dd', raw, off)
+    return sec * NS_PER_S + nsec, electrical
 
 
 def twist_frequency_from_cdr(raw: bytes) -> tuple[int, float]:

@@ -23,23 +23,36 @@ aligned to the simulation by stamps and then by the time shift estimated by cros
 normalised RMSE, correlation and the mean thrusts are computed. A window whose data are unusable
 (a gap, no overlap) still produces a report, with NaN metrics and the reason in ``status``.
 
-Trim (``trim_enabled``, default true): after each window the model's forward speed U is
-identified jointly with the bench (delay, load-cell dynamics, gains, offsets, drift, backlash) on
-the window's bench loads (:func:`flapwing_sim.core.identify.identify` through the shared
-pipeline, :func:`flapwing_sim.core.pipeline.step_data` and
-:func:`~flapwing_sim.core.pipeline.fit_window`, the same code ``validate`` runs; the recorded
-flap phase is the time base and only the cycles a stamp gap touches are left out). Fits take
-one to several seconds, so they run in one worker process at a lower priority (nice 5, started
-with the node; ``trim_duty_cycle`` can also pause it between fits); callbacks never wait.
-While a fit runs, newer windows queue only their latest data. Reports carry the latest finished
-fit (``trimmed_forward_speed`` ± ``trimmed_forward_speed_std``, NaN until one is available; the
-status says "not identified" with the reason when the data do not identify U). The first fit,
-and any after a failure or a frequency change above 5 %, scans the speeds first; later fits start
-from the last estimate. With ``push_trim`` (default false) an identified U is sent to the
-simulator named by ``simulator_node`` as its ``flight.forward_speed`` parameter, through its
+Trim (``trim_enabled``, default true): the node runs the joint identification of ``validate``
+(:func:`flapwing_sim.core.online.fit_steps`: :func:`~flapwing_sim.core.pipeline.identify_run`
+with the default options, wing and bench together) over the settled steps it has seen so far.
+A step is the time between two changes of the motor set-point on ``rig/motor_command`` (mode
+or value; the controller's refreshes of the same command are not changes); when one ends, its
+steady part is cut from the measured frequency with ``validate``'s segmentation and options
+(``step_*`` parameters, :func:`~flapwing_sim.core.online.settled_step`: ramps and the settling
+cycles are left out) and its samples (``rig/wrench``, ``rig/flap_state`` with the flap angle,
+``rig/power``) are taken as ``validate`` takes them from a bag
+(:func:`~flapwing_sim.core.pipeline.step_data`). Each fit covers every step so far and runs
+in one worker process at a lower priority (nice 5, started with the node); callbacks never
+wait. A step that ends while a fit runs queues the next fit (over all steps). A fit after a
+reliable one starts from it (one scan point instead of validate's 12; the same model, cost and
+local fit: about half the CPU), the first and any after an unreliable one scan as validate does. Reports carry the
+latest fit's ``trimmed_forward_speed`` ± ``trimmed_forward_speed_std`` only when it is
+reliable (:func:`~flapwing_sim.core.online.trim_status`: U identified, residual check passed,
+standard error at most 5 % of U), NaN otherwise, and their ``status`` starts with what
+happened: ``identified: U = ... over N step(s)``, ``pending: <why>`` (no settled step yet, or the
+first fit running) or ``not identified: <reason>``; comparison notes follow after ``; ``.
+With ``push_trim`` (default false) a reliable U, and only such a U, is sent to the simulator
+named by ``simulator_node`` as its ``flight.forward_speed`` parameter, through its
 ``set_parameters`` service (an asynchronous call; the result is logged and counted in
-/diagnostics), and only once the simulator's ``sim/cycle`` reports ``settled``; an estimate that
-is not identified is never pushed.
+/diagnostics), once per fit and only once the simulator's ``sim/cycle`` reports ``settled``.
+
+Time: stamps, never arrival times, place samples and set-point changes (a command's header
+stamp; the node clock when it has none), so a bag replayed with ``player --clock`` and
+``use_sim_time`` gives the live run's steps and fits. Stamps that go backwards by more than
+:data:`BACKWARD_JUMP_S` (a replayed bag that loops or restarts, a restarted rig) reset the
+estimator: buffers, steps, pending fits and the trim are dropped, with a warning in the log and
+a count in /diagnostics; a fit still running for the old data is discarded when it ends.
 
 Parameters (``ros2 param describe`` shows description, unit and range) are listed in
 :data:`NODE_PARAMS`. Invalid values at start make the node refuse to start (the constructor
@@ -58,12 +71,19 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import rclpy
-from flapwing_msgs.msg import CycleMetrics, FlapState, ValidationReport, WingTwist
+from flapwing_msgs.msg import (
+    CycleMetrics,
+    FlapState,
+    MotorCommand,
+    Power,
+    ValidationReport,
+    WingTwist,
+)
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue, SetParametersResult
@@ -76,13 +96,11 @@ from rclpy.task import Future
 
 from flapwing_sim import conversions as conv
 from flapwing_sim.core.compare import RingBuffer, WindowComparison, WindowedComparator
-from flapwing_sim.core.identify import IdentifyError, IdentifyOptions, StepData
+from flapwing_sim.core.identify import IdentifyError, StepData
+from flapwing_sim.core.online import RunFit, StepOptions, fit_steps, settled_step, trim_status
 from flapwing_sim.core.params import ModelParams, load_params
-from flapwing_sim.core.pipeline import Step, fit_window, fit_worker_init, step_data
+from flapwing_sim.core.pipeline import fit_worker_init, step_data
 from flapwing_sim.core.signals import SignalError
-from flapwing_sim.core.trim import (
-    TrimResult,
-)
 from flapwing_sim.errors import ParameterError
 from flapwing_sim.ros_common import (
     ERROR,
@@ -111,6 +129,13 @@ RESCAN_FREQUENCY_CHANGE = 0.05
 RIG_FRESH = 1.0
 #: Depth of the sample-stream subscriptions [samples]: 1 s at the rig's 2 kHz.
 STREAM_QUEUE_DEPTH = 2048
+#: Stamps this much older than the newest of their stream are a backwards time jump [s] (a
+#: replayed bag looping); smaller steps back are reordering and only drop the sample.
+BACKWARD_JUMP_S = 0.5
+#: A step's end waits this long [s] (wall) for its samples to arrive, then is cut with what came.
+STEP_DATA_WAIT_S = 2.0
+#: MotorCommand.STOP (flapwing_msgs/MotorCommand): the motor stopped, not a step.
+STOP_MODE = 0
 
 
 NODE_PARAMS: tuple[NodeParam, ...] = (
@@ -130,10 +155,20 @@ NODE_PARAMS: tuple[NodeParam, ...] = (
               'Ring-buffer capacity per stream; must hold window_cycles + 2 cycles of the '
               'fastest stream', 'samples', 256, 4_194_304, read_only=True),
     NodeParam('trim_enabled', True,
-              'Fit the forward speed to each window in a worker thread (reports carry the '
-              'latest fit, NaN until one is available)'),
-    NodeParam('trim_max_cycles', 10.0,
-              'Cycles of a window (from its middle) used by the trim fit', 'cycles', 1.0, 1000.0),
+              'Identify the wing and the bench over the settled steps so far (a fit at the end '
+              'of each step, in a worker process); reports carry the latest reliable U'),
+    NodeParam('step_buffer_samples', 262144,
+              'Samples kept per bench stream for the step being measured (a longer step is fitted '
+              'on its last this-many samples)', 'samples', 1024, 16_777_216, read_only=True),
+    NodeParam('step_rel_tol', 0.02,
+              "A step's steady part keeps its frequency within max(step_rel_tol f, "
+              "step_abs_tol) of its mean (validate's default)", '-', 0.001, 0.5),
+    NodeParam('step_abs_tol', 0.05, 'Absolute floor of that tolerance', 'Hz', 0.0, 10.0),
+    NodeParam('step_skip_cycles', 3.0,
+              "Settling cycles dropped at the start of a step's steady part", 'cycles', 0.0,
+              1000.0),
+    NodeParam('step_min_cycles', 5.0,
+              "Fewest cycles a step's steady part keeps to be fitted", 'cycles', 1.0, 1e6),
     NodeParam('trim_duty_cycle', 1.0,
               'Largest fraction of wall time the fits may take (a fit of d seconds is followed '
               'by a pause of d (1 / duty - 1)); keeps a busy bench PC responsive for the rig',
@@ -165,7 +200,11 @@ class EstimatorConfig:
     frequency_source: str = 'auto'
     buffer_samples: int = 32768
     trim_enabled: bool = True
-    trim_max_cycles: float = 10.0
+    step_buffer_samples: int = 262144
+    step_rel_tol: float = 0.02
+    step_abs_tol: float = 0.05
+    step_skip_cycles: float = 3.0
+    step_min_cycles: float = 5.0
     trim_duty_cycle: float = 1.0
     push_trim: bool = False
     simulator_node: str = 'simulator'
@@ -178,31 +217,38 @@ class EstimatorConfig:
         checked = {k: PARAMS_BY_NAME[k].check(v) for k, v in values.items()}
         return replace(self, **checked)
 
+    @property
+    def step_options(self) -> StepOptions:
+        """How a step's steady part is cut (validate's ValidationOptions fields)."""
+        return StepOptions(
+            self.step_rel_tol, self.step_abs_tol, self.step_skip_cycles, self.step_min_cycles
+        )
+
 
 @dataclass(frozen=True, eq=False)
 class _TrimJob:
-    window: int
-    frequency: float
-    initial: float
-    scan: bool
-    step: StepData | None = None
+    generation: int
+    steps: tuple[StepData, ...]
+    start: tuple[float, float] | None  # (U, GJ) of the last reliable fit: the scan's one point
 
 
 @dataclass
 class _TrimState:
-    """Shared between the executor thread and the worker (guarded by ``lock``)."""
+    """Shared between the executor thread and the pool's thread (guarded by ``lock``)."""
 
     lock: threading.Lock
-    result: TrimResult | None = None
-    result_window: int = -1
-    result_frequency: float = math.nan
-    last_good: TrimResult | None = None
+    result: RunFit | None = None
+    reliable: bool = False
+    status: str = ''
     error: str = ''
-    running: bool = False
+    running: int = 0  # steps of the running fit (0: none)
     done: int = 0
     failed: int = 0
-    pushed_window: int = -1
+    fit_id: int = 0  # increases with every finished fit
+    pushed_id: int = 0
     next_start: float = 0.0  # monotonic time the next fit may start (trim_duty_cycle) [s]
+    cpu_s: list[float] = field(default_factory=list)  # CPU per finished fit [s]
+    wall_s: list[float] = field(default_factory=list)  # submit to result, per fit [s]
 
 
 class _StreamStats:
@@ -238,17 +284,34 @@ class EstimatorNode(Node):
         except (OSError, ValueError) as err:
             msg = f'parameter params_file = {self.config.params_file!r} is invalid: {err}'
             raise ParameterError(msg) from None
-        cap = self.config.buffer_samples
         self._origin_ns: int | None = None
         self.comparator = self._make_comparator()
-        self._meas = RingBuffer(cap, 2)  # bench loads for the trim fits
-        self._phase = RingBuffer(cap, 2)  # rig flap phase (wrapped) and frequency
-        self._stats = {k: _StreamStats() for k in ('sim/wrench', 'rig/wrench', 'flap', 'twist')}
+        step_cap = self.config.step_buffer_samples
+        # The step being measured, for the trim fits: bench loads; flap phase (wrapped),
+        # frequency and angle; electrical power.
+        self._meas = RingBuffer(step_cap, 2)
+        self._phase = RingBuffer(step_cap, 3)
+        self._power = RingBuffer(step_cap, 1)
+        self._stats = {
+            k: _StreamStats()
+            for k in ('sim/wrench', 'rig/wrench', 'flap', 'twist', 'power', 'command')
+        }
+        # Steps: the set-point in force and when it began; ends waiting for their samples;
+        # the settled steps so far (what every fit covers).
+        self._setpoint: tuple[int, float] | None = None
+        self._step_begin: float | None = None
+        self._cuts: list[tuple[float, float, float]] = []  # (start, end, wall time queued)
+        self.steps: list[StepData] = []
+        self.steps_skipped = 0
+        self.step_notes: list[str] = []
+        self.resets = 0
+        self._generation = 0
         self.reports = 0
         self.failed_windows = 0
         self.excluded_cycles = 0
         self.last_comparison: WindowComparison | None = None
         self.last_status = 'waiting for data'
+        self.window_failed = ''
         self._last_rig_frequency_wall = -math.inf
 
         self._trim = _TrimState(threading.Lock())
@@ -261,6 +324,7 @@ class EstimatorNode(Node):
         if self.config.trim_enabled:
             self._fit_pool()
         self._pending_job: _TrimJob | None = None
+        self._job_wall0 = 0.0
         self._push_client: Client | None = None
         self._push_futures: list[Future] = []
         self.pushes_ok = 0
@@ -279,8 +343,12 @@ class EstimatorNode(Node):
             (WrenchStamped, 'rig/wrench', self._on_rig_wrench),
             (FlapState, 'rig/flap_state', self._on_flap_state),
             (WingTwist, 'sim/twist', self._on_twist),
+            (Power, 'rig/power', self._on_power),
         ):
             draining_subscription(self, msg_type, topic, handler, qos, raw=True)
+        # Set-point changes cut the steps (the controller re-sends its command at >= 5 Hz).
+        self.create_subscription(MotorCommand, 'rig/motor_command', self._on_motor_command,
+                                 cycle_qos())  # fmt: skip
         # The simulator's settled flag (per cycle): push_trim waits for it.
         self.sim_settled = False
         self.push_blocked = ''
@@ -297,10 +365,15 @@ class EstimatorNode(Node):
         self._diagnostics.add('trim', self._diag_trim)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        trim = (
+            'on (a fit over the settled steps at each rig/motor_command set-point change)'
+            if self.config.trim_enabled
+            else 'off'
+        )
+        push = f', pushing to {self.config.simulator_node}' if self.config.push_trim else ''
         self.get_logger().info(
             f'comparing sim/wrench with rig/wrench every {self.config.window_cycles} cycles; '
-            f'trim {"on" if self.config.trim_enabled else "off"}'
-            f'{", pushing to " + self.config.simulator_node if self.config.push_trim else ""}'
+            f'trim {trim}{push}'
         )
 
     # ------------------------------------------------------------------- parameters
@@ -395,26 +468,93 @@ class EstimatorNode(Node):
             self._raw_failed('rig/wrench', err)
             return
         t = self._t_ns(ns)
+        self._check_backwards('rig/wrench', self._meas, t)
         self.comparator.add_measured(t, fx, fz)
         newer = not len(self._meas) or t > self._meas.last_time
         if newer and math.isfinite(fx) and math.isfinite(fz):
             self._meas.append(t, (fx, fz))
         self._stats['rig/wrench'].seen()
 
+    def _check_backwards(self, topic: str, buf: RingBuffer, t: float) -> None:
+        """Reset everything when a stream's stamps jump back (a bag looping or restarting)."""
+        if len(buf) and t < buf.last_time - BACKWARD_JUMP_S:
+            self.reset(f'{topic} stamps went back by {buf.last_time - t:.3f} s')
+
+    def reset(self, reason: str) -> None:
+        """Forget the samples, the steps, queued fits and the trim (a new time base).
+
+        A fit still running is left to finish; its result is discarded (generation count).
+        """
+        self.resets += 1
+        self.get_logger().warning(
+            f'{reason} (a replayed bag looping or restarting?): estimator reset; '
+            f'{len(self.steps)} settled step(s) and the trim forgotten'
+        )
+        self._generation += 1
+        for buf in (self._meas, self._phase, self._power):
+            buf.clear()
+        self.comparator.reset()
+        self._setpoint = None
+        self._step_begin = None
+        self._cuts.clear()
+        self.steps = []
+        self.step_notes = []
+        self._pending_job = None
+        with self._trim.lock:
+            self._trim.result = None
+            self._trim.reliable = False
+            self._trim.status = ''
+            self._trim.error = ''
+
     def _on_flap_state(self, data: bytes) -> None:
         try:
-            ns, phase, f = conv.flap_state_from_cdr(data)
+            ns, phase, f, angle = conv.flap_state_with_angle_from_cdr(data)
         except (struct.error, IndexError) as err:
             self._raw_failed('rig/flap_state', err)
             return
         t = self._t_ns(ns)
+        self._check_backwards('rig/flap_state', self._phase, t)
         self._stats['flap'].seen()
         newer = not len(self._phase) or t > self._phase.last_time
         if newer and math.isfinite(phase) and math.isfinite(f):
-            self._phase.append(t, (float(phase), f))
+            self._phase.append(t, (float(phase), f, angle if math.isfinite(angle) else math.nan))
         if self.config.frequency_source in ('rig', 'auto'):
             self._last_rig_frequency_wall = time.monotonic()
             self.comparator.set_frequency(f)
+
+    def _on_power(self, data: bytes) -> None:
+        try:
+            ns, electrical = conv.power_electrical_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('rig/power', err)
+            return
+        t = self._t_ns(ns)
+        self._stats['power'].seen()
+        newer = not len(self._power) or t > self._power.last_time
+        if newer and math.isfinite(electrical):
+            self._power.append(t, (electrical,))
+
+    def _on_motor_command(self, msg: MotorCommand) -> None:
+        """A set-point change ends the step in progress (refreshes of the same one do not)."""
+        self._stats['command'].seen()
+        ns = conv.time_to_ns(msg.header.stamp)
+        if ns <= 0:  # unstamped: the node clock (the ROS clock: /clock with use_sim_time)
+            ns = int(self.get_clock().now().nanoseconds)
+            if ns <= 0:
+                return  # use_sim_time before the first /clock
+        t = self._t_ns(ns)
+        if self._step_begin is not None and t < self._step_begin - BACKWARD_JUMP_S:
+            self.reset(f'rig/motor_command stamps went back by {self._step_begin - t:.3f} s')
+        mode = int(msg.mode)
+        value = float(msg.value) if mode != STOP_MODE else 0.0
+        key = (mode, value)
+        if key == self._setpoint:
+            return
+        if self._setpoint is not None and self._setpoint[0] != STOP_MODE:
+            assert self._step_begin is not None
+            self._cuts.append((self._step_begin, t, time.monotonic()))
+        self._setpoint = key
+        self._step_begin = t
 
     def _on_sim_cycle(self, data: bytes) -> None:
         from rclpy.serialization import deserialize_message
@@ -443,6 +583,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------- windows
     def _on_poll(self) -> None:
         self._collect_pushes()
+        self._cut_steps()
         for _ in range(100):  # bounded: a stalled stream cannot spin here
             before = self.comparator.window_start
             try:
@@ -453,7 +594,6 @@ class EstimatorNode(Node):
             if res is None:
                 break
             self._publish(res)
-            self._queue_trim(res)
         self._start_trim()
 
     def _stamp_ns(self, t: float) -> int:
@@ -464,30 +604,48 @@ class EstimatorNode(Node):
         return float(np.mean(v[:, 1])) if t.size else fallback
 
     def _trim_values(self) -> tuple[float, float, str]:
+        """(U, its stderr, status words) for a report: U NaN unless the latest fit is reliable."""
         if not self.config.trim_enabled:
             return math.nan, math.nan, 'trim off'
         with self._trim.lock:
-            res, win, err = self._trim.result, self._trim.result_window, self._trim.error
-            running = self._trim.running
+            res, reliable, status = self._trim.result, self._trim.reliable, self._trim.status
+            running, err = self._trim.running, self._trim.error
         if res is None:
-            return math.nan, math.nan, f'trim failed: {err}' if err else 'trim pending'
-        note = f'trim from window {win}' + (' (running)' if running else '')
-        if not res.success:
-            note += f' (not reliable: {res.message})'
+            if err:
+                return math.nan, math.nan, f'not identified: {err}'
+            if running:
+                return math.nan, math.nan, f'pending: fitting {running} settled step(s)'
+            if self._stats['command'].count == 0:
+                why = 'no rig/motor_command yet (steps end at its set-point changes)'
+            elif self.steps_skipped and not self.steps:
+                why = f'no settled step yet ({self.step_notes[-1]})'
+            else:
+                why = 'no settled step yet (a step ends at a rig/motor_command set-point change)'
+            return math.nan, math.nan, f'pending: {why}'
+        note = status
+        if reliable:
+            note = (
+                f'identified: U = {res.forward_speed:.5g} ± {res.forward_speed_stderr:.2g} m/s '
+                f'over {res.steps} step(s)'
+            )
+        if running:
+            note += f' (fitting {running} steps)'
+        if not reliable:
+            return math.nan, math.nan, note
         return res.forward_speed, res.forward_speed_stderr, note
 
     def _publish(self, res: WindowComparison) -> None:
         self.reports += 1
         self.last_comparison = res
         u, u_std, trim_note = self._trim_values()
-        parts = ['ok']
+        parts = [trim_note]
         if res.shift_estimate is not None and res.shift_estimate.at_bound:
-            parts = ['time shift at the search bound (half a period)']
+            parts.append('time shift at the search bound (half a period)')
         if res.excluded_cycles:
             self.excluded_cycles += res.excluded_cycles
             parts.append(f'{res.excluded_cycles} cycle(s) touched by a gap excluded')
-        parts.append(trim_note)
         self.last_status = '; '.join(parts)
+        self.window_failed = ''
         msg = conv.validation_report_msg(
             res,
             window_start_ns=self._stamp_ns(res.window_start),
@@ -506,9 +664,10 @@ class EstimatorNode(Node):
         end = self.comparator.window_start
         t0 = start if start is not None else (end if end is not None else 0.0)
         t1 = end if end is not None else t0
-        self.last_status = f'window failed: {reason}'
-        self.get_logger().warning(self.last_status, throttle_duration_sec=5.0)
-        u, u_std, _ = self._trim_values()
+        u, u_std, trim_note = self._trim_values()
+        self.window_failed = f'window failed: {reason}'
+        self.last_status = f'{trim_note}; {self.window_failed}'
+        self.get_logger().warning(self.window_failed, throttle_duration_sec=5.0)
         msg = conv.validation_report_msg(
             None,
             window_start_ns=self._stamp_ns(t0),
@@ -520,60 +679,91 @@ class EstimatorNode(Node):
         )
         self._pub.publish(msg)
 
-    # ------------------------------------------------------------------- trim
-    def _queue_trim(self, res: WindowComparison) -> None:
-        if not self.config.trim_enabled:
-            return
-        f = res.frequency
-        half = 0.5 * min(self.config.trim_max_cycles, res.cycles) / f
-        mid = 0.5 * (res.window_start + res.window_end) + res.time_shift
-        t, v = self._meas.between(mid - half, mid + half)
-        if t.size < 16:
-            return
-        try:
-            step = self._step_data(t, v, f)
-        except (SignalError, ValueError) as err:  # never let one window stop the node
-            with self._trim.lock:
-                self._trim.error = f'window {self.reports}: {err}'
-            return
-        if step is None:
-            # Fewer than two whole cycles without a gap: nothing to identify from. The first
-            # round's waveform trim is no fallback: it has no bench model, and its speed would be
-            # reported as if it were a result.
-            with self._trim.lock:
-                self._trim.error = f'window {self.reports}: fewer than two gap-free cycles'
-            return
-        with self._trim.lock:
-            last, last_f = self._trim.last_good, self._trim.result_frequency
-        close = last is not None and abs(f - last_f) <= RESCAN_FREQUENCY_CHANGE * f
-        initial = last.forward_speed if close and last else self.model_params.flight.forward_speed
-        self._pending_job = _TrimJob(self.reports, f, initial, scan=not close, step=step)
+    # ------------------------------------------------------------------- steps and fits
+    def _cut_steps(self) -> None:
+        """Cut the ended steps whose samples have arrived (or waited long enough)."""
+        while self._cuts:
+            start, end, queued = self._cuts[0]
+            arrived = (
+                len(self._meas) > 0
+                and len(self._phase) > 0
+                and self._meas.last_time >= end
+                and self._phase.last_time >= end
+            )
+            if not arrived and time.monotonic() - queued < STEP_DATA_WAIT_S:
+                return
+            self._cuts.pop(0)
+            self._cut_step(start, end)
 
-    def _step_data(self, t: np.ndarray, v: np.ndarray, f: float) -> StepData | None:
-        """The window's bench samples for the joint identification (pipeline.step_data)."""
-        tp, pv = self._phase.between(t[0] - 1.0 / f, t[-1] + 1.0 / f)
-        if tp.size < 4:
-            return None
-        step = Step(self.reports, float(t[0]), float(t[-1]), f, 0.0)
-        return step_data(step, t, v[:, 0], v[:, 1], tp, np.unwrap(pv[:, 0]), max_gap_periods=4.0)
+    def _cut_step(self, start: float, end: float) -> None:
+        tf, vf = self._phase.between(start, end)
+        step = settled_step(tf, vf[:, 1], len(self.steps), self.config.step_options)
+        if step is None:
+            self.steps_skipped += 1
+            f = float(np.median(vf[:, 1])) if tf.size else math.nan
+            note = (
+                f'the step of {end - start:.3g} s at {f:.3g} Hz has no steady part of '
+                f'{self.config.step_min_cycles:g} cycles after {self.config.step_skip_cycles:g} '
+                'settling cycles'
+            )
+            self.step_notes.append(note)
+            self.get_logger().info(f'{note}; not fitted')
+            return
+        margin = 1.0 / step.frequency
+        tp, vp = self._phase.between(step.start - margin, step.end + margin)
+        tm, vm = self._meas.between(step.start, step.end)
+        tw, vw = self._power.between(step.start - margin, step.end + margin)
+        angle = vp[:, 2]
+        use_angle = (
+            bool(np.all(np.isfinite(angle)) and np.ptp(angle) > 0.0) if angle.size else False
+        )
+        try:
+            data = step_data(
+                step, tm, vm[:, 0], vm[:, 1], tp, np.unwrap(vp[:, 0]),
+                flap_angle=angle if use_angle else None,
+                power_t=tw if tw.size > 1 else None,
+                power=vw[:, 0] if tw.size > 1 else None,
+            )  # fmt: skip
+        except (SignalError, ValueError) as err:  # never let one step stop the node
+            data = None
+            self.get_logger().warning(f'step at {step.frequency:.3g} Hz not usable: {err}')
+        if data is None:
+            self.steps_skipped += 1
+            self.step_notes.append(f'the step at {step.frequency:.3g} Hz has < 2 gap-free cycles')
+            return
+        self.steps.append(data)
+        self.get_logger().info(
+            f'settled step {len(self.steps)}: {step.frequency:.4g} Hz, {step.cycles:.1f} cycles '
+            f'[{step.start:.2f}, {step.end:.2f}] s'
+            + (
+                f', {data.excluded_cycles} cycle(s) excluded (gaps)'
+                if data.excluded_cycles
+                else ''
+            )
+        )
+        if self.config.trim_enabled:
+            with self._trim.lock:
+                res, reliable = self._trim.result, self._trim.reliable
+            warm = (res.forward_speed, res.torsional_stiffness) if res and reliable else None
+            self._pending_job = _TrimJob(self._generation, tuple(self.steps), warm)
 
     def _start_trim(self) -> None:
         job = self._pending_job
-        if job is None or job.step is None:
+        if job is None:
             return
         with self._trim.lock:
             if self._trim.running or time.monotonic() < self._trim.next_start:
-                return  # the job stays pending; a newer window replaces it
-            self._trim.running = True
+                return  # the job stays pending; a newer step replaces it
+            self._trim.running = len(job.steps)
         self._pending_job = None
-        scan = (1.5, 2.5, 4.0, 6.5) if job.scan else (job.initial,)
-        opts = IdentifyOptions(fit_stiffness=False, fit_power=False, scan_speeds=scan)
         t0 = time.monotonic()
         try:
-            future = self._fit_pool().submit(fit_window, job.step, self.model_params, opts)
+            future = self._fit_pool().submit(
+                fit_steps, job.steps, self.model_params, None, start=job.start
+            )
         except (RuntimeError, OSError) as err:  # a broken or shut-down pool: start afresh
             self._pool = None
-            self._trim_failed(f'fit worker unavailable: {err}', t0)
+            self._trim_failed(job, f'fit worker unavailable: {err}', t0)
             return
         future.add_done_callback(lambda fut: self._fit_done(job, t0, fut))
 
@@ -587,13 +777,16 @@ class EstimatorNode(Node):
             self._pool.submit(int)  # start the process now; the initializer runs in it
         return self._pool
 
-    def _trim_failed(self, error: str, t0: float) -> None:
+    def _trim_failed(self, job: _TrimJob, error: str, t0: float) -> None:
         with self._trim.lock:
+            self._trim.running = 0
+            self._trim.next_start = self._next_start(t0)
+            if job.generation != self._generation:
+                return
             self._trim.error = error
             self._trim.failed += 1
-            self._trim.last_good = None
-            self._trim.running = False
-            self._trim.next_start = self._next_start(t0)
+            self._trim.result = None
+            self._trim.reliable = False
 
     def _next_start(self, t0: float) -> float:
         """When the next fit may start after one that started at ``t0`` (trim_duty_cycle)."""
@@ -601,52 +794,35 @@ class EstimatorNode(Node):
 
     def _fit_done(self, job: _TrimJob, t0: float, future: concurrent.futures.Future) -> None:
         """A fit finished (the pool's thread): its result goes to the shared state."""
-        step = job.step
-        assert step is not None
         try:
-            fit = future.result()
+            fit: RunFit = future.result()
         except (IdentifyError, ValueError) as err:
-            self._trim_failed(str(err), t0)
+            self._trim_failed(job, str(err), t0)
             return
         except Exception as err:  # a crashed or cancelled worker must not go unnoticed
-            self._trim_failed(f'{type(err).__name__}: {err}', t0)
+            self._trim_failed(job, f'{type(err).__name__}: {err}', t0)
             return
-        excluded = (
-            f'; {step.excluded_cycles} cycle(s) excluded (gaps)' if step.excluded_cycles else ''
-        )
-        res = TrimResult(
-            forward_speed=fit.forward_speed,
-            forward_speed_stderr=fit.forward_speed_stderr,
-            torsional_stiffness=self.model_params.vehicle.torsional_stiffness,
-            torsional_stiffness_stderr=math.nan,
-            phase_offset=math.nan,
-            phase_offset_stderr=math.nan,
-            speed_stiffness_correlation=math.nan,
-            fit_stiffness=False,
-            residual_rms=math.sqrt(fit.reduced_chi2),
-            channel_rmse={},
-            dof=0,
-            unsettled=fit.unsettled,
-            evaluations=fit.model_runs,
-            requests=fit.model_runs,
-            nfev=0,
-            success=fit.identified,
-            message=(
-                'identified (joint wing + bench)'
-                if fit.identified
-                else f'not identified: {fit.reason}'
-            )
-            + excluded,
-        )
+        reliable, status = trim_status(fit)
+        wall = time.monotonic() - t0
+        freqs = ', '.join(f'{f:.3g}' for f in fit.frequencies)
         with self._trim.lock:
-            self._trim.result = res
-            self._trim.result_window = job.window
-            self._trim.result_frequency = job.frequency
-            self._trim.last_good = res if res.success else None
-            self._trim.error = '' if res.success else res.message
-            self._trim.done += 1
-            self._trim.running = False
+            self._trim.running = 0
             self._trim.next_start = self._next_start(t0)
+            if job.generation != self._generation:
+                return  # data from before a reset
+            self._trim.result = fit
+            self._trim.reliable = reliable
+            self._trim.status = status
+            self._trim.error = ''
+            self._trim.done += 1
+            self._trim.fit_id += 1
+            self._trim.cpu_s.append(fit.cpu_s)
+            self._trim.wall_s.append(wall)
+        self.get_logger().info(
+            f'fit over {fit.steps} settled step(s) ({freqs} Hz): '
+            f'U = {fit.forward_speed:.5g} ± {fit.forward_speed_stderr:.2g} m/s, {status}; '
+            f'{fit.cpu_s:.2f} s CPU in the worker, {wall:.2f} s from submit to result'
+        )
 
     # ------------------------------------------------------------------- push to simulator
     def _collect_pushes(self) -> None:
@@ -669,17 +845,14 @@ class EstimatorNode(Node):
 
     def _maybe_push(self) -> None:
         with self._trim.lock:
-            res, win = self._trim.result, self._trim.result_window
-            if res is None or not res.success or win == self._trim.pushed_window:
+            res, reliable, fit_id = self._trim.result, self._trim.reliable, self._trim.fit_id
+            if res is None or fit_id == self._trim.pushed_id:
                 return
-        # Never push an estimate the data do not identify (the identification's precision for
-        # U, 5 %, flapwing_sim.core.identify.WING_SPECS), nor before the simulator settled.
+        # Only a reliable U is ever pushed (core.online.trim_status: identified, residual check
+        # passed, standard error <= 5 % of U), and not before the simulator settled.
         blocked = ''
-        if not (math.isfinite(res.forward_speed_stderr)
-                and res.forward_speed_stderr <= 0.05 * abs(res.forward_speed)):  # fmt: skip
-            blocked = f'U not identified (stderr {res.forward_speed_stderr:.3g} m/s)'
-        elif res.unsettled:
-            blocked = f'{res.unsettled} model run(s) of the fit did not settle'
+        if not reliable:
+            blocked = f'U not reliable ({self._trim.status})'
         elif not self.sim_settled:
             blocked = 'waiting for the simulator to settle (sim/cycle settled flag)'
         if blocked:
@@ -694,7 +867,7 @@ class EstimatorNode(Node):
         if not self._push_client.service_is_ready():
             return  # retried at the next poll
         with self._trim.lock:
-            self._trim.pushed_window = win
+            self._trim.pushed_id = fit_id
         value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=res.forward_speed)
         request = SetParameters.Request(
             parameters=[ParameterMsg(name='flight.forward_speed', value=value)]
@@ -727,8 +900,8 @@ class EstimatorNode(Node):
             rep.level, rep.message = WARN, f'no samples on {", ".join(stale)}'
         elif f is None:
             rep.level, rep.message = WARN, 'no flapping frequency (rig/flap_state or sim/twist)'
-        elif self.last_status.startswith('window failed'):
-            rep.level, rep.message = WARN, self.last_status
+        elif self.window_failed:
+            rep.level, rep.message = WARN, self.window_failed
         else:
             rep.level, rep.message = OK, f'{self.reports} windows compared'
         return rep
@@ -739,21 +912,34 @@ class EstimatorNode(Node):
             return rep
         with self._trim.lock:
             res, err, running = self._trim.result, self._trim.error, self._trim.running
-            done, failed = self._trim.done, self._trim.failed
+            done, failed, reliable = self._trim.done, self._trim.failed, self._trim.reliable
+            status = self._trim.status
+            cpu = list(self._trim.cpu_s)
+        rep.add('settled_steps', len(self.steps))
+        rep.add('steps_not_fitted', self.steps_skipped)
+        rep.add('resets', self.resets)
         rep.add('fits_done', done)
         rep.add('fits_failed', failed)
         rep.add('running', running)
+        rep.add('last_fit_cpu_s', cpu[-1] if cpu else math.nan)
+        rep.add('max_fit_cpu_s', max(cpu) if cpu else math.nan)
         rep.add('pushes_ok', self.pushes_ok)
         rep.add('pushes_failed', self.pushes_failed)
         if res is not None:
             rep.add('forward_speed_m_s', res.forward_speed)
             rep.add('forward_speed_std_m_s', res.forward_speed_stderr)
+            rep.add('reliable', reliable)
         if err:
             rep.level, rep.message = WARN, f'last fit failed: {err}'
         elif res is None:
-            rep.level, rep.message = OK, 'waiting for the first fit'
+            rep.level, rep.message = OK, self._trim_values()[2]
+        elif reliable:
+            rep.level, rep.message = (
+                OK,
+                f'U = {res.forward_speed:.5g} m/s over {res.steps} step(s)',
+            )
         else:
-            rep.level, rep.message = OK, f'U = {res.forward_speed:.4g} m/s'
+            rep.level, rep.message = WARN, status
         if self.pushes_failed:
             rep.level = max(rep.level, WARN)
         if failed and not done:
