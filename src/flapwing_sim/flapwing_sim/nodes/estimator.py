@@ -24,28 +24,28 @@ normalised RMSE, correlation and the mean thrusts are computed. A window whose d
 (a gap, no overlap) still produces a report, with NaN metrics and the reason in ``status``.
 
 Trim (``trim_enabled``, default true): the node runs the joint identification of ``validate``
-(:func:`flapwing_sim.core.online.fit_steps`: :func:`~flapwing_sim.core.pipeline.identify_run`
-with the default options, wing and bench together) over the settled steps it has seen so far.
-A step is the time between two changes of the motor set-point on ``rig/motor_command`` (mode
-or value; the controller's refreshes of the same command are not changes); when one ends, its
-steady part is cut from the measured frequency with ``validate``'s segmentation and options
-(``step_*`` parameters, :func:`~flapwing_sim.core.online.settled_step`: ramps and the settling
-cycles are left out) and its samples (``rig/wrench``, ``rig/flap_state`` with the flap angle,
-``rig/power``) are taken as ``validate`` takes them from a bag
-(:func:`~flapwing_sim.core.pipeline.step_data`). Each fit covers every step so far and runs
-in one worker process at a lower priority (nice 5, started with the node); callbacks never
-wait. A step that ends while a fit runs queues the next fit (over all steps). A fit after a
-reliable one starts from it (one scan point instead of validate's 12; the same model, cost and
-local fit: about half the CPU), the first and any after an unreliable one scan as validate does. Reports carry the
-latest fit's ``trimmed_forward_speed`` ± ``trimmed_forward_speed_std`` only when it is
-reliable (:func:`~flapwing_sim.core.online.trim_status`: U identified, residual check passed,
-standard error at most 5 % of U), NaN otherwise, and their ``status`` starts with what
-happened: ``identified: U = ... over N step(s)``, ``pending: <why>`` (no settled step yet, or the
-first fit running) or ``not identified: <reason>``; comparison notes follow after ``; ``.
-With ``push_trim`` (default false) a reliable U, and only such a U, is sent to the simulator
-named by ``simulator_node`` as its ``flight.forward_speed`` parameter, through its
-``set_parameters`` service (an asynchronous call; the result is logged and counted in
-/diagnostics), once per fit and only once the simulator's ``sim/cycle`` reports ``settled``.
+(:func:`flapwing_sim.core.online.fit_steps`: :func:`~flapwing_sim.core.pipeline.identify_run` with
+the default options, wing and bench together) over the settled steps it has seen so far. A step is
+the time between two changes of the motor set-point on ``rig/motor_command`` (mode or value; the
+controller's refreshes of the same command are not changes); when one ends, its steady part is cut
+from the measured frequency with ``validate``'s segmentation and options (``step_*`` parameters,
+:func:`~flapwing_sim.core.online.settled_step`: ramps and the settling cycles are left out) and its
+samples (``rig/wrench``, ``rig/flap_state`` with the flap angle, ``rig/power``) are taken as
+``validate`` takes them from a bag (:func:`~flapwing_sim.core.pipeline.step_data`). Each fit covers
+every step so far and runs in one worker process at a lower priority (nice 5, started with the
+node); callbacks never wait. A step that ends while a fit runs queues the next fit (over all
+steps). A fit after a reliable one starts from it (one scan point instead of validate's 12; the
+same model, cost and local fit: about half the CPU), the first and any after an unreliable one scan
+as validate does. Reports carry the latest fit's ``trimmed_forward_speed`` ±
+``trimmed_forward_speed_std`` only when it is reliable
+(:func:`~flapwing_sim.core.online.trim_status`: U identified, residual check passed, standard error
+at most 5 % of U), NaN otherwise, and their ``status`` starts with what happened: ``identified: U =
+... over N step(s)``, ``pending: <why>`` (no settled step yet, or the first fit running) or ``not
+identified: <reason>``; comparison notes follow after ``; ``. With ``push_trim`` (default false) a
+reliable U, and only such a U, is sent to the simulator named by ``simulator_node`` as its
+``flight.forward_speed`` parameter, through its ``set_parameters`` service (an asynchronous call;
+the result is logged and counted in /diagnostics), once per fit and only once the simulator's
+``sim/cycle`` reports ``settled``.
 
 Time: stamps, never arrival times, place samples and set-point changes (a command's header
 stamp; the node clock when it has none), so a bag replayed with ``player --clock`` and
