@@ -30,18 +30,16 @@ fsync) never blocks discovery, services or the subscriptions, and the executor n
 disk. The queue is bounded by ``max_cache_size`` bytes (rosbag2's ``--max-cache-size``); a message
 that would overflow it is dropped and counted (reported in /diagnostics and the summary).
 
-Why a SingleThreadedExecutor (not the MultiThreadedExecutor): measured on this 2-core VM with
-3 x 2 kHz + 640 Hz, rclpy's MultiThreadedExecutor could not keep up (it lost over half the
-2 kHz messages), the SingleThreadedExecutor needed ~0.6 core, and the SingleThreadedExecutor
-draining each ready subscription in its callback (``take_message`` until empty, as the executor
-itself takes messages) ~0.4 core, for receiving alone. The whole recorder at that load, with
-writing and fsync: 0.49 core, nothing lost (benchmarks/recorder_throughput.py, 60 s). The writer
-thread supplies the decoupling that the multi-threaded executor would. At that rate most
-wake-ups still found a single message to take (0.86 core in a later run of the benchmark); a
-pause of ``receive_batch_s`` (2 ms) after each callback lets messages gather so that one
-callback drains several: 0.29 core, nothing lost. No pause follows a callback that took a
-backlog (``BACKLOG_MESSAGES``): 0.41 core, and bursts are drained at once. Log times are then up
-to a few pauses after their arrival (header stamps are untouched).
+Why a SingleThreadedExecutor (not the MultiThreadedExecutor): with 3 x 2 kHz + 640 Hz, rclpy's
+MultiThreadedExecutor could not keep up (it lost over half the 2 kHz messages), and the
+SingleThreadedExecutor draining each ready subscription in its callback (``take_message`` until
+empty, as the executor itself takes messages) costs the least CPU, nothing lost
+(benchmarks/README.md, "recorder throughput"). The writer thread supplies the decoupling that the
+multi-threaded executor would. At that rate most wake-ups still found a single message to take;
+a pause of ``receive_batch_s`` (2 ms) after each callback lets messages gather so that one
+callback drains several, at about a third of the CPU ("recorder receive batching"). No pause
+follows a callback that took a backlog (``BACKLOG_MESSAGES``), so bursts are drained at once.
+Log times are then up to a few pauses after their arrival (header stamps are untouched).
 
 Stopping: SIGINT and SIGTERM finalise the bag (pending messages written, last file closed,
 ``metadata.yaml`` written) and log a summary; exit status 0 (1 if writing failed, 2 if the
@@ -122,8 +120,8 @@ WRITER_POLL_S = 0.01
 # topic cannot starve the others or the timers.
 DRAIN_LIMIT = 256
 # Pause of the executor thread after each callback [s]: messages then arrive in batches that one
-# callback drains, instead of one executor round trip (~100 us of Python) per message. Measured
-# (benchmarks/recorder_throughput.py, 3 x 2 kHz + 640 Hz): 0.86 core without, 0.29 core at 2 ms.
+# callback drains, instead of one executor round trip (~100 us of Python) per message
+# (benchmarks/README.md, "recorder receive batching").
 DEFAULT_RECEIVE_BATCH_S = 0.002
 # ... except after a callback that took at least this many messages (a backlog to work off).
 BACKLOG_MESSAGES = 64

@@ -32,8 +32,8 @@ number of steps per cycle where those rates need it.
 
 Cost: the step coefficients are computed once per chunk of steps (compiled, cached); the steps
 themselves and the outputs (loads) at recorded states run in compiled loops
-(:mod:`flapwing_sim.core.kernel`), about 2 us per case-step at 9 nodes. The previous numpy
-implementation of the same scheme is kept only as the benchmark baseline
+(:mod:`flapwing_sim.core.kernel`; cost in benchmarks/README.md, "kernel step cost"). The
+previous numpy implementation of the same scheme is kept only as the benchmark baseline
 (``benchmarks/numpy_baseline``).
 """
 

@@ -67,15 +67,13 @@ never skips, so the rate is exactly ``samples_per_cycle * f * r`` on average), t
 until the due time of the next sample, but at least ``publish_interval_ms`` (default 20 ms) and,
 above 1 kHz of samples per clock second, at least 1 ms: samples falling due in between go out
 together at the next wake-up, each stamped with its own model time, so a sample arrives up to
-one interval late and its stamp is still exact. Why 20 ms: each wake-up costs CPU
-(benchmarks/simulator_rate.py at 10 Hz x 64, interleaved 15 s runs on the 2-core VM: 5 ms
-8.7-10.1 %, 10 ms 7.3-8.3 %, 20 ms 6.4-6.7 % of a core), while 50 batches a second are finer
-than any display refresh or analysis window here. ``publish_interval_ms`` = 0 wakes once per
-sample (lowest latency; at 640 samples/s it costs 10-30 % more CPU on the development VM, where
-each wake-up of a sleeping thread costs ~50-150 us of CPU). A wake-up counts as an overrun when
-it comes more than one sample period (at least 1 ms) after its planned time; overruns, the
-worst lateness and the achieved rate go to /diagnostics. At most 32 samples per wake-up are
-published under the lock before the callbacks get a turn.
+one interval late and its stamp is still exact. Why 20 ms: each wake-up costs CPU, less per
+sample the longer the interval (benchmarks/README.md, "simulator CPU vs publish interval"),
+while 50 batches a second are finer than any display refresh or analysis window here.
+``publish_interval_ms`` = 0 wakes once per sample (lowest latency, the most CPU). A wake-up
+counts as an overrun when it comes more than one sample period (at least 1 ms) after its planned
+time; overruns, the worst lateness and the achieved rate go to /diagnostics. At most 32 samples per
+wake-up are published under the lock before the callbacks get a turn.
 
 The samples are computed ahead in blocks of :data:`LOOKAHEAD_S` (50 ms) of model time: one
 kernel call (``WingSimulation.advance_block``) and one serialisation of the whole block straight
@@ -84,11 +82,11 @@ message objects per sample. An operating-point change therefore applies from the
 not yet computed, at most 50 ms of model time after it was set; offline generation computes
 one sample at a time and applies changes at once (``follow_rig``: see below).
 
-Why a thread and not an executor timer: on the 2-core development VM a bare 640 Hz executor
-timer alone cost 18-22 % of a core (rclpy's wait-set handling), and its ticks wait behind
-every other callback; the thread sleeps in ``Event.wait``. The executor keeps the parameter
-services, ``rig/flap_state``, diagnostics and offline generation; one lock guards the model
-between the two threads.
+Why a thread and not an executor timer: a bare 640 Hz executor timer alone costs a large
+share of a core (rclpy's wait-set handling; benchmarks/README.md, "simulator: executor timer vs
+thread"), and its ticks wait behind every other callback; the thread sleeps in
+``Event.wait``. The executor keeps the parameter services, ``rig/flap_state``, diagnostics and
+offline generation; one lock guards the model between the two threads.
 
 Offline generation (``real_time_factor`` = 0): nothing is generated until a subscription to
 ``sim/twist``, ``sim/wrench`` or ``sim/power`` is matched (and generation pauses while none is);
@@ -105,16 +103,17 @@ every sample (best effort drops under load, and a reliable reader such as the re
 not match a best-effort writer); KEEP_LAST 2048 (32 cycles at 64 samples/cycle, 3.2 s at
 10 Hz) so a subscriber process may stall for seconds without loss (a reliable KEEP_LAST writer
 gives up a sample once ``depth`` newer ones are sent; the shared depth 256 lost a sample in the
-benchmark after a 0.4 s stall of the receiver), while a reader that cannot keep up at all does
-not stall the simulator (KEEP_LAST never blocks the writer). Subscribers should use a depth of
-the same order (the recorder uses >= 1000). Fast DDS: like every flapwing executable, the node
-loads ``config/fastdds_writers.xml`` (:func:`flapwing_sim.ros_common.use_writer_profile`; a
-profile file named in ``FASTRTPS_DEFAULT_PROFILES_FILE`` is kept instead), which sets the
-writers' NACK suppression to 10 ms: Fast DDS's 0 wakes its event thread once per sample, about
-2.5 points of a core at 10 Hz x 64 (``benchmarks/simulator_rate.py --dds-profile none``).
-``sim/cycle`` uses :func:`~flapwing_sim.ros_common.cycle_qos` (reliable, depth 50).
-``rig/flap_state`` is subscribed BEST_EFFORT depth 10: only the newest measurement matters for
-following, and a best-effort reader matches both reliable and best-effort rig publishers.
+benchmark after a 0.4 s stall of the receiver, benchmarks/README.md), while a reader that
+cannot keep up at all does not stall the simulator (KEEP_LAST never blocks the writer). Subscribers
+should use a depth of the same order (the recorder uses >= 1000). Fast DDS: like every flapwing
+executable, the node loads ``config/fastdds_writers.xml``
+(:func:`flapwing_sim.ros_common.use_writer_profile`; a profile file named in
+``FASTRTPS_DEFAULT_PROFILES_FILE`` is kept instead), which sets the writers' NACK suppression
+to 10 ms: Fast DDS's 0 wakes its event thread once per sample (benchmarks/README.md, "simulator:
+Fast DDS NACK suppression"). ``sim/cycle`` uses :func:`~flapwing_sim.ros_common.cycle_qos`
+(reliable, depth 50). ``rig/flap_state`` is subscribed BEST_EFFORT depth 10: only the newest
+measurement matters for following, and a best-effort reader matches both reliable and best-effort
+rig publishers.
 
 follow_rig: the model frequency is set to ``FlapState.frequency`` whenever it differs by more
 than ``follow_frequency_tolerance`` (an operating-point change: settled restarts); the phase is
@@ -193,8 +192,8 @@ LIVE_MODEL_KEYS: dict[str, str] = {key: kw for kw, key in LIVE_KEYS.items()}
 # Writer queue of the sample topics [samples]: 3.2 s at 640 Hz (10 Hz x 64). A reliable
 # KEEP_LAST writer drops a sample a reader has not acknowledged once this many newer ones are
 # sent, so this is the longest stall of a subscriber process that loses nothing. The shared
-# default (ros_common.SAMPLE_QUEUE_DEPTH = 256, 0.4 s) lost 1 of 38401 samples in the 60 s
-# benchmark when the receiving process stalled for 400 ms on the loaded 2-core VM.
+# default (ros_common.SAMPLE_QUEUE_DEPTH = 256, 0.4 s) lost samples when the receiving process
+# stalled (benchmarks/README.md, "simulator: sample queue depth").
 SAMPLE_DEPTH = 2048
 # Shortest wake-up period [ns]: above 1 kHz of (clock) samples a wake-up publishes a batch;
 # sleeping less than ~1 ms is not reliable in Python (timer slack plus a wake-up of ~50 us CPU).
@@ -205,9 +204,9 @@ MIN_TICK_NS = 1_000_000
 MAX_BATCH = 32
 # Paced publishing computes the samples of this much model time ahead in one block [s]: one
 # kernel call and one CDR encoding (conversions.SampleEncoder) per block instead of per sample
-# (benchmarks/simulator_rate.py: 33 % of a core before, 13-17 % after at 10 Hz x 64 with one
-# wake-up per sample). An operating-point change applies from the first sample not yet
-# computed: at most this much model time after it was set.
+# (about half the CPU: benchmarks/README.md, "simulator: block computation"). An
+# operating-point change applies from the first sample not yet computed: at most this much model
+# time after it was set.
 LOOKAHEAD_S = 0.05
 # Largest block [samples]: bounds the time the model holds the lock at very high sample rates.
 MAX_BLOCK = 256
