@@ -86,6 +86,56 @@ def test_playback_stops_promptly() -> None:
     assert pb.published == 0
 
 
+def test_pause_holds_messages_and_clock_then_continues() -> None:
+    """A pause publishes nothing, the clock holds the pause's bag time, timing resumes after."""
+    import threading
+
+    from flapwing_rig.nodes.player import Playback
+
+    offsets_ms = [0, 50, 100, 150, 200]
+    published: list[tuple[float, int]] = []
+    clock: list[tuple[float, int]] = []
+    pb = Playback(
+        lambda: ((('/x', T0 + ms * 1_000_000, bytes([ms % 256]))) for ms in offsets_ms),
+        lambda topic, data: published.append((time.monotonic(), data[0])),
+        t0_ns=T0,
+        clock=lambda t: clock.append((time.monotonic(), t)),
+        clock_hz=100.0,
+    )
+    thread = threading.Thread(target=pb.run)
+    start = time.monotonic()
+    thread.start()
+    deadline = start + 5.0
+    while len(published) < 2 and time.monotonic() < deadline:  # wait on the condition
+        time.sleep(0.001)
+    pb.pause()
+    paused_at = time.monotonic()
+    n_paused = len(published)
+    hold = 0.3
+    time.sleep(hold)
+    during = [t for w, t in clock if paused_at + 0.02 < w < paused_at + hold]
+    pb.resume()
+    resumed_at = time.monotonic()
+    thread.join(5.0)
+    assert not thread.is_alive()
+    assert [d for _, d in published] == [ms % 256 for ms in offsets_ms]  # nothing lost
+    # Nothing published while paused (the pause came after the 2nd message, within 50 ms).
+    assert all(not (paused_at < w < resumed_at) for w, _ in published)
+    assert n_paused in (2, 3)
+    # The clock kept ticking (100 Hz) but held the bag time of the pause.
+    assert len(during) >= 5, clock
+    assert len(set(during)) == 1
+    held_s = (during[0] - T0) / 1e9
+    assert 0.05 - 0.001 <= held_s <= 0.1 + 0.001
+    # After the pause the bag's timing continues: each later message is late by the pause
+    # (one clock period and a sleep overshoot of tolerance; the VM stalls now and then).
+    for (w, _), ms in zip(published, offsets_ms, strict=True):
+        if w > resumed_at:
+            assert w - start >= ms / 1000 + (resumed_at - paused_at) - 0.02
+    ticks = [t for _, t in clock]
+    assert ticks == sorted(ticks)  # never backwards, pause or not
+
+
 @pytest.mark.parametrize(
     ('kwargs', 'match'),
     [

@@ -24,7 +24,15 @@ was best effort, TRANSIENT_LOCAL only if every recorded publisher was; KEEP_LAST
 
 ``--clock [HZ]`` publishes ``rosgraph_msgs/Clock`` on ``/clock`` at HZ (40 Hz if given bare, as
 rosbag2) with the bag time that corresponds to the current wall time, so nodes with
-``use_sim_time`` follow the bag; a recorded ``/clock`` topic is then not played. The clock
+``use_sim_time`` follow the bag; a recorded ``/clock`` topic is then not played. The clock never
+runs ahead of the next message not yet published (after a stall it waits for the messages), and
+within a pass it never goes back; ``--loop`` starts each pass at the bag's start time again (a
+backwards jump for every node on ``use_sim_time``, as with ``ros2 bag play --loop``).
+
+Pause: the ``paused`` parameter (``ros2 param set /player paused true``, ``false`` continues;
+``--start-paused``) holds the playback: no message goes out, the clock keeps being published at
+the bag time of the pause, and on resuming every deadline moves by the pause's length, so the
+bag's timing and the clock continue where they stopped. The clock
 publisher is BEST_EFFORT depth 1, like rclcpp's ``ClockQoS`` (rclpy's time source subscribes so).
 
 Exit status: 0 after the last message (``--loop``: after SIGINT/SIGTERM), 1 if the bag cannot be
@@ -47,9 +55,11 @@ from types import FrameType
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import QosDurability, QosReliability
@@ -87,6 +97,7 @@ class PlayerOptions:
         progress: Print a progress line to stderr every second.
         wait_for_subscribers_s: Before playing, wait up to this long [s] until every topic's
             publisher has a matched subscriber (0 = do not wait; not a rosbag2 option).
+        start_paused: Start paused (the ``paused`` parameter then continues it).
     """
 
     bag: Path
@@ -100,6 +111,7 @@ class PlayerOptions:
     qos_depth: int = DEFAULT_QOS_DEPTH
     progress: bool = False
     wait_for_subscribers_s: float = 0.0
+    start_paused: bool = False
 
     def __post_init__(self) -> None:
         checks = (
@@ -200,10 +212,63 @@ class Playback:
         self._next_clock = math.inf
         self._clock_ns = t0_ns
         self._next_progress = math.inf
+        # Pause: guarded by _lock; _changed wakes the loop (pause, resume, stop).
+        self._lock = threading.Lock()
+        self._changed = threading.Event()
+        self._paused_at: float | None = None
 
     def bag_time_ns(self, wall: float) -> int:
         """Bag time [ns] that corresponds to monotonic wall time ``wall`` in the current pass."""
-        return self._t0 + round((wall - self._wall0) * self._rate * _NS_PER_S)
+        with self._lock:
+            if self._paused_at is not None:
+                wall = min(wall, self._paused_at)
+            wall0 = self._wall0
+        return self._t0 + round((wall - wall0) * self._rate * _NS_PER_S)
+
+    @property
+    def paused(self) -> bool:
+        """True while playback is paused."""
+        return self._paused_at is not None
+
+    def pause(self) -> None:
+        """Hold playback: no message is published, the clock stays at the pause's bag time.
+
+        The clock is still published at ``clock_hz`` (as ``ros2 bag play`` does), so a node
+        that joins during the pause gets it.
+        """
+        with self._lock:
+            if self._paused_at is None:
+                self._paused_at = time.monotonic()
+        self._changed.set()
+
+    def resume(self) -> None:
+        """Continue from the bag time of the pause (every deadline moves by the pause's length)."""
+        with self._lock:
+            if self._paused_at is not None:
+                held = time.monotonic() - self._paused_at
+                self._wall0 += held
+                self._next_progress += held
+                self._paused_at = None
+        self._changed.set()
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (from any thread)."""
+        self.stop_event.set()
+        self._changed.set()
+
+    def _sleep(self, seconds: float) -> bool:
+        """Sleep up to ``seconds`` or until paused, resumed or stopped; False if stopped.
+
+        Woken by :meth:`pause`, :meth:`resume` and :meth:`stop`; a bare ``stop_event.set()``
+        is seen within 50 ms.
+        """
+        end = time.monotonic() + seconds
+        while not self.stop_event.is_set():
+            left = end - time.monotonic()
+            if left <= 0.0 or self._changed.wait(min(left, 0.05)):
+                break
+        self._changed.clear()
+        return not self.stop_event.is_set()
 
     def _tick(self, bag_ns: int) -> None:
         """Publish the clock, never backwards within a pass."""
@@ -211,48 +276,61 @@ class Playback:
         self._clock_ns = max(self._clock_ns, bag_ns)
         self._clock(self._clock_ns)
 
-    def _wait_until(self, target: float, target_ns: int) -> bool:
-        """Sleep until ``target`` (monotonic), publishing clock ticks; False if stopped.
+    def _deadline(self, t_ns: int) -> float:
+        """Monotonic wall time at which the message with log time ``t_ns`` is due."""
+        with self._lock:
+            return self._wall0 + (t_ns - self._t0) / (self._rate * _NS_PER_S)
 
-        A tick carries the bag time of its wall time, but never more than ``target_ns`` (the
-        next message's log time): after a stall, the clock must not run ahead of messages not
-        yet published.
+    def _wait_until(self, t_ns: int) -> bool:
+        """Sleep until the message with log time ``t_ns`` is due, with clock ticks; False: stopped.
+
+        A tick carries the bag time of its wall time, but never more than ``t_ns``: after a
+        stall, the clock must not run ahead of messages not yet published. While paused, ticks
+        carry the pause's bag time and the deadline moves with the pause.
         """
         while True:
+            if self.stop_event.is_set():
+                return False
             now = time.monotonic()
+            paused = self.paused
+            target = math.inf if paused else self._deadline(t_ns)
             if self._clock is not None and self._next_clock <= target:
-                if self._next_clock > now and self.stop_event.wait(self._next_clock - now):
-                    return False
+                if self._next_clock > now:
+                    if not self._sleep(self._next_clock - now):
+                        return False
+                    if self.paused != paused or time.monotonic() < self._next_clock:
+                        continue  # paused or resumed meanwhile: recompute the deadline
                 now = time.monotonic()
-                self._tick(min(self.bag_time_ns(now), target_ns))
+                self._tick(min(self.bag_time_ns(now), t_ns))
                 self._next_clock += self._clock_period
                 if self._next_clock < now:  # fell behind (a stall): skip the missed ticks
                     self._next_clock = now + self._clock_period
                 continue
-            if self._progress is not None and now >= self._next_progress:
+            if self._progress is not None and now >= self._next_progress and not paused:
                 self._progress(self.bag_time_ns(now), self.published)
                 self._next_progress += 1.0
             if target <= now:
-                return not self.stop_event.is_set()
-            if self.stop_event.wait(min(target, self._next_progress) - now):
-                return False
-            if time.monotonic() >= target:
                 return True
+            wait = min(target, self._next_progress) - now
+            if not self._sleep(wait if math.isfinite(wait) else 0.1):
+                return False
 
     def run(self) -> None:
-        """Play (blocking) until the end, or until :attr:`stop_event` is set."""
+        """Play (blocking) until the end, or until :meth:`stop`."""
         if self._delay and self.stop_event.wait(self._delay):
             return
         while not self.stop_event.is_set():
-            self._wall0 = time.monotonic()
+            with self._lock:
+                self._wall0 = time.monotonic()
+                if self._paused_at is not None:  # paused between passes: start the pass paused
+                    self._paused_at = self._wall0
             self._next_clock = self._wall0 if self._clock is not None else math.inf
             self._clock_ns = self._t0
             self._next_progress = self._wall0 + 1.0 if self._progress is not None else math.inf
             played = 0
             last_ns = self._t0
-            scale = 1.0 / (self._rate * _NS_PER_S)
             for topic, t_ns, data in self._messages():
-                if not self._wait_until(self._wall0 + (t_ns - self._t0) * scale, t_ns):
+                if not self._wait_until(t_ns):
                     return
                 self._publish(topic, data)
                 self.published += 1
@@ -290,6 +368,19 @@ class Player(Node):
             super().destroy_node()
             raise
         self._thread = threading.Thread(target=self._run, name='bag-playback', daemon=True)
+        # `ros2 param set /player paused true|false`: hold and continue the playback (the clock
+        # stays at the pause's bag time meanwhile).
+        self.declare_parameter(
+            'paused',
+            options.start_paused,
+            ParameterDescriptor(
+                description='Hold playback (no messages; --clock keeps publishing the bag time '
+                'of the pause); false continues from there'
+            ),
+        )
+        if options.start_paused:
+            self.playback.pause()
+        self.add_on_set_parameters_callback(self._on_parameters)
 
     def _setup(self) -> None:
         opts = self.options
@@ -353,6 +444,20 @@ class Player(Node):
             f'{" in a loop" if opts.loop else ""}; topics: {topics}'
         )
 
+    def _on_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name != 'paused':
+                continue
+            if p.type_ != Parameter.Type.BOOL:
+                return SetParametersResult(successful=False, reason='paused must be a bool')
+            if p.value:
+                self.playback.pause()
+                self.get_logger().info('paused')
+            else:
+                self.playback.resume()
+                self.get_logger().info('resumed')
+        return SetParametersResult(successful=True)
+
     def _iter_messages(self) -> Any:
         for conn, t_ns, data in self._reader.messages(
             connections=self._connections, start=self.t0_ns
@@ -409,7 +514,7 @@ class Player(Node):
 
     def stop(self) -> None:
         """Ask the playback thread to stop (returns immediately)."""
-        self.playback.stop_event.set()
+        self.playback.stop()
 
     @property
     def playing(self) -> bool:
@@ -491,6 +596,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar='S',
         help='first wait up to S seconds until every topic has a subscriber',
     )
+    p.add_argument(
+        '--start-paused',
+        action='store_true',
+        help='start paused; `ros2 param set /player paused false` plays (true pauses again)',
+    )
     p.add_argument('--progress', action='store_true', help='print progress every second')
     return p
 
@@ -513,6 +623,7 @@ def main(args: Sequence[str] | None = None) -> int:
             qos_depth=parsed.qos_depth,
             progress=parsed.progress,
             wait_for_subscribers_s=parsed.wait_for_subscribers,
+            start_paused=parsed.start_paused,
         )
     except ConfigError as err:
         print(f'player: {err}', file=sys.stderr)

@@ -229,7 +229,6 @@ class EstimatorConfig:
 class _TrimJob:
     generation: int
     steps: tuple[StepData, ...]
-    start: tuple[float, float] | None  # (U, GJ) of the last reliable fit: the scan's one point
 
 
 @dataclass
@@ -742,10 +741,7 @@ class EstimatorNode(Node):
             )
         )
         if self.config.trim_enabled:
-            with self._trim.lock:
-                res, reliable = self._trim.result, self._trim.reliable
-            warm = (res.forward_speed, res.torsional_stiffness) if res and reliable else None
-            self._pending_job = _TrimJob(self._generation, tuple(self.steps), warm)
+            self._pending_job = _TrimJob(self._generation, tuple(self.steps))
 
     def _start_trim(self) -> None:
         job = self._pending_job
@@ -755,11 +751,15 @@ class EstimatorNode(Node):
             if self._trim.running or time.monotonic() < self._trim.next_start:
                 return  # the job stays pending; a newer step replaces it
             self._trim.running = len(job.steps)
+            res, reliable = self._trim.result, self._trim.reliable
+        # Warm start from the latest reliable fit (over fewer of these steps), chosen now: a
+        # fit that finished since the job was queued counts.
+        warm = (res.forward_speed, res.torsional_stiffness) if res and reliable else None
         self._pending_job = None
         t0 = time.monotonic()
         try:
             future = self._fit_pool().submit(
-                fit_steps, job.steps, self.model_params, None, start=job.start
+                fit_steps, job.steps, self.model_params, None, start=warm
             )
         except (RuntimeError, OSError) as err:  # a broken or shut-down pool: start afresh
             self._pool = None
