@@ -33,6 +33,7 @@ from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typest
 from flapwing_sim.bagio import BagReadError, open_storage
 
 from .errors import BagError
+from .failsafe import RESERVE_FILE
 from .metadata import (
     METADATA_FILE,
     STORAGE_SUFFIX,
@@ -394,9 +395,16 @@ def recover_bag(
     if not bag_dir.is_dir():
         msg = f'{bag_dir} is not a bag directory'
         raise BagError(msg)
+    (bag_dir / RESERVE_FILE).unlink(missing_ok=True)  # the writer's space reserve, if left
     found = _find_storage_files(bag_dir)
     if not force and _bag_is_complete(bag_dir, found):
         return _complete_report(bag_dir)
+    # A staging directory without a storage file is what a failed close leaves (rosbags' per-file
+    # metadata.yaml at most); it would stop the salvaged file of the same name being written.
+    staged = {p.parent for p, _ in found if p.parent != bag_dir}
+    for sub in list(bag_dir.iterdir()):
+        if sub.is_dir() and segment_index(sub) is not None and sub not in staged:
+            _remove_staging(sub)
     if not found:
         msg = f'{bag_dir} holds no .mcap or .db3 files; nothing to recover'
         raise BagError(msg)

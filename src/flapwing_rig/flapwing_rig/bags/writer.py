@@ -19,6 +19,13 @@ in ``close()``. Therefore:
 * a new segment starts when the open one reaches ``max_bag_size`` or ``max_bag_duration_s``;
 * ``close()`` closes the last segment and writes one ``metadata.yaml`` listing all files.
 
+A full disk, a deleted or a read-only bag folder (docs/bags.md "Disk full"): the first failed
+write stops the bag (every later ``write`` raises the same :class:`BagError`); ``close()`` then
+releases the space reserve (:class:`~flapwing_rig.bags.failsafe.SpaceReserve`, ``reserve_bytes``),
+cuts the open MCAP file back to its last complete chunk, writes the pending chunk and the summary
+again (or, if even that does not fit, a footer without summary) and writes ``metadata.yaml``: the
+bag reads with every message handed over before the failure, or says how many were lost.
+
 Loss bound (docs/bags.md): a message whose :meth:`BagWriter.write` returned at wall time t is
 with the OS by t + flush_interval_s + delta + T_flush (delta: flusher wake-up; T_flush: the
 flush's locked part, a few ms). A SIGKILL at time T therefore loses at most the messages written
@@ -28,19 +35,19 @@ after T - flush_interval_s - delta - T_flush; with ``fsync`` a power loss adds t
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
-import sqlite3
+import shutil
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
-
 from .errors import BagConfigError, BagError
+from .failsafe import RESERVE_FILE, SpaceReserve
 from .metadata import (
     METADATA_FILE,
     STORAGE_SUFFIX,
@@ -50,26 +57,47 @@ from .metadata import (
     fsync_dir,
     write_metadata,
 )
+from .segment import (
+    RECORD_OVERHEAD_BYTES,
+    STORAGES,
+    PendingSync,
+    SegmentWriter,
+    TopicSpec,
+)
 from .typestore import flapwing_typestore, message_definition
+
+__all__ = [
+    'COMPRESSIONS',
+    'DEFAULT_RESERVE_BYTES',
+    'MIN_BAG_SIZE',
+    'RECORD_OVERHEAD_BYTES',
+    'STORAGES',
+    'BagWriter',
+    'BagWriterOptions',
+    'PendingSync',
+    'SegmentWriter',
+    'TopicSpec',
+    'WrittenBag',
+    'default_bag_name',
+    'segment_index',
+]
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
     from types import TracebackType
 
-    from rosbags.interfaces import Connection, Qos
+    from rosbags.interfaces import Qos
     from rosbags.typesys.store import Typestore
 
-STORAGES: Mapping[str, StoragePlugin] = {
-    'mcap': StoragePlugin.MCAP,
-    'sqlite3': StoragePlugin.SQLITE3,
-}
 COMPRESSIONS = ('none', 'zstd')
-# Bytes a storage adds per message, used for max_bag_size: the MCAP Message record header
-# (opcode 1 + length 8 + channel id 2 + sequence 4 + log time 8 + publish time 8 = 31 B) plus its
-# Message Index entry (timestamp 8 + offset 8 = 16 B), per the MCAP specification.
-RECORD_OVERHEAD_BYTES = 47
 # rosbag2's default output name: "rosbag2_" + local time (ros2bag/verb/record.py, Jazzy).
 DEFAULT_NAME_FORMAT = 'rosbag2_%Y_%m_%d-%H_%M_%S'
+# Smallest max_bag_size [B]: below this a file holds little beyond its header, schemas and
+# summary (a few kB for the flapwing topics), so a split every few messages would be the result.
+MIN_BAG_SIZE = 16384
+# Default space reserve [B]: more than one MCAP chunk (rosbags closes a chunk at 1 MiB; the
+# flush closes it every flush_interval_s before that) plus footer and metadata.yaml.
+DEFAULT_RESERVE_BYTES = 2 * 1024 * 1024
 _NS_PER_S = 1_000_000_000
 _FILE_RE = re.compile(r'^(?P<stem>.+)_(?P<index>\d+)$')
 
@@ -98,6 +126,8 @@ class BagWriterOptions:
         flush_interval_s: Period of forced flushes [s], > 0; bounds the loss on a crash.
         fsync: Force each flush to the device (covers power loss, not only process death).
         compression: ``'none'`` or ``'zstd'`` (MCAP chunk compression; mcap storage only).
+        reserve_bytes: Space kept free in the bag folder's file system while recording and
+            released when a write fails, so the bag can still be finalised [bytes]; 0 = none.
     """
 
     storage: str = 'mcap'
@@ -106,6 +136,7 @@ class BagWriterOptions:
     flush_interval_s: float = 1.0
     fsync: bool = True
     compression: str = 'none'
+    reserve_bytes: int = DEFAULT_RESERVE_BYTES
 
     def __post_init__(self) -> None:
         if self.storage not in STORAGES:
@@ -119,6 +150,15 @@ class BagWriterOptions:
             raise BagConfigError(msg)
         if self.max_bag_size < 0:
             msg = f'max_bag_size={self.max_bag_size} B must be >= 0 (0 = no size split)'
+            raise BagConfigError(msg)
+        if 0 < self.max_bag_size < MIN_BAG_SIZE:
+            msg = (
+                f'max_bag_size={self.max_bag_size} B is below the minimum {MIN_BAG_SIZE} B '
+                '(0 = no size split)'
+            )
+            raise BagConfigError(msg)
+        if not 0 <= self.reserve_bytes <= 1 << 30:
+            msg = f'reserve_bytes={self.reserve_bytes} B must be in [0, 1 GiB] (0 = no reserve)'
             raise BagConfigError(msg)
         if not 0.0 <= self.max_bag_duration_s < 1e9:  # also rejects NaN and inf
             msg = f'max_bag_duration_s={self.max_bag_duration_s} must be >= 0 (0 = no split)'
@@ -138,6 +178,10 @@ class WrittenBag:
         files: The storage files in order, with their statistics.
         topics: All topics.
         message_count: Messages in the bag.
+        failure: The write error that stopped the bag early ('' if none).
+        lost_messages: Messages handed to :meth:`BagWriter.write` that are not in the bag
+            (only after a failure: the pending chunk did not fit even after the reserve).
+        note: How the bag was finalised after a failure ('' if normally).
     """
 
     path: Path
@@ -145,254 +189,9 @@ class WrittenBag:
     files: tuple[FileMeta, ...]
     topics: tuple[TopicMeta, ...]
     message_count: int
-
-
-@dataclass(frozen=True)
-class TopicSpec:
-    """A topic as a storage file needs it: metadata plus the embedded message definition.
-
-    Attributes:
-        meta: Name, type, hash, QoS.
-        msgdef: rosbag2 ``ros2msg`` definition text (dependencies appended).
-    """
-
-    meta: TopicMeta
-    msgdef: str
-
-
-@dataclass
-class PendingSync:
-    """Device syncs still to do: file descriptors to fsync and close, directories to fsync."""
-
-    fds: list[int] = field(default_factory=list)
-    dirs: list[Path] = field(default_factory=list)
-
-    def merge(self, other: PendingSync) -> None:
-        """Take over ``other``'s work."""
-        self.fds += other.fds
-        self.dirs += other.dirs
-        other.fds, other.dirs = [], []
-
-    def run(self) -> None:
-        """Do the syncs (safe without any lock); raises OSError after closing every fd."""
-        fds, dirs = self.fds, self.dirs
-        self.fds, self.dirs = [], []
-        error: OSError | None = None
-        for fd in fds:
-            try:
-                os.fsync(fd)
-            except OSError as err:
-                error = error or err
-            finally:
-                os.close(fd)
-        for directory in dict.fromkeys(dirs):
-            try:
-                fsync_dir(directory)
-            except OSError as err:
-                error = error or err
-        if error is not None:
-            raise error
-
-
-class SegmentWriter:
-    """One storage file of a bag, written through a rosbags ``Writer``.
-
-    Not thread-safe (the owner serialises calls). The file ends up at
-    ``bag_dir/<stem><ext>``; while open, an MCAP file is already there and a sqlite3 file is in
-    ``bag_dir/<stem>/``.
-
-    Args:
-        bag_dir: Existing bag directory.
-        stem: File name without extension, e.g. ``'run_3'``.
-        storage: ``'mcap'`` or ``'sqlite3'``.
-        compression: ``'none'`` or ``'zstd'`` (mcap only).
-        fsync: Force flushes and the final file to the device.
-
-    Raises:
-        BagError: The file exists already, or rosbags lacks the flush hooks used here.
-    """
-
-    def __init__(
-        self,
-        bag_dir: Path,
-        stem: str,
-        storage: str,
-        *,
-        compression: str = 'none',
-        fsync: bool = True,
-    ) -> None:
-        self.storage = storage
-        self.fsync = fsync
-        self.path = bag_dir / f'{stem}{STORAGE_SUFFIX[storage]}'
-        self._stage = bag_dir / stem
-        if self.path.exists() or self._stage.exists():
-            msg = f'{self.path} (or its staging directory) exists already, not overwriting'
-            raise BagError(msg)
-        self._writer = Writer(self._stage, version=9, storage_plugin=STORAGES[storage])
-        if compression == 'zstd':
-            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        try:
-            self._writer.open()
-        except WriterError as err:
-            msg = f'cannot create bag file {self.path}: {err}'
-            raise BagError(msg) from err
-        self._storage = self._writer.storage
-        self._check_hooks()
-        staged = self._stage / f'{stem}{STORAGE_SUFFIX[storage]}'
-        if storage == 'mcap':
-            staged.rename(self.path)
-            self._stage.rmdir()
-        else:
-            self._reconnect_sqlite(staged)
-        self.connections: dict[str, Connection] = {}
-        self.topic_counts: dict[str, int] = {}
-        self.message_count = 0
-        self.bytes_written = 0
-        self.start_ns = 0
-        self.end_ns = 0
-        self._unflushed = 0
-        self._entry_synced = False
-
-    def _check_hooks(self) -> None:
-        """Fail early if this rosbags version lacks the internals that make flushing possible."""
-        st = self._storage
-        ok = (
-            hasattr(st, 'close_chunk') and hasattr(st, 'chunk') and hasattr(st, 'bio')
-            if self.storage == 'mcap'
-            else hasattr(st, 'conn') and hasattr(st, 'cursor')
-        )
-        if not ok:
-            self._writer.abort()
-            msg = (
-                f'rosbags {type(st).__name__} lacks the flush hooks (close_chunk/bio or conn) '
-                'this writer relies on (checked against rosbags 0.11.9); cannot bound crash loss'
-            )
-            raise BagError(msg)
-
-    def _reconnect_sqlite(self, db_path: Path) -> None:
-        """Swap rosbags' sqlite connection for one usable from any thread.
-
-        rosbags opens it with sqlite3's default ``check_same_thread=True``, so a commit from the
-        flusher thread, or a write from another executor thread, would raise. The owner
-        serialises every call under its lock, which is what that check guards against. The
-        schema was created in autocommit mode by rosbags, so nothing is pending here.
-        """
-        old = self._sql_conn()
-        old.close()
-        conn = sqlite3.connect(f'file:{db_path}', uri=True, check_same_thread=False)
-        if not self.fsync:
-            # Without fsync a commit need not reach the device: sqlite's own switch for that.
-            conn.execute('PRAGMA synchronous=OFF')
-        setattr(self._storage, 'conn', conn)  # noqa: B010 - rosbags internal, checked at open
-        setattr(self._storage, 'cursor', conn.cursor())  # noqa: B010
-
-    def _sql_conn(self) -> sqlite3.Connection:
-        conn = getattr(self._storage, 'conn')  # noqa: B009 - rosbags internal, checked at open
-        assert isinstance(conn, sqlite3.Connection)
-        return conn
-
-    def add(self, spec: TopicSpec) -> None:
-        """Add a topic (its schema and channel go into the file before its first message)."""
-        meta = spec.meta
-        try:
-            conn = self._writer.add_connection(
-                meta.name,
-                meta.msgtype,
-                msgdef=spec.msgdef,
-                rihs01=meta.rihs01,
-                serialization_format=meta.serialization_format,
-                offered_qos_profiles=list(meta.qos),
-            )
-        except WriterError as err:
-            msg = f'cannot add topic {meta.name!r} to {self.path}: {err}'
-            raise BagError(msg) from err
-        self.connections[meta.name] = conn
-        self.topic_counts[meta.name] = 0
-
-    def write(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
-        """Append one serialized message (no validation beyond what rosbags does)."""
-        self._writer.write(self.connections[topic], t_ns, data)
-        if self.message_count == 0:
-            self.start_ns = self.end_ns = t_ns
-        else:
-            self.start_ns = min(self.start_ns, t_ns)
-            self.end_ns = max(self.end_ns, t_ns)
-        self.message_count += 1
-        self.topic_counts[topic] += 1
-        self.bytes_written += len(data) + RECORD_OVERHEAD_BYTES
-        self._unflushed += 1
-
-    def flush(self) -> PendingSync:
-        """Hand every written message to the operating system.
-
-        After this returns the messages survive the death of the process. Forcing them to the
-        device (``fsync``) is left to the returned :class:`PendingSync`, so that the caller can
-        run it without holding its lock (an fsync may take 100 ms on a busy disk).
-        sqlite3 commits with its own fsyncs (``synchronous=FULL``) unless ``fsync`` is off.
-        """
-        pending = PendingSync()
-        if not self._unflushed:
-            return pending
-        st = self._storage
-        if self.storage == 'mcap':
-            if getattr(st, 'chunk').msgs:  # noqa: B009 - rosbags internal, checked at open
-                st.close_chunk()  # type: ignore[union-attr]
-            bio = getattr(st, 'bio')  # noqa: B009
-            bio.flush()
-            if self.fsync:
-                # A duplicate descriptor stays valid even if the file is closed meanwhile.
-                pending.fds.append(os.dup(bio.fileno()))
-        else:
-            self._sql_conn().commit()
-        if self.fsync and not self._entry_synced:
-            # fsync of a file does not persist its directory entry: do that once per file.
-            if self.storage == 'sqlite3':
-                pending.dirs.append(self._stage)
-            pending.dirs.append(self.path.parent)
-            self._entry_synced = True
-        self._unflushed = 0
-        return pending
-
-    def close(self, pending: PendingSync | None = None) -> FileMeta:
-        """Finalise the file (MCAP summary and footer, sqlite3 commit); return its statistics.
-
-        Args:
-            pending: If given, the device sync of the closed file is added to it (to be run by
-                the caller outside its lock); otherwise it is done here (when ``fsync``).
-        """
-        if self.storage == 'mcap':
-            # rosbags writes a per-file metadata.yaml into its directory: give it one, drop it.
-            self._stage.mkdir()
-        try:
-            self._writer.close()
-        except (WriterError, OSError) as err:
-            msg = f'cannot finalise bag file {self.path}: {err}'
-            raise BagError(msg) from err
-        if self.storage == 'sqlite3':
-            (self._stage / self.path.name).rename(self.path)
-        (self._stage / METADATA_FILE).unlink(missing_ok=True)
-        self._stage.rmdir()
-        if self.fsync:
-            sync = PendingSync(fds=[os.open(self.path, os.O_RDONLY)], dirs=[self.path.parent])
-            if pending is None:
-                sync.run()
-            else:
-                pending.merge(sync)
-        return self.file_meta()
-
-    def abort(self) -> None:
-        """Close the file handles without finalising (what a crash leaves, minus the tail)."""
-        self._writer.abort()
-
-    def file_meta(self) -> FileMeta:
-        """Statistics of what was written so far."""
-        return FileMeta(
-            path=self.path.name,
-            message_count=self.message_count,
-            start_ns=self.start_ns,
-            end_ns=self.end_ns,
-            topic_counts=dict(self.topic_counts),
-        )
+    failure: str = ''
+    lost_messages: int = 0
+    note: str = ''
 
 
 class BagWriter:
@@ -412,6 +211,8 @@ class BagWriter:
             builds :func:`~flapwing_rig.bags.typestore.flapwing_typestore` when first needed.
         parent: Directory for the time-named bag when ``path`` is None (default: cwd).
         custom_data: String pairs stored in metadata.yaml ``custom_data``.
+        overwrite: Replace an existing ``path`` if it holds a bag (or nothing); a folder with
+            other files is never deleted.
 
     Raises:
         BagConfigError: Invalid options or path.
@@ -425,8 +226,10 @@ class BagWriter:
         typestore: Typestore | None = None,
         parent: Path | str | None = None,
         custom_data: Mapping[str, str] | None = None,
+        overwrite: bool = False,
     ) -> None:
         self.options = options or BagWriterOptions()
+        self.overwrite = overwrite
         if path is None:
             path = Path(parent or '.') / default_bag_name()
         self.path = Path(path)
@@ -451,6 +254,8 @@ class BagWriter:
         self._max_duration_ns = round(self.options.max_bag_duration_s * _NS_PER_S)
         self._closed = False
         self._written: WrittenBag | None = None
+        self._failure: BagError | None = None
+        self._reserve: SpaceReserve | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -467,17 +272,34 @@ class BagWriter:
             if self._segment is not None or self._closed:
                 msg = f'bag {self.path} was already opened'
                 raise BagError(msg)
+            parent = self.path.parent
+            if not parent.is_dir():
+                msg = f'cannot create bag directory {self.path}: {parent} does not exist'
+                raise BagError(msg)
+            if self.path.exists() and self.overwrite:
+                _remove_old_bag(self.path)
             try:
-                self.path.mkdir(parents=True, exist_ok=False)
+                self.path.mkdir(exist_ok=False)
             except FileExistsError:
-                msg = f'{self.path} exists already; a bag is always written to a new directory'
+                msg = (
+                    f'{self.path} exists already; a bag is always written to a new directory '
+                    '(overwrite replaces an old bag)'
+                )
                 raise BagError(msg) from None
             except OSError as err:
                 msg = f'cannot create bag directory {self.path}: {err}'
                 raise BagError(msg) from err
-            if self.options.fsync:
-                fsync_dir(self.path.parent)
-            self._open_segment()
+            try:
+                if self.options.fsync:
+                    fsync_dir(self.path.parent)
+                self._reserve = SpaceReserve(self.path, self.options.reserve_bytes)
+                self._open_segment()
+            except (BagError, OSError) as err:
+                shutil.rmtree(self.path, ignore_errors=True)
+                if isinstance(err, BagError):
+                    raise
+                msg = f'cannot create bag {self.path}: {err}'
+                raise BagError(msg) from err
             self._last_flush = time.monotonic()
         self._flusher = threading.Thread(
             target=self._flush_loop, name=f'bag-flush:{self.name}', daemon=True
@@ -495,26 +317,88 @@ class BagWriter:
         with self._lock:
             if self._written is not None:
                 return self._written
-            if self._segment is None:
+            if self._segment is None and (self._failure is None or self._closed):
                 raise self._not_open_error()
-            pending, self._pending = self._pending, PendingSync()
-            self._run_sync(pending)
-            self._files.append(self._segment.close())
-            self._segment = None
-            self._closed = True
-            topics = tuple(s.meta for s in self._topics.values())
-            metadata = build_metadata(
-                self.options.storage, topics, self._files, custom_data=self._custom
-            )
+            if self._failure is None:
+                assert self._segment is not None
+                try:
+                    pending, self._pending = self._pending, PendingSync()
+                    self._run_sync(pending)
+                    self._segment.check_folder()
+                    self._files.append(self._segment.close())
+                    self._segment = None
+                    self._written = self._write_metadata()
+                except (BagError, OSError) as err:
+                    self._failure = err if isinstance(err, BagError) else BagError(str(err))
+                else:
+                    self._closed = True
+                    if self._reserve is not None:
+                        self._reserve.release()
+                    return self._written
+            return self._close_after_failure(self._failure)
+
+    def _write_metadata(self, **extra: str | int) -> WrittenBag:
+        topics = tuple(s.meta for s in self._topics.values())
+        metadata = build_metadata(
+            self.options.storage, topics, self._files, custom_data=self._custom
+        )
+        try:
             write_metadata(self.path, metadata, fsync=self.options.fsync)
-            self._written = WrittenBag(
-                path=self.path,
-                storage=self.options.storage,
-                files=tuple(self._files),
-                topics=topics,
-                message_count=sum(f.message_count for f in self._files),
+        except OSError as err:
+            msg = f'cannot write {self.path / METADATA_FILE}: {err}'
+            raise BagError(msg) from err
+        return WrittenBag(
+            path=self.path,
+            storage=self.options.storage,
+            files=tuple(self._files),
+            topics=topics,
+            message_count=sum(f.message_count for f in self._files),
+            **extra,  # type: ignore[arg-type]
+        )
+
+    def _close_after_failure(self, failure: BagError) -> WrittenBag:
+        """Finalise what a failed bag holds (lock held); raise BagError if it cannot."""
+        self._closed = True
+        for fd in self._pending.fds:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self._pending = PendingSync()
+        if self._reserve is not None:
+            self._reserve.release()
+        seg, self._segment = self._segment, None
+        notes: list[str] = []
+        copy_to = None
+        if not self.path.is_dir():
+            try:
+                self.path.mkdir()
+            except OSError as err:
+                if seg is not None:
+                    seg.abort()
+                msg = f'{failure}; cannot recreate {self.path}: {err}'
+                raise BagError(msg) from err
+            if self._files:
+                notes.append(f'{len(self._files)} file(s) closed before the deletion are gone')
+            self._files = []
+            if seg is not None:
+                copy_to = seg.path
+        lost = 0
+        if seg is not None and seg.message_count:
+            meta, lost, how = seg.finish_after_failure(copy_to)
+            self._files.append(meta)
+            notes.append(f'{meta.path}: {how}')
+        elif seg is not None:
+            seg.abort()
+            with contextlib.suppress(OSError):
+                seg.path.unlink(missing_ok=True)
+                shutil.rmtree(seg.path.parent / seg.path.stem, ignore_errors=True)
+        try:
+            self._written = self._write_metadata(
+                failure=str(failure), lost_messages=lost, note='; '.join(notes)
             )
-            return self._written
+        except BagError as err:
+            msg = f'{failure}; {err}: run `recover {self.path}` once the disk is writable'
+            raise BagError(msg) from err
+        return self._written
 
     def abort(self) -> None:
         """Stop without finalising: no footer, no metadata.yaml (a crash, for recovery tests)."""
@@ -527,6 +411,8 @@ class BagWriter:
             for fd in self._pending.fds:
                 os.close(fd)
             self._pending = PendingSync()
+            if self._reserve is not None:
+                self._reserve.release()
 
     def __enter__(self) -> BagWriter:
         return self.open()
@@ -606,23 +492,29 @@ class BagWriter:
             seg = self._segment
             if seg is None:
                 raise self._not_open_error()
-            self._raise_background_error()
+            if self._failure is not None:
+                raise self._failure
             if topic not in seg.connections:
                 msg = f'topic {topic!r} was not added to bag {self.path} (add_topic first)'
                 raise BagError(msg)
-            if seg.message_count and self._should_split(seg, t_ns, len(data)):
-                self._rotate()
-                seg = self._segment
-                assert seg is not None
             try:
-                seg.write(topic, t_ns, data)
-            except OSError as err:  # e.g. disk full while rosbags writes a full chunk
-                msg = f'cannot write to bag file {seg.path}: {err}'
-                raise BagError(msg) from err
-            # Belt and braces with the flusher thread: a busy writer flushes on time even if
-            # the flusher is starved of the GIL.
-            if time.monotonic() - self._last_flush >= self.options.flush_interval_s:
-                self._flush_locked()
+                self._raise_background_error()
+                if seg.message_count and self._should_split(seg, t_ns, len(data)):
+                    self._rotate()
+                    seg = self._segment
+                    assert seg is not None
+                try:
+                    seg.write(topic, t_ns, data)
+                except OSError as err:  # e.g. disk full while rosbags writes a full chunk
+                    msg = f'cannot write to bag file {seg.path}: {err}'
+                    raise BagError(msg) from err
+                # Belt and braces with the flusher thread: a busy writer flushes on time even
+                # if the flusher is starved of the GIL.
+                if time.monotonic() - self._last_flush >= self.options.flush_interval_s:
+                    self._flush_locked()
+            except BagError as err:
+                self._failure = err
+                raise
             if not self._pending.fds and not self._pending.dirs:
                 return
             pending, self._pending = self._pending, PendingSync()
@@ -631,6 +523,8 @@ class BagWriter:
     def flush(self) -> None:
         """Force everything written so far to the file (and the device, if ``fsync``) now."""
         with self._lock:
+            if self._failure is not None:
+                raise self._failure
             if self._segment is not None:
                 self._raise_background_error()
                 self._flush_locked()
@@ -651,6 +545,8 @@ class BagWriter:
             seg = self._segment
             if seg is None:
                 raise self._not_open_error()
+            if self._failure is not None:
+                raise self._failure
             self._raise_background_error()
             if not seg.message_count:
                 return False
@@ -738,18 +634,28 @@ class BagWriter:
 
     def _rotate(self) -> None:
         assert self._segment is not None
-        self._files.append(self._segment.close(self._pending))
-        self._segment = None
-        self._open_segment()
+        try:
+            self._segment.check_folder()
+            self._files.append(self._segment.close(self._pending))
+            self._segment = None
+            self._open_segment()
+        except BagError as err:
+            self._failure = self._failure or err
+            raise
         self._last_flush = time.monotonic()
 
     def _flush_locked(self) -> None:
         assert self._segment is not None
         try:
+            self._segment.check_folder()
             self._pending.merge(self._segment.flush())
+        except BagError as err:
+            self._failure = self._failure or err
+            raise
         except OSError as err:
             msg = f'cannot flush bag file {self._segment.path}: {err}'
-            raise BagError(msg) from err
+            self._failure = self._failure or BagError(msg)
+            raise self._failure from err
         self._last_flush = time.monotonic()
 
     def _flush_loop(self) -> None:
@@ -768,6 +674,7 @@ class BagWriter:
                     except BagError as err:
                         # Keep the thread alive; the next write() or flush() raises this.
                         self._error = self._error or err
+                        self._failure = self._failure or err
                         self._last_flush = time.monotonic()
                 pending, self._pending = self._pending, PendingSync()
             try:
@@ -782,6 +689,7 @@ class BagWriter:
             pending.run()
         except OSError as err:
             msg = f'cannot sync bag {self.path} to disk: {err}'
+            self._failure = self._failure or BagError(msg)
             raise BagError(msg) from err
 
     def _raise_background_error(self) -> None:
@@ -789,8 +697,45 @@ class BagWriter:
         if err is not None:
             raise err
 
+    @property
+    def failure(self) -> BagError | None:
+        """The write error that stopped the bag, if any (later writes raise it)."""
+        return self._failure
+
     def _stop_flusher(self) -> None:
         self._stop.set()
         thread, self._flusher = self._flusher, None
         if thread is not None and thread is not threading.current_thread():
             thread.join()
+
+
+_BAG_LEFTOVERS = (METADATA_FILE, f'.{METADATA_FILE}.tmp', RESERVE_FILE)
+
+
+def _remove_old_bag(path: Path) -> None:
+    """Delete an old bag at ``path`` (``overwrite``); refuse a folder holding anything else."""
+    if not path.is_dir():
+        msg = f'{path} exists and is not a bag directory; not overwriting it'
+        raise BagError(msg)
+    suffixes = tuple(STORAGE_SUFFIX.values())
+    foreign = []
+    for entry in path.iterdir():
+        name = entry.name
+        if entry.is_dir():
+            if segment_index(entry) is None or any(
+                not p.name.endswith((*suffixes, '.yaml', '-journal')) for p in entry.iterdir()
+            ):
+                foreign.append(name)
+        elif name not in _BAG_LEFTOVERS and not name.split('.truncated')[0].endswith(suffixes):
+            foreign.append(name)
+    if foreign:
+        msg = (
+            f'{path} holds files that are not part of a bag ({sorted(foreign)[:5]}); '
+            'overwrite deletes only an old bag'
+        )
+        raise BagError(msg)
+    try:
+        shutil.rmtree(path)
+    except OSError as err:
+        msg = f'cannot delete the old bag {path} (overwrite): {err}'
+        raise BagError(msg) from err

@@ -52,7 +52,6 @@ paused), ``~/resume``. /diagnostics: messages written, write rate, current file,
 
 from __future__ import annotations
 
-import collections
 import math
 import re
 import signal
@@ -60,23 +59,15 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType, SimpleNamespace
+from types import FrameType
 from typing import Any
 
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.validate_full_topic_name import validate_full_topic_name
@@ -85,16 +76,29 @@ from std_srvs.srv import Trigger
 from flapwing_rig.bags import (
     BagError,
     BagWriter,
-    BagWriterOptions,
     MessageDefinitionError,
     WrittenBag,
     ensure_type,
     flapwing_typestore,
-    make_qos,
     message_definition,
 )
-from flapwing_rig.bags.writer import COMPRESSIONS, STORAGES
 from flapwing_rig.errors import ConfigError
+from flapwing_rig.nodes.recorder_config import (
+    DEFAULT_MAX_CACHE_SIZE,
+    DEFAULT_QUEUE_DEPTH,
+    DEFAULT_RECEIVE_BATCH_S,
+    RecorderConfig,
+    declare_config,
+)
+from flapwing_rig.nodes.recorder_io import (
+    WRITER_POLL_S,
+    WriterThread,
+    is_hidden,
+    matches_selection,
+    offered_to_bag_qos,
+    rihs01_of,
+    subscription_qos,
+)
 from flapwing_rig.tools.echo import message_class
 from flapwing_sim.ros_common import (
     ERROR,
@@ -102,360 +106,35 @@ from flapwing_sim.ros_common import (
     WARN,
     DiagnosticsPublisher,
     StatusReport,
-    declare_typed,
     draining_subscription,
     init_ros,
     make_taker,
 )
 
+__all__ = [
+    'DEFAULT_MAX_CACHE_SIZE',
+    'DEFAULT_QUEUE_DEPTH',
+    'DEFAULT_RECEIVE_BATCH_S',
+    'WRITER_POLL_S',
+    'Recorder',
+    'RecorderConfig',
+    'WriterThread',
+    'declare_config',
+    'is_hidden',
+    'main',
+    'matches_selection',
+    'offered_to_bag_qos',
+    'rihs01_of',
+    'subscription_qos',
+]
+
 NODE_NAME = 'recorder'
-# rosbag2's --max-cache-size default (ros2bag/verb/record.py, Jazzy): 100 MiB.
-DEFAULT_MAX_CACHE_SIZE = 100 * 1024 * 1024
-# Subscription depth: 4000 messages is 2 s at 2 kHz. 1000 (0.5 s) lost ~0.5 s chunks of rig/wrench
-# when the recorder was descheduled beside the whole --mcu demo graph on the 2-core VM.
-DEFAULT_QUEUE_DEPTH = 4000
-# Writer-thread poll period [s]: adds at most this to the crash-loss bound (docs/bags.md).
-WRITER_POLL_S = 0.01
 # Messages taken per callback beyond the one the executor delivered; bounded so that one busy
 # topic cannot starve the others or the timers.
 DRAIN_LIMIT = 256
-# Pause of the executor thread after each callback [s]: messages then arrive in batches that one
-# callback drains, instead of one executor round trip (~100 us of Python) per message
-# (benchmarks/README.md, "recorder receive batching").
-DEFAULT_RECEIVE_BATCH_S = 0.002
 # ... except after a callback that took at least this many messages (a backlog to work off).
 BACKLOG_MESSAGES = 64
 _NS_PER_S = 1_000_000_000
-
-
-@dataclass(frozen=True)
-class RecorderConfig:
-    """Recorder parameters, validated (see the module docstring for their meaning).
-
-    Attributes:
-        topics: Explicit topic names (relative names resolve against the node namespace).
-        namespace: Record every topic under this namespace ('' = none).
-        regex: Record every topic matching this Python regex ('' = none).
-        exclude_regex: Exclude matches from the namespace/regex selection ('' = none).
-        output: Bag directory to create ('' = ``rosbag2_YYYY_MM_DD-HH_MM_SS`` under cwd).
-        storage: 'mcap' or 'sqlite3'.
-        max_bag_size: Split a file at this size [bytes]; 0 = never.
-        max_bag_duration_s: Split a file at this duration of log time [s]; 0 = never.
-        flush_interval_s: Forced-flush period [s]; bounds the loss on a crash.
-        fsync: Force every flush to the device (covers power loss too).
-        compression: 'none' or 'zstd' (mcap only).
-        discovery_period_s: Graph polling period for new topics [s].
-        queue_depth: KEEP_LAST depth of every subscription [messages].
-        max_cache_size: Bound of the queue between executor and writer thread [bytes];
-            0 = unbounded.
-        receive_batch_s: Pause of the executor thread after each callback [s] (messages are
-            taken in batches; their log time is up to a few pauses after their arrival);
-            0 = no pause.
-    """
-
-    topics: tuple[str, ...] = ()
-    namespace: str = ''
-    regex: str = ''
-    exclude_regex: str = ''
-    output: str = ''
-    storage: str = 'mcap'
-    max_bag_size: int = 0
-    max_bag_duration_s: float = 0.0
-    flush_interval_s: float = 1.0
-    fsync: bool = True
-    compression: str = 'none'
-    discovery_period_s: float = 0.2
-    queue_depth: int = DEFAULT_QUEUE_DEPTH
-    max_cache_size: int = DEFAULT_MAX_CACHE_SIZE
-    receive_batch_s: float = DEFAULT_RECEIVE_BATCH_S
-    bag_options: BagWriterOptions = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        # BagWriterOptions validates storage, compression and the split/flush values with
-        # messages that name the parameter (same names) and its valid range.
-        options = BagWriterOptions(
-            storage=self.storage,
-            max_bag_size=self.max_bag_size,
-            max_bag_duration_s=self.max_bag_duration_s,
-            flush_interval_s=self.flush_interval_s,
-            fsync=self.fsync,
-            compression=self.compression,
-        )
-        object.__setattr__(self, 'bag_options', options)
-        for name in ('regex', 'exclude_regex'):
-            pattern = getattr(self, name)
-            try:
-                re.compile(pattern)
-            except re.error as err:
-                msg = f'{name}={pattern!r} is not a valid Python regular expression: {err}'
-                raise ConfigError(msg) from None
-        if not 0.01 <= self.discovery_period_s <= 3600.0:
-            msg = f'discovery_period_s={self.discovery_period_s} must be in [0.01, 3600] s'
-            raise ConfigError(msg)
-        if not 1 <= self.queue_depth <= 1_000_000:
-            msg = f'queue_depth={self.queue_depth} must be in [1, 1000000] messages'
-            raise ConfigError(msg)
-        if self.max_cache_size < 0:
-            msg = f'max_cache_size={self.max_cache_size} B must be >= 0 (0 = unbounded)'
-            raise ConfigError(msg)
-        if not 0.0 <= self.receive_batch_s <= 0.05:
-            msg = f'receive_batch_s={self.receive_batch_s} must be in [0, 0.05] s (0 = no pause)'
-            raise ConfigError(msg)
-        for i, name in enumerate(self.topics):
-            if not name.strip():
-                msg = f'topics[{i}]={name!r} is empty; give topic names like sim/twist'
-                raise ConfigError(msg)
-        if not (self.topics or self.namespace or self.regex):
-            msg = (
-                'nothing to record: set topics (a list of names), namespace (record all '
-                'topics under it) or regex'
-            )
-            raise ConfigError(msg)
-        if self.output and Path(self.output).exists():
-            msg = f'output={self.output!r} exists already; a bag is always a new directory'
-            raise ConfigError(msg)
-
-
-def declare_config(node: Node) -> RecorderConfig:
-    """Declare every recorder parameter (read-only, with description and unit) and read them.
-
-    Raises:
-        ConfigError: A value has the wrong type or is out of range; the message names the
-            parameter and its valid range.
-    """
-    # The class defaults (an instance would fail validation: it selects no topic).
-    d = SimpleNamespace(**{f.name: f.default for f in fields(RecorderConfig) if f.init})
-    try:
-        # An empty-list default would be typed BYTE_ARRAY by rclpy: declare the type instead.
-        topics = declare_typed(
-            node,
-            'topics',
-            Parameter.Type.STRING_ARRAY,
-            'Topics to record (relative to the node namespace or absolute)',
-            read_only=True,
-        )
-        values: dict[str, Any] = {'topics': tuple(topics or ())}
-        spec: list[tuple[str, Any, str, dict[str, Any]]] = [
-            ('namespace', d.namespace, 'Record all topics under this namespace', {}),
-            ('regex', d.regex, 'Record all topics matching this Python regex', {}),
-            ('exclude_regex', d.exclude_regex, 'Exclude from the namespace/regex matches', {}),
-            ('output', d.output, 'Bag directory to create (empty: time-named under cwd)', {}),
-            ('storage', d.storage, 'Storage plugin', {'choices': sorted(STORAGES)}),
-            ('max_bag_size', d.max_bag_size, 'Split size, 0 = off', {'unit': 'B', 'min': 0}),
-            (
-                'max_bag_duration_s',
-                d.max_bag_duration_s,
-                'Split duration, 0 = off',
-                {'unit': 's', 'min': 0.0},
-            ),
-            (
-                'flush_interval_s',
-                d.flush_interval_s,
-                'Forced flush period (bounds the loss on a crash), > 0',
-                {'unit': 's', 'max': 3600.0},
-            ),
-            ('fsync', d.fsync, 'fsync every flush (power-loss safety)', {}),
-            ('compression', d.compression, 'Chunk compression', {'choices': COMPRESSIONS}),
-            (
-                'discovery_period_s',
-                d.discovery_period_s,
-                'Graph polling period for new topics',
-                {'unit': 's', 'min': 0.01, 'max': 3600.0},
-            ),
-            (
-                'queue_depth',
-                d.queue_depth,
-                'KEEP_LAST depth of each subscription',
-                {'unit': 'messages', 'min': 1, 'max': 1_000_000},
-            ),
-            (
-                'max_cache_size',
-                d.max_cache_size,
-                'Bound of the queue to the writer thread, 0 = unbounded',
-                {'unit': 'B', 'min': 0},
-            ),
-            (
-                'receive_batch_s',
-                d.receive_batch_s,
-                (
-                    'Pause after each callback so that messages are taken in batches (CPU); '
-                    'their log time is then up to a few pauses late, 0 = no pause'
-                ),
-                {'unit': 's', 'min': 0.0, 'max': 0.05},
-            ),
-        ]
-        for name, default, text, extra in spec:
-            values[name] = declare_typed(
-                node,
-                name,
-                default,
-                text,
-                unit=extra.get('unit', ''),
-                min_value=extra.get('min'),
-                max_value=extra.get('max'),
-                choices=extra.get('choices', ()),
-                read_only=True,
-            )
-    except ParameterException as err:
-        msg = f'invalid recorder parameter: {err}'
-        raise ConfigError(msg) from None
-    return RecorderConfig(**values)
-
-
-def subscription_qos(offered: Sequence[QoSProfile], depth: int) -> QoSProfile:
-    """QoS to record a topic with, adapted to its publishers' offered QoS like rosbag2.
-
-    Args:
-        offered: QoS of every publisher of the topic (from the graph).
-        depth: KEEP_LAST depth [messages].
-
-    Returns:
-        RELIABLE if every publisher is reliable (else BEST_EFFORT, which matches both);
-        TRANSIENT_LOCAL if every publisher is (else VOLATILE).
-    """
-    reliable = bool(offered) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
-    latched = bool(offered) and all(
-        p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered
-    )
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
-
-
-def offered_to_bag_qos(profile: QoSProfile) -> Any:
-    """Convert an rclpy QoS profile (a publisher's offered QoS) to the bag's QoS record."""
-
-    def ns(duration: Any) -> int:
-        return max(0, int(duration.nanoseconds))
-
-    return make_qos(
-        reliability=int(profile.reliability),
-        durability=int(profile.durability),
-        history=int(profile.history),
-        depth=int(profile.depth),
-        deadline_ns=ns(profile.deadline),
-        lifespan_ns=ns(profile.lifespan),
-        liveliness=int(profile.liveliness),
-        liveliness_lease_duration_ns=ns(profile.liveliness_lease_duration),
-        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
-    )
-
-
-def is_hidden(topic: str) -> bool:
-    """True for a hidden topic name (a token starting with '_', rclpy's convention)."""
-    return any(token.startswith('_') for token in topic.split('/'))
-
-
-def matches_selection(
-    topic: str,
-    *,
-    namespace: str,
-    regex: re.Pattern[str] | None,
-    exclude: re.Pattern[str] | None,
-) -> bool:
-    """Whether a discovered topic falls into the namespace/regex selection.
-
-    Args:
-        topic: Absolute topic name.
-        namespace: Absolute namespace without trailing '/' ('' = no namespace selection; '/'
-            selects everything).
-        regex: Include pattern (``re.search``), or None.
-        exclude: Exclude pattern (``re.search``), or None.
-    """
-    if is_hidden(topic):
-        return False
-    selected = False
-    if namespace:
-        selected = namespace == '/' or topic.startswith(namespace + '/')
-    if not selected and regex is not None:
-        selected = regex.search(topic) is not None
-    return selected and not (exclude is not None and exclude.search(topic) is not None)
-
-
-def rihs01_of(type_hash: Any) -> str:
-    """RIHS01 string of an rclpy ``TypeHash`` ('' if the publisher reports none)."""
-    if type_hash is None or getattr(type_hash, 'version', -1) != 1:
-        return ''
-    return f'RIHS01_{bytes(type_hash.value).hex()}'
-
-
-class WriterThread:
-    """Queue between the executor thread and the bag: ``put`` never touches the disk.
-
-    One producer thread (the executor) calls :meth:`put`; the writer thread drains the queue
-    into ``bag.write`` every :data:`WRITER_POLL_S`. Counters are single-writer (bytes in by the
-    producer, bytes out by the writer), so no lock is needed on the hot path.
-
-    Args:
-        bag: An open bag writer.
-        max_cache_size: Queue bound [bytes]; 0 = unbounded.
-        on_error: Called once from the writer thread when a write fails (the thread stops).
-    """
-
-    def __init__(
-        self,
-        bag: BagWriter,
-        max_cache_size: int,
-        on_error: Callable[[BagError], None],
-    ) -> None:
-        self._bag = bag
-        self._max = max_cache_size
-        self._on_error = on_error
-        self._queue: collections.deque[tuple[str, int, bytes]] = collections.deque()
-        self._bytes_in = 0
-        self._bytes_out = 0
-        self.written = 0
-        self.dropped: collections.Counter[str] = collections.Counter()
-        self.error: BagError | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name='bag-writer', daemon=True)
-        self._thread.start()
-
-    @property
-    def queued(self) -> int:
-        """Messages waiting for the writer thread."""
-        return len(self._queue)
-
-    @property
-    def queued_bytes(self) -> int:
-        """Bytes waiting for the writer thread."""
-        return self._bytes_in - self._bytes_out
-
-    def put(self, topic: str, t_ns: int, data: bytes) -> bool:
-        """Queue one message (executor thread); False if dropped (queue full or failed)."""
-        if self.error is not None or (
-            self._max and self._bytes_in - self._bytes_out + len(data) > self._max
-        ):
-            self.dropped[topic] += 1
-            return False
-        self._bytes_in += len(data)
-        self._queue.append((topic, t_ns, data))
-        return True
-
-    def _drain(self) -> None:
-        queue, write = self._queue, self._bag.write
-        while queue:
-            topic, t_ns, data = queue.popleft()
-            write(topic, t_ns, data)
-            self._bytes_out += len(data)
-            self.written += 1
-
-    def _run(self) -> None:
-        try:
-            while not self._stop.wait(WRITER_POLL_S):
-                self._drain()
-            self._drain()
-        except BagError as err:
-            self.error = err
-            self._on_error(err)
-
-    def stop(self) -> None:
-        """Write everything still queued, then end the thread (idempotent)."""
-        self._stop.set()
-        self._thread.join()
 
 
 @dataclass
