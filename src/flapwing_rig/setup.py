@@ -14,6 +14,7 @@ setup(
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
         (f'share/{PACKAGE}/live', glob('share/live/*')),
+        (f'share/{PACKAGE}/launch', glob('launch/*.launch.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -35,6 +36,8 @@ setup(
             f'echo = {PACKAGE}.tools.echo:main',
             f'emulated_mcu = {PACKAGE}.tools.emulated_mcu:main',
             f'live = {PACKAGE}.nodes.live:main',
+            f'flapwing_ros2 = {PACKAGE}.cli:main',
+            f'calibrate = {PACKAGE}.tools.calibrate:main',
         ],
     },
 )

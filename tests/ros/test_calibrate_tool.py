@@ -1,0 +1,236 @@
+"""The ``calibrate`` tool against the rig node in-process on a virtual bench away from defaults.
+
+The bench (the rig node's ``device.virtual.sensor.*``): gains 1.04 / 0.97 of the nominal
+counts/N, cross-talk 0.05 / -0.035 (nominal 0.03 / -0.02), offsets shifted by 10 mN / -20 mN
+worth of counts; the loads come from the device's load file (``device.virtual.load_file``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from support import spin_until
+
+RATE = 500  # [Hz] the device, the node and the tool share this process (as test_rig_node.py)
+KX, KZ = 200_000.0 * 1.04, 180_000.0 * 0.97  # [counts/N]
+XZ, ZX = 0.05, -0.035
+OX, OZ = 12_000.0 + 0.01 * KX, -8_500.0 - 0.02 * KZ  # [counts]
+FS = (0.4903325, 4.903325)  # [N] the default plan's largest load per axis (50 g, 500 g)
+
+
+def bench_params(load_file: Path, **extra: Any) -> dict[str, Any]:
+    """Rig node parameters of the test bench."""
+    return {
+        'device.virtual.seed': 3,
+        'device.virtual.firmware.sample_rate_hz': RATE,
+        'device.virtual.sensor.counts_per_newton_x': KX,
+        'device.virtual.sensor.counts_per_newton_z': KZ,
+        'device.virtual.sensor.crosstalk_xz': XZ,
+        'device.virtual.sensor.crosstalk_zx': ZX,
+        'device.virtual.sensor.offset_x_counts': OX,
+        'device.virtual.sensor.offset_z_counts': OZ,
+        'device.virtual.load_file': str(load_file),
+        'watchdog_timeout_s': 0.5,
+        **extra,
+    }
+
+
+@pytest.fixture
+def namespace() -> str:
+    return f'/caltest_{uuid.uuid4().hex[:8]}'
+
+
+def _rig(ctx: Any, executor: Any, namespace: str, params: dict[str, Any]) -> Any:
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+
+    from flapwing_rig.nodes.rig import RigNode
+
+    node = RigNode(
+        context=ctx,
+        namespace=namespace,
+        parameter_overrides=[Parameter(k, value=v) for k, v in params.items()],
+    )
+    executor.add_node(node)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    return node
+
+
+def _tool(ctx: Any, executor: Any, namespace: str) -> Any:
+    import rclpy
+
+    node = rclpy.create_node(f'calibrate_{uuid.uuid4().hex[:6]}', namespace=namespace, context=ctx)
+    executor.add_node(node)
+    return node
+
+
+def _run(node: Any, executor: Any, *argv: str) -> int:
+    from flapwing_rig.tools.calibrate import build_parser, run
+
+    return run(build_parser().parse_args(list(argv)), node, executor)
+
+
+def _wrench_mean(executor: Any, node: Any, seconds: float) -> np.ndarray:
+    from geometry_msgs.msg import WrenchStamped
+
+    from flapwing_sim.ros_common import sample_qos
+
+    got: list[tuple[float, float]] = []
+    sub = node.create_subscription(
+        WrenchStamped,
+        'rig/wrench',
+        lambda m: got.append((m.wrench.force.x, m.wrench.force.z)),
+        sample_qos(),
+    )
+    spin_until(executor, lambda: False, timeout=0.3)  # the load settles; discovery
+    got.clear()
+    spin_until(executor, lambda: False, timeout=seconds)
+    node.destroy_subscription(sub)
+    assert len(got) > 0.5 * RATE * seconds
+    return np.mean(np.array(got), axis=0)
+
+
+def test_calibration_recovers_the_bench_and_the_file_reads_back_loads(
+    ros_context: Any, executor: Any, namespace: str, tmp_path: Path
+) -> None:
+    from std_srvs.srv import Trigger
+
+    from flapwing_rig.devices.applied_load import AppliedLoad, write_applied_load
+
+    load_file = tmp_path / 'load.json'
+    out = tmp_path / 'calibration.yaml'
+    rig = _rig(ros_context, executor, namespace, bench_params(load_file))
+    tool = _tool(ros_context, executor, namespace)
+    t0 = time.monotonic()
+    rc = _run(tool, executor, '--out', str(out), '--load-file', str(load_file), '--skip-motor')
+    wall = time.monotonic() - t0
+    assert rc == 0
+    assert wall < 120.0
+    doc = yaml.safe_load(out.read_text())
+    cal, unc = doc['calibration'], doc['uncertainty']
+    assert set(unc) == set(cal)
+    assert doc['device']['model'] == 'flapwing-virtual'
+    assert doc['device']['firmware'] == '1.0.0'
+    assert len(doc['points']) == 11
+    assert all(len(p['residual_pct_fs']) == 2 for p in doc['points'])
+    # Targets: scales within 0.5 % of the truth, cross-talk within 0.005.
+    np.testing.assert_allclose(cal['load_scale_n_per_count'], [1 / KX, 1 / KZ], rtol=0.005)
+    assert doc['fit']['crosstalk_xz'] == pytest.approx(XZ, abs=0.005)
+    assert doc['fit']['crosstalk_zx'] == pytest.approx(ZX, abs=0.005)
+    truth_m = np.linalg.inv(np.array([[1.0, XZ], [ZX, 1.0]])).ravel()
+    np.testing.assert_allclose(cal['crosstalk_matrix'], truth_m, atol=0.005)
+    assert cal['flap_scale_rad_per_count'] == pytest.approx(2 * math.pi / 16384, rel=0.005)
+    assert cal['flap_offset_counts'] == pytest.approx(40.0, abs=1.0)
+    assert doc['fit']['hysteresis_pct_fs'] is not None
+    # The rig node loads the file (a second rig on the same bench) and reads loads back.
+    rig.destroy_node()
+    executor.remove_node(rig)
+    write_applied_load(load_file, AppliedLoad())
+    rig2 = _rig(
+        ros_context, executor, namespace, bench_params(load_file, calibration_file=str(out))
+    )
+    assert rig2.config.calibration.load_scale_n_per_count == tuple(cal['load_scale_n_per_count'])
+    tool.destroy_node()
+    executor.remove_node(tool)
+    tool = _tool(ros_context, executor, namespace)
+    tare = tool.create_client(Trigger, 'rig/tare')
+    assert tare.wait_for_service(timeout_sec=5.0)
+    spin_until(executor, lambda: rig2.samples_processed > RATE, timeout=5.0)
+    future = tare.call_async(Trigger.Request())
+    assert spin_until(executor, future.done, timeout=10.0)
+    assert future.result().success, future.result().message
+    for load in ((0.3, 0.0), (0.0, 3.0), (0.2, 2.0)):
+        write_applied_load(load_file, AppliedLoad(*load))
+        f = _wrench_mean(executor, tool, 1.0)
+        err_pct = 100.0 * (f - np.asarray(load)) / np.asarray(FS)
+        assert np.all(np.abs(err_pct) < 0.5), (load, f, err_pct)
+    rig2.destroy_node()
+
+
+def test_offsets_lie_within_three_standard_errors(
+    ros_context: Any, executor: Any, namespace: str, tmp_path: Path
+) -> None:
+    """Offsets against the truth: the bench's linear drift on, its random walk off.
+
+    With the random walk on, the offset at device time 0 carries the walk before the first
+    point, which no point observes (the fit's errors cover white noise and linear drift).
+    """
+    load_file = tmp_path / 'load.json'
+    out = tmp_path / 'calibration.yaml'
+    params = bench_params(
+        load_file, **{'device.virtual.sensor.random_walk_counts_per_sqrt_s': 0.0}
+    )
+    _rig(ros_context, executor, namespace, params)
+    tool = _tool(ros_context, executor, namespace)
+    plan = tmp_path / 'plan.yaml'
+    plan.write_text(
+        yaml.safe_dump(
+            {
+                'zero_dwell_s': 1.0,
+                'dwell_s': 0.8,
+                'points': [
+                    {'axis': 'x', 'value': 50, 'unit': 'g'},
+                    {'axis': 'zero'},
+                    {'axis': 'z', 'value': 500, 'unit': 'g'},
+                    {'axis': 'zero'},
+                    {'force': [50, 500], 'unit': 'g'},
+                    {'axis': 'zero'},
+                ],
+            }
+        )
+    )
+    assert (
+        _run(tool, executor, '--out', str(out), '--load-file', str(load_file), '--plan', str(plan))
+        == 0
+    )
+    fit = yaml.safe_load(out.read_text())['fit']
+    off, se = np.array(fit['offset_t0_counts']), np.array(fit['offset_t0_se_counts'])
+    assert np.all(np.abs(off - [OX, OZ]) <= 3.0 * se), (off - [OX, OZ], se)
+    np.testing.assert_allclose(
+        fit['drift_counts_per_s'], [20.0, -15.0], atol=3.0 * np.max(fit['drift_se']) + 1.0
+    )
+
+
+def test_bad_input_is_refused_and_nothing_is_overwritten(
+    ros_context: Any, executor: Any, namespace: str, tmp_path: Path
+) -> None:
+    from flapwing_rig.tools.calibrate import RigLink, StepError, _measure
+
+    load_file = tmp_path / 'load.json'
+    out = tmp_path / 'calibration.yaml'
+    tool = _tool(ros_context, executor, namespace)
+    # No rig node: exit 3.
+    assert _run(tool, executor, '--out', str(out), '--yes', '--wait-rig', '1') == 3
+    rig = _rig(ros_context, executor, namespace, bench_params(load_file, watchdog_timeout_s=5.0))
+    # A plan that cannot determine the matrix: exit 2 before any step.
+    plan = tmp_path / 'plan.yaml'
+    plan.write_text('- {axis: x, value: 10, unit: g}\n- {axis: x, value: 20, unit: g}\n')
+    assert _run(tool, executor, '--out', str(out), '--yes', '--plan', str(plan)) == 2
+    plan.write_text('- {axis: x, value: -10, unit: g}\n')
+    assert _run(tool, executor, '--out', str(out), '--yes', '--plan', str(plan)) == 2
+    assert not out.exists()
+    # An existing file is not overwritten without --force.
+    out.write_text('precious\n')
+    assert _run(tool, executor, '--out', str(out), '--load-file', str(load_file)) == 2
+    assert out.read_text() == 'precious\n'
+    # A load step while the motor runs is refused.
+    link = RigLink(tool, executor)
+    link.spin(0.3)
+    for _ in range(5):
+        link.command(0)  # STOP arms
+        link.spin(0.05)
+    link.spin(0.5, refresh=lambda: link.command(1, 3.0))
+    assert rig.device.rig.state.motor_enabled
+    with pytest.raises(StepError, match='motor is running'):
+        _measure(link, '20 g on +x', 0.5, 5.0, load_step=True)
+    link.command(0)
+    link.spin(0.1)
