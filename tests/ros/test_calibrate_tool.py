@@ -234,3 +234,47 @@ def test_bad_input_is_refused_and_nothing_is_overwritten(
         _measure(link, '20 g on +x', 0.5, 5.0, load_step=True)
     link.command(0)
     link.spin(0.1)
+
+
+def test_missing_or_malformed_calibration_file_refuses_to_configure(
+    ros_context: Any, executor: Any, namespace: str, tmp_path: Path
+) -> None:
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+
+    from flapwing_rig.nodes.rig import RigNode
+    from flapwing_rig.nodes.rig_params import apply_calibration_file
+
+    bad = tmp_path / 'bad.yaml'
+    cases = {
+        tmp_path / 'missing.yaml': 'does not exist',
+        bad: 'calibration.crosstalk_matrix',
+    }
+    bad.write_text('calibration:\n  crosstalk_matrix: [1.0, 0.0]\n')
+    for path, expected in cases.items():
+        params = bench_params(tmp_path / 'load.json', calibration_file=str(path))
+        node = RigNode(
+            context=ros_context,
+            namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()],
+        )
+        executor.add_node(node)
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert node.device is None
+        with pytest.raises(ValueError, match=expected) as info:
+            apply_calibration_file(node.config)
+        assert str(path) in str(info.value)
+        node.destroy_node()
+        executor.remove_node(node)
+    bad.write_text('calibration:\n  crosstalk_matrix: [1.0, 2.0, 0.5, 1.0]\n  colour: red\n')
+    node = RigNode(
+        context=ros_context,
+        namespace=namespace,
+        parameter_overrides=[Parameter('calibration_file', value=str(bad))],
+    )
+    with pytest.raises(ValueError, match=r'calibration\.colour is unknown'):
+        apply_calibration_file(node.config)
+    bad.write_text('calibration:\n  crosstalk_matrix: [1.0, 2.0, 0.5, 1.0]\n')
+    with pytest.raises(ValueError, match='singular'):
+        apply_calibration_file(node.config)
+    node.destroy_node()
