@@ -18,11 +18,11 @@ succeeded and the report was written.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
 import re
+import shlex
 import socket
 import subprocess
 import sys
@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=','.join(map(str, LIVE_PORTS)),
         help='live node WebSocket,HTTP ports on 127.0.0.1 (a busy one is replaced by a free one)',
     )
+    p.add_argument(
+        '--calibrate',
+        action='store_true',
+        help='first calibrate the virtual bench with config/calibration_plan.yaml '
+        '(<out>/calibration.yaml; scripts/demo_calibrate.py), then run with it loaded',
+    )
     return p
 
 
@@ -161,165 +167,65 @@ def identification_summary(report: dict[str, Any], truth: dict[str, float] | Non
 
 
 def graph(args: argparse.Namespace, out: Path) -> list[ProcessSpec]:
-    """The demo graph: live view, virtual rig, rig, simulator, estimator, recorder, programme."""
+    """The demo graph, read from flapwing_rig's ``launch/bench.launch.yaml`` (one definition).
+
+    Live view, virtual rig (or the emulated chip with ``--mcu``), rig, simulator, estimator,
+    recorder, the morphing node with ``--morphing``, and the programme, whose end ends the run.
+    """
+    from flapwing_rig.launch_file import read_launch
+
     rig_share = Path(get_package_share_directory('flapwing_rig'))
-    sim_share = Path(get_package_share_directory('flapwing_sim'))
-    tty = out / 'rig.tty'
-    bench = bench_vehicle()
     # The virtual rig plays the bench the truth file describes (--rig-load-model: the first
     # round's wing-only rig, without the bench terms of the file).
     rig_source = (
-        ('--load-model', args.rig_load_model)
+        f'--load-model {shlex.quote(args.rig_load_model)}'
         if args.rig_load_model
-        else ('--bench', str(bench_file(args)))
+        else f'--bench {shlex.quote(str(bench_file(args)))}'
     )
-    specs = [
-        # First: its start-up (imports, message definitions) is over before the rig streams.
-        ProcessSpec(
-            name='live',
-            package='flapwing_rig',
-            executable='live',
-            params_file=str(rig_share / 'config' / 'live.yaml'),
-            parameters={'port': args.live_ws_port, 'http_port': args.live_http_port},
-            ready='Foxglove WebSocket',
-        ),
-        ProcessSpec(
-            name='virtual_rig',
-            package='flapwing_rig',
-            executable='virtual_rig',
-            args=(
-                '--link',
-                str(tty),
-                *rig_source,
-                '--seed',
-                '7',
-                '--watchdog',
-                '0.5',
-            ),
-            ready=re.escape(str(tty)) + '|/dev/pts/',
-            is_node=False,
-        ),
-        ProcessSpec(
-            name='rig',
-            package='flapwing_rig',
-            executable='rig',
-            params_file=str(rig_share / 'config' / 'rig.yaml'),
-            # The node-side command watchdog is 0.2 s on the bench; on a shared 2-core VM running
-            # six processes, a Python process can be descheduled for longer: the demo allows 0.5 s
-            # (and the virtual rig's device-side watchdog likewise).
-            parameters={
-                'autostart': True,
-                'device.backend': 'serial',
-                'device.port': str(tty),
-                'watchdog_timeout_s': 0.5,
-                'publish_decimation': args.rig_decimation,
-            },
-            ready='activated',
-            stop_first=True,
-        ),
-        ProcessSpec(
-            name='simulator',
-            package='flapwing_sim',
-            executable='simulator',
-            params_file=str(sim_share / 'config' / 'simulator.yaml'),
-            # The bench vehicle's effective parameters, but the forward (induced) speed is not
-            # known in advance: start from the reference 4 m/s and let the estimator trim it.
-            parameters={
-                'follow_rig': True,
-                'params_file': str(bench),
-                'flight.forward_speed': PRIOR_FORWARD_SPEED,
-            },
-            # The programme starts the motor only once the whole graph is up: a node still
-            # starting (imports, cached kernels, discovery) competes for the 2 cores with the
-            # rig node, whose heartbeats the device watchdog needs every 200 ms (--mcu).
-            ready='simulating at',
-        ),
-        ProcessSpec(
-            name='estimator',
-            package='flapwing_sim',
-            executable='estimator',
-            params_file=str(sim_share / 'config' / 'estimator.yaml'),
-            parameters={'params_file': str(bench)},
-            ready='comparing ',
-        ),
-        ProcessSpec(
-            name='recorder',
-            package='flapwing_rig',
-            executable='recorder',
-            params_file=str(rig_share / 'config' / 'recorder.yaml'),
-            parameters={
-                'output': str(out / 'bag'),
-                'compression': 'zstd' if args.compress else 'none',
-            },
-            ready='recording|Recording',
-        ),
-        *(
-            [
-                ProcessSpec(
-                    name='morphing',
-                    package='flapwing_sim',
-                    executable='morphing',
-                    parameters={
-                        'schedule_file': str(out / 'schedule' / 'schedule.yaml'),
-                        'frequency_source': 'rig',
-                        'max_rate': args.morphing_rate,
-                    },
-                    ready='following',
-                )
-            ]
-            if args.morphing
-            else []
-        ),
-        ProcessSpec(
-            name='programme',
-            package='flapwing_rig',
-            executable='freq_sweep',
-            args=(
-                '--frequencies',
-                args.frequencies,
-                '--dwell-cycles',
-                str(args.dwell_cycles),
-                '--json',
-                str(out / 'sweep.json'),
-            ),
-            ends_graph=True,
-        ),
-    ]
+    values = {
+        'namespace': args.namespace,
+        'rig_source': rig_source,
+        'tty': str(out / 'rig.tty'),
+        'bag': str(out / 'bag'),
+        'compression': 'zstd' if args.compress else 'none',
+        # The node-side command watchdog is 0.2 s on the bench; on a shared 2-core VM running
+        # six processes, a Python process can be descheduled for longer: the demo allows 0.5 s
+        # (and the virtual rig's device-side watchdog likewise).
+        'watchdog_s': '0.5',
+        'rig_decimation': str(args.rig_decimation),
+        # The bench vehicle's effective parameters, but the forward (induced) speed is not
+        # known in advance: start from the reference 4 m/s and let the estimator trim it.
+        'vehicle_file': str(bench_vehicle()),
+        'forward_speed': str(PRIOR_FORWARD_SPEED),
+        'live_port': str(args.live_ws_port),
+        'live_http_port': str(args.live_http_port),
+        'morphing': 'true' if args.morphing else 'false',
+        'schedule_file': str(out / 'schedule' / 'schedule.yaml'),
+        'morphing_rate': str(args.morphing_rate),
+        'programme': 'true',
+        'frequencies': args.frequencies,
+        'dwell_cycles': str(args.dwell_cycles),
+        'sweep_json': str(out / 'sweep.json'),
+        'use_mcu': 'true' if args.mcu else 'false',
+    }
     if args.mcu:  # the firmware's real ELF in simavr, with the same bench physics around it
-        at = next(i for i, spec in enumerate(specs) if spec.name == 'virtual_rig')
         # The emulated chip stands in for a microcontroller with a core of its own; here it
         # shares 2 cores with the graph. At equal priority it fell to 0.78x real time; at nice
         # -10 it still spent 40-68 % of the wall time runnable but waiting in the run queue
         # (/proc/PID/schedstat) and ran at 0.77-0.99x real time; with SCHED_FIFO it waits 0 %
         # and keeps real time. The rig node that feeds its watchdog runs at nice -5.
-        specs[at] = ProcessSpec(
-            name='emulated_mcu',
-            package='flapwing_rig',
-            executable='emulated_mcu',
-            # the harness's events (stats with physics_wait_s, late batches, motor on/off)
-            args=(
-                '--link',
-                str(tty),
-                *rig_source,
-                '--seed',
-                '7',
-                '--events',
-                str(out / 'emulated_mcu.jsonl'),
-                '--realtime-priority',
-                str(MCU_REALTIME_PRIORITY),
-            ),
-            ready=re.escape(str(tty)),
-            is_node=False,
-            nice=MCU_NICE,
-        )
-        rig = next(i for i, spec in enumerate(specs) if spec.name == 'rig')
         # Writers that keep 2 s of samples (default 1024, 0.5 s): beside the emulator, a
         # descheduled recorder lost 4,762-7,895 rig/wrench samples of a run with 1024, none with
         # 4096 (3 runs). Not the default: a fresh-clone CI run with 4096 in the plain demo
         # tripped the rig on no_ack, and the writer's history work grows with its depth.
-        parameters = {**specs[rig].parameters, 'sample_queue_depth': MCU_RIG_SAMPLE_DEPTH}
-        specs[rig] = dataclasses.replace(specs[rig], nice=MCU_RIG_NICE, parameters=parameters)
-    return specs
+        values |= {
+            'mcu_events': str(out / 'emulated_mcu.jsonl'),
+            'mcu_realtime_priority': str(MCU_REALTIME_PRIORITY),
+            'mcu_nice': str(MCU_NICE),
+            'rig_nice': str(MCU_RIG_NICE),
+            'sample_queue_depth': str(MCU_RIG_SAMPLE_DEPTH),
+        }
+    return read_launch(rig_share / 'launch' / 'bench.launch.yaml', values).specs
 
 
 class Progress:
@@ -511,10 +417,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (RuntimeError, OSError, subprocess.TimeoutExpired) as err:
             print(f'demo: {err}', file=sys.stderr)
             return 1
+    cal_file = None
+    if args.calibrate:  # scripts/demo_calibrate.py: calibrate, then the programme with the file
+        import demo_calibrate
+
+        source = (('--load-model', args.rig_load_model) if args.rig_load_model
+                  else ('--bench', str(bench_file(args))))  # fmt: skip
+        cal_file = demo_calibrate.run_calibration(args, out, source, out / 'calibration.log')
+        if cal_file is None:
+            return 1
+    specs = graph(args, out)
+    if cal_file is not None:
+        specs = demo_calibrate.with_calibration(specs, cal_file)
     progress = Progress(steps)
     with log_path.open('w') as log:
         runner = GraphRunner(
-            graph(args, out),
+            specs,
             namespace=args.namespace,
             log=sys.stdout if args.verbose else log,
             on_line=(lambda n, ln: (log.write(f'[{n}] {ln}\n'), progress.on_line(n, ln)))
@@ -561,6 +479,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f'\nidentification (simulator and estimator started from U = '
           f'{PRIOR_FORWARD_SPEED:.2f} m/s; the truth is the virtual bench file):')  # fmt: skip
     print('\n'.join(identification_summary(report, truth)))
+    if cal_file is not None:
+        print(f'\ncalibration loaded by the rig node ({cal_file}), beside the virtual bench:')
+        bench = None if args.rig_load_model else bench_file(args)
+        print('\n'.join(demo_calibrate.calibration_summary(cal_file, bench)))
     return 0
 
 

@@ -18,17 +18,12 @@ if [[ -f "$_fw_root/install/setup.bash" ]]; then
 fi
 unset _fw_root
 
-# ros2cli is not on PyPI. Where it is missing, provide `ros2 run PKG EXE [ARGS]` doing exactly what
-# ros2cli does (run <prefix>/lib/PKG/EXE found through the ament index) so the README's commands
-# work the same here and on a bench PC with a full ROS 2 install.
-if ! command -v ros2 >/dev/null 2>&1; then
+# ros2cli is not on PyPI. Where no `ros2` executable exists (the wheel-only install), `ros2` runs
+# the project's implementation of the subset bench engineers type (flapwing_rig/cli: run, pkg,
+# node, topic, param, service, lifecycle, bag, launch; ros2cli's flags and output layout; README
+# "Working interactively"). On a PC with ROS 2 from apt the real ros2cli is used, untouched.
+if ! command -v ros2 >/dev/null 2>&1 || [[ "$(type -t ros2)" == function ]]; then
   ros2() {
-    if [[ "${1:-}" != run || $# -lt 3 ]]; then
-      echo "ros2: only 'ros2 run PKG EXE [ARGS...]' is available in this wheel-based workspace" >&2
-      return 2
-    fi
-    local prefix
-    prefix=$(python -c "import sys; from ament_index_python.packages import get_package_prefix as p; print(p(sys.argv[1]))" "$2") || return 1
-    "$prefix/lib/$2/$3" "${@:4}"
+    python -m flapwing_rig.cli "$@"
   }
 fi

@@ -23,6 +23,20 @@ Graph files are YAML::
         ends_graph: false                 # a programme whose clean exit ends the run
         nice: 0                           # optional niceness change (-20..19; < 0 needs
                                           # CAP_SYS_NICE: without it the process runs at 0)
+        respawn: false                    # restart it when it exits (as ROS 2 launch's respawn)
+        respawn_delay: 1.0                # [s] before the first restart; doubled per restart
+        respawn_max_retries: 5            # restarts allowed; one more exit stops the graph
+
+``bench`` and ``ros2 launch`` also read ROS 2 launch files (``*.launch.yaml``) through
+:mod:`flapwing_rig.launch_file`.
+
+Respawn: a process with ``respawn: true`` that exits while the graph runs is started again after
+``respawn_delay`` x 2^k seconds (k = restarts so far, capped at ``RESPAWN_MAX_DELAY_S``), each
+restart logged on the runner's output. Past ``respawn_max_retries`` restarts (-1 as in ROS 2
+launch means the default bound, ``RESPAWN_DEFAULT_LIMIT``: a respawn storm always ends) the graph
+stops with the reason. The motor owner (``stop_first``, the rig node) is never restarted before
+``RIG_RESPAWN_MIN_DELAY_S`` has passed: the device's watchdog has stopped the motor by then, and
+the rig node starts disarmed, so it never comes back with the motor running.
 """
 
 from __future__ import annotations
@@ -63,6 +77,24 @@ class ProcessSpec:
     ends_graph: bool = False
     is_node: bool = True
     nice: int = 0
+    params_files: tuple[str, ...] = ()
+    namespace: str | None = None
+    extra_ros_args: tuple[str, ...] = ()
+    prefix: tuple[str, ...] = ()
+    env: Mapping[str, str] = field(default_factory=dict)
+    command: tuple[str, ...] | None = None
+    respawn: bool = False
+    respawn_delay: float = 1.0
+    respawn_max_retries: int = -1
+
+
+# A respawn storm is bounded: at most this many restarts per process when the entry sets no
+# limit, each after respawn_delay x 2^k (capped).
+RESPAWN_DEFAULT_LIMIT = 5
+RESPAWN_MAX_DELAY_S = 30.0
+# Longer than the device-side watchdog (0.2 s firmware contract, 0.5 s in the demo): a rig node
+# that died has let the motor stop before a new one opens the port.
+RIG_RESPAWN_MIN_DELAY_S = 1.0
 
 
 def resolve_executable(package: str, executable: str) -> Path:
@@ -91,6 +123,8 @@ def resolve_executable(package: str, executable: str) -> Path:
 
 
 def _ros_value(value: Any) -> str:
+    if isinstance(value, str) and not value:
+        return "''"  # `-p name:=` alone is not a value for rcl
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, list | tuple):
@@ -100,28 +134,50 @@ def _ros_value(value: Any) -> str:
 
 def command_line(spec: ProcessSpec, namespace: str | None, base_dir: Path | None) -> list[str]:
     """The argv of one process: executable, args, then ``--ros-args`` for nodes."""
-    cmd = [str(resolve_executable(spec.package, spec.executable)), *spec.args]
+    exe = (
+        list(spec.command)
+        if spec.command
+        else [str(resolve_executable(spec.package, spec.executable))]
+    )
+    cmd = [*spec.prefix, *exe, *spec.args]
     if spec.is_node:
         ros = ['-r', f'__node:={spec.name}']
-        if namespace:
-            ros += ['-r', f'__ns:={namespace}']
-        if spec.params_file:
-            pf = Path(spec.params_file)
+        ns = spec.namespace or namespace
+        if ns:
+            ros += ['-r', f'__ns:={ns}']
+        for file in (spec.params_file, *spec.params_files):
+            if not file:
+                continue
+            pf = Path(file)
             if base_dir is not None and not pf.is_absolute():
                 pf = base_dir / pf
             ros += ['--params-file', str(pf)]
         for key, value in spec.parameters.items():
             ros += ['-p', f'{key}:={_ros_value(value)}']
-        cmd += ['--ros-args', *ros]
+        cmd += ['--ros-args', *ros, *spec.extra_ros_args]
     return cmd
 
 
-def load_graph(path: Path) -> tuple[str | None, list[ProcessSpec]]:
-    """Read a graph YAML file into (namespace, process specs).
+def load_graph(
+    path: Path, arguments: Mapping[str, str] | None = None
+) -> tuple[str | None, list[ProcessSpec]]:
+    """Read a graph YAML file, or a ROS 2 launch file (``launch:`` root), into process specs.
+
+    Args:
+        path: the file.
+        arguments: launch arguments (``name -> value``); only for launch files.
 
     Raises:
-        GraphError: the file is malformed (names the offending entry).
+        GraphError: the file is malformed (names the offending entry); a launch file with a
+            tag the runner does not implement (:class:`flapwing_rig.launch_file.LaunchError`).
     """
+    from .launch_file import is_launch_file, read_launch
+
+    if is_launch_file(path):
+        return None, read_launch(path, arguments).specs
+    if arguments:
+        msg = f'{path}: launch arguments ({", ".join(arguments)}) need a launch file'
+        raise GraphError(msg)
     try:
         data = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as err:
@@ -139,6 +195,9 @@ def load_graph(path: Path) -> tuple[str | None, list[ProcessSpec]]:
             raise GraphError(msg)
         entry = dict(entry)
         entry['args'] = tuple(str(a) for a in entry.get('args', ()))
+        for key in ('params_files', 'extra_ros_args', 'prefix', 'command'):
+            if entry.get(key) is not None:
+                entry[key] = tuple(str(a) for a in entry[key])
         specs.append(ProcessSpec(**entry))
     return data.get('namespace'), specs
 
@@ -149,6 +208,19 @@ class _Running:
     proc: subprocess.Popen[str]
     lines: list[str] = field(default_factory=list)
     ready: threading.Event = field(default_factory=threading.Event)
+    restarts: int = 0
+    exited_at: float | None = None  # monotonic time its exit was seen (respawn pending)
+
+
+def respawn_delay_s(spec: ProcessSpec, restarts: int) -> float:
+    """Wait before restart number ``restarts + 1``: respawn_delay x 2^restarts, bounded."""
+    delay = min(RESPAWN_MAX_DELAY_S, max(0.0, spec.respawn_delay) * 2.0**restarts)
+    return max(delay, RIG_RESPAWN_MIN_DELAY_S) if spec.stop_first else delay
+
+
+def respawn_limit(spec: ProcessSpec) -> int:
+    """Restarts allowed (a negative ``respawn_max_retries`` means the default bound)."""
+    return RESPAWN_DEFAULT_LIMIT if spec.respawn_max_retries < 0 else spec.respawn_max_retries
 
 
 class GraphRunner:
@@ -189,7 +261,9 @@ class GraphRunner:
         self._on_line = on_line
         self._running: list[_Running] = []
         self._lock = threading.Lock()
+        self._stopping = False
         self.failure: str | None = None
+        self.respawns: list[tuple[float, str, int | None]] = []  # (wall time, name, exit status)
 
     # -- start -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -206,7 +280,16 @@ class GraphRunner:
             self.stop()
             raise
 
-    def _start_one(self, spec: ProcessSpec) -> None:
+    def _say(self, text: str) -> None:
+        if self._log is not None:
+            self._log.write(f'[graph] {text}\n')
+            self._log.flush()
+        if self._on_line is not None:
+            self._on_line('graph', text)
+
+    def _start_one(
+        self, spec: ProcessSpec, *, wait: bool = True, previous: _Running | None = None
+    ) -> None:
         cmd = command_line(spec, self._namespace, self._base_dir)
         if spec.nice:
             # coreutils nice: the niceness is set before exec, so every thread inherits it; a
@@ -214,7 +297,7 @@ class GraphRunner:
             cmd = ['nice', '-n', str(max(-20, min(19, int(spec.nice)))), *cmd]
         proc = subprocess.Popen(
             cmd,
-            env=self._env,
+            env={**self._env, **spec.env},
             text=True,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -222,12 +305,20 @@ class GraphRunner:
         )
 
         run = _Running(spec, proc)
+        if previous is not None:
+            run.lines = previous.lines
+            run.restarts = previous.restarts + 1
         pattern = re.compile(spec.ready) if spec.ready else None
         if pattern is None:
             run.ready.set()
         threading.Thread(target=self._pump, args=(run, pattern), daemon=True).start()
         with self._lock:
-            self._running.append(run)
+            if previous is not None:
+                self._running[self._running.index(previous)] = run
+            else:
+                self._running.append(run)
+        if not wait:
+            return
         deadline = time.monotonic() + spec.ready_timeout_s
         while not run.ready.wait(0.05):
             if proc.poll() is not None or time.monotonic() > deadline:
@@ -273,11 +364,51 @@ class GraphRunner:
                 continue
             if run.spec.ends_graph and rc == 0:
                 return 'done'
+            if run.spec.respawn and not self._stopping:
+                state = self._respawn(run, rc)
+                if state is None:
+                    continue
+                self.failure = state
+                return state
             if run.spec.required or run.spec.ends_graph:
                 tail = '\n'.join(run.lines[-10:])
                 self.failure = f'{run.spec.name} exited with status {rc}:\n{tail}'
                 return self.failure
         return None
+
+    def _respawn(self, run: _Running, rc: int) -> str | None:
+        """Restart ``run`` when its back-off has passed; a failure text past the limit."""
+        now = time.monotonic()
+        spec = run.spec
+        if run.exited_at is None:
+            run.exited_at = now
+            if run.restarts >= respawn_limit(spec):
+                tail = '\n'.join(run.lines[-10:])
+                return (
+                    f'{spec.name} exited with status {rc} after {run.restarts} restarts '
+                    f'(respawn limit {respawn_limit(spec)} reached; graph stopped):\n{tail}'
+                )
+            self._say(
+                f'{spec.name} exited with status {rc}; restart {run.restarts + 1} of '
+                f'{respawn_limit(spec)} in {respawn_delay_s(spec, run.restarts):.1f} s'
+            )
+            return None
+        if now - run.exited_at < respawn_delay_s(spec, run.restarts):
+            return None
+        self.respawns.append((time.time(), spec.name, rc))
+        try:
+            self._start_one(spec, wait=False, previous=run)
+        except (GraphError, OSError) as err:
+            return f'{spec.name} could not be restarted: {err}'
+        self._say(
+            f'{spec.name} restarted (restart {run.restarts + 1}, pid {self.pids()[spec.name]})'
+        )
+        return None
+
+    def restarts(self) -> dict[str, int]:
+        """Restarts so far of every process by name."""
+        with self._lock:
+            return {r.spec.name: r.restarts for r in self._running}
 
     def wait(self, timeout_s: float | None = None, period_s: float = 0.1) -> str:
         """Block until the graph is done, fails, or ``timeout_s`` passes ('timeout')."""
@@ -314,6 +445,7 @@ class GraphRunner:
         Each gets SIGINT (what Ctrl-C sends to a ``ros2 run`` node), then SIGTERM and SIGKILL if
         it does not exit within ``timeout_s``. Returns the exit status of every process.
         """
+        self._stopping = True
         with self._lock:
             running = list(self._running)
         first = [r for r in running if r.spec.stop_first]

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from flapwing_rig.graph import GraphError, GraphRunner, load_graph
+from flapwing_rig.graph import GraphError, GraphRunner, ProcessSpec, load_graph
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +28,10 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__.split('\n\n')[1] if __doc__ else None,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument('graph', type=Path, help='graph YAML file (see flapwing_rig.graph)')
+    p.add_argument(
+        'graph', type=Path, help='graph YAML file (see flapwing_rig.graph) or *.launch.yaml'
+    )
+    p.add_argument('launch_arguments', nargs='*', help='launch file arguments NAME:=VALUE')
     p.add_argument('--namespace', help='override the namespace of the graph file')
     p.add_argument(
         '--duration',
@@ -41,13 +44,36 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: 0 when the graph ends cleanly, 1 when a process failed, 2 on bad input."""
+    from flapwing_rig.launch_file import parse_launch_arguments
+
     args = build_parser().parse_args(argv)
     try:
-        namespace, specs = load_graph(args.graph)
+        values = parse_launch_arguments(args.launch_arguments)
+        namespace, specs = load_graph(args.graph, values)
     except GraphError as err:
         print(f'bench: {err}', file=sys.stderr)
         return 2
-    runner = GraphRunner(specs, namespace=args.namespace or namespace, base_dir=args.graph.parent)
+    return run(
+        specs,
+        namespace=args.namespace or namespace,
+        base_dir=args.graph.parent,
+        duration=args.duration,
+    )
+
+
+def run(
+    specs: Sequence[ProcessSpec],
+    *,
+    namespace: str | None,
+    base_dir: Path | None,
+    duration: float | None = None,
+    prog: str = 'bench',
+) -> int:
+    """Start the graph, watch it until done, a failure, Ctrl-C/SIGTERM or ``duration``; stop it.
+
+    Returns 0 when it ended cleanly (done, stopped, duration elapsed), 1 when a process failed.
+    """
+    runner = GraphRunner(specs, namespace=namespace, base_dir=base_dir)
     stopping = False
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -59,20 +85,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         runner.start()
     except GraphError as err:
-        print(f'bench: {err}', file=sys.stderr)
+        print(f'{prog}: {err}', file=sys.stderr)
         return 1
     state = 'stopped'
+    left = duration
     while not stopping:
         state = runner.wait(timeout_s=0.2)
         if state != 'timeout':
             break
-        if args.duration is not None:
-            args.duration -= 0.2
-            if args.duration <= 0:
+        if left is not None:
+            left -= 0.2
+            if left <= 0:
                 state = 'duration elapsed'
                 break
+    else:
+        state = 'stopped'
     codes = runner.stop()
-    print(f'bench: {state}; exit status ' + ', '.join(f'{k}={v}' for k, v in codes.items()))
+    print(f'{prog}: {state}; exit status ' + ', '.join(f'{k}={v}' for k, v in codes.items()))
     return 0 if state in {'done', 'stopped', 'duration elapsed'} else 1
 
 
