@@ -136,7 +136,7 @@ if [[ ! -f "$stamps/kernel" || "$stamps/build" -nt "$stamps/kernel" \
       || "$kernel_src" -nt "$stamps/kernel" ]]; then
   log "compiling the model kernels into the cache (first time about 30 s)"
   (set +u; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; source scripts/env.sh; set -u
-   python -c 'from flapwing_sim.core.kernel import main; main()')
+   python -c 'from flapwing_sim.core.warmup import main; main()')
   touch "$stamps/kernel"
 else
   log "model kernels cached"

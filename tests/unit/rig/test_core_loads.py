@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flapwing_rig.devices import TableLoadModel, VirtualRig, VirtualRigConfig
-from flapwing_rig.devices.core_loads import table_from_core
+from flapwing_rig.devices.load_model import table_from_core
 from flapwing_rig.devices.virtual_device import make_load_model
 from flapwing_rig.errors import ConfigError
 

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from flapwing_sim.core import ModelParams, WingSimulation, kernel, run, run_batch
+from flapwing_sim.core import ModelParams, WingSimulation, kernel, run, run_batch, warmup
 from flapwing_sim.core.aero import angle_of_attack, relative_wind, wind_speed
 from flapwing_sim.core.kinematics import harmonic_flap, normal_inflow
 from flapwing_sim.core.loads import (
@@ -229,7 +229,7 @@ def test_sincos_is_within_two_ulp_of_libm():
 def test_cache_lives_in_the_user_cache_dir():
     # numba reads NUMBA_CACHE_DIR at import; the kernel module sets it before importing numba.
     assert os.environ['NUMBA_CACHE_DIR'] == str(kernel.CACHE_DIR)
-    kernel.warm()
+    warmup.warm()
     kernels = (kernel.advance_kernel, kernel.outputs_kernel, kernel.forcing_kernel,
                kernel.cycles_kernel)  # fmt: skip
     for fn in kernels:

@@ -43,4 +43,8 @@ def test_a_linked_import_path_shares_the_cache_entry(tmp_path: Path) -> None:
 def test_files_of_other_packages_keep_numbas_locator(tmp_path: Path) -> None:
     other = tmp_path / 'other.py'
     other.write_text('def f():\n    return 1\n')
-    assert kernel_cache.SharedPathLocator.from_function(kernel.warm, str(other)) is None
+
+    def f() -> int:
+        return 1
+
+    assert kernel_cache.SharedPathLocator.from_function(f, str(other)) is None

@@ -13,8 +13,10 @@ runs over phase in (pi/2, 3 pi/2).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -25,9 +27,11 @@ import numpy.typing as npt
 from flapwing_rig.errors import ConfigError
 
 __all__ = [
+    'DEFAULT_FREQUENCIES_HZ',
     'HarmonicLoadModel',
     'LoadModel',
     'TableLoadModel',
+    'table_from_core',
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -231,7 +235,111 @@ class TableLoadModel:
 
     @classmethod
     def from_core(cls, *args: Any, **kwargs: Any) -> TableLoadModel:
-        """Tabulate settled cycles of the flapwing_sim model core (see module ``core_loads``)."""
-        from flapwing_rig.devices.core_loads import table_from_core
-
+        """Tabulate settled cycles of the flapwing_sim model core (:func:`table_from_core`)."""
         return table_from_core(*args, **kwargs)
+
+
+DEFAULT_FREQUENCIES_HZ: tuple[float, ...] = tuple(float(f) for f in np.arange(0.0, 12.01, 0.5))
+"""0-12 Hz in 0.5 Hz steps: the paper's Table 1 range (0-10 Hz) plus the virtual motor's limit."""
+
+
+def table_from_core(
+    params: Any = None,
+    *,
+    overrides: Mapping[str, object] | None = None,
+    frequencies_hz: Sequence[float] = DEFAULT_FREQUENCIES_HZ,
+    n_phase: int = 128,
+    settle_tol: float = 1e-3,
+    max_cycles: int = 40,
+    cache: str | Path | None = None,
+) -> TableLoadModel:
+    """Tabulate settled cycles of the model core on a frequency grid.
+
+    The rows come from the core's settled-cycle table (``flapwing_sim.core.tables.load_table``:
+    one :func:`~flapwing_sim.core.simulation.run_batch` over the flapping frequencies, with the
+    core's settle test and step guard, every row at the largest steps per cycle any row needs),
+    evaluated on ``n_phase`` equally spaced flap phases through each cycle's band-limited
+    interpolant. The 0 Hz row is zero: a static stand has no airflow without flapping, whatever
+    the model's forward speed (the paper's bench speed was an induced-flow tuning parameter,
+    Sec. 7).
+
+    Args:
+        params: ``flapwing_sim.core.params.ModelParams`` (None: the core's defaults, which equal
+            its ``config/reference_vehicle.yaml``).
+        overrides: Dotted parameter overrides (e.g. ``{'flight.forward_speed': 3.0}``).
+        frequencies_hz: Increasing frequency grid [Hz], >= 0.
+        n_phase: Phase samples per cycle in the table.
+        settle_tol: The core's settle tolerance (``numerics.settle_tolerance``).
+        max_cycles: Cycles after which a row stops unsettled (``numerics.max_cycles``; its last
+            cycle is used anyway and the table's ``source`` says so).
+        cache: Optional ``.npz`` path: reused when it was made from the same inputs.
+
+    Returns:
+        The table (``source`` names the inputs and the cycles needed).
+
+    Raises:
+        ConfigError: A bad grid or parameter, or a case whose run failed (e.g. diverged).
+    """
+    from flapwing_sim.core.params import ModelParams, load_params
+    from flapwing_sim.core.tables import TableLoads, load_table
+    from flapwing_sim.errors import ParameterError
+
+    base: ModelParams = params if params is not None else load_params()
+    try:
+        base = base.with_values(
+            {
+                **(overrides or {}),
+                'numerics.settle_tolerance': float(settle_tol),
+                'numerics.max_cycles': int(max_cycles),
+                'numerics.min_cycles': min(base.numerics.min_cycles, int(max_cycles)),
+            }
+        )
+    except ParameterError as err:
+        raise ConfigError(str(err)) from err
+    grid = np.asarray(frequencies_hz, dtype=float)
+    if grid.ndim != 1 or grid.size < 1 or np.any(np.diff(grid) <= 0) or grid[0] < 0:
+        msg = f'frequencies_hz={frequencies_hz!r} must be an increasing grid >= 0'
+        raise ConfigError(msg)
+    key = _cache_key(base.to_flat(), grid, n_phase)
+    if cache is not None and Path(cache).is_file():
+        cached = TableLoadModel.load(cache)
+        if cached.source.startswith(key):
+            return cached
+
+    rows = np.flatnonzero(grid > 0)
+    thrust = np.zeros((grid.size, n_phase))
+    lift = np.zeros((grid.size, n_phase))
+    power = np.zeros((grid.size, n_phase))
+    note = 'no flapping frequencies'
+    if rows.size:
+        core = load_table(base, grid[rows])
+        failed = [(float(f), e) for f, e in zip(core.frequencies, core.errors, strict=True) if e]
+        if failed:
+            msg = f'model core failed at f = {[f for f, _ in failed]} Hz: {failed[0][1]}'
+            raise ConfigError(msg)
+        # Each row's band-limited interpolant, sum_k Re(c_k e^{i k theta}), at the table phases
+        # (load_table's rows are the ascending flapping frequencies, as grid[rows]).
+        phase = np.arange(n_phase) * (TWO_PI / n_phase)
+        basis = np.exp(1j * np.outer(np.arange(core.coefficients.shape[-1]), phase))  # (K, P)
+        signals = {name: i for i, name in enumerate(TableLoads._fields)}
+        for dest, name in ((thrust, 'thrust'), (lift, 'lift'), (power, 'power')):
+            dest[rows] = np.real(core.coefficients[signals[name]] @ basis)
+        steps = core.params.numerics.steps_per_cycle
+        settled = 'settled' if bool(np.all(core.settled)) else 'NOT settled'
+        note = f'{settled} after {int(core.cycles_run.max())} cycles, {steps} steps/cycle'
+    source = f'{key} flapwing_sim core, {note}'
+    table = TableLoadModel(grid, thrust, lift, power, source)
+    if cache is not None:
+        table.save(cache)
+    return table
+
+
+def _cache_key(flat: Mapping[str, object], grid: FloatArray, n_phase: int) -> str:
+    inputs = {
+        'params': {k: str(v) for k, v in flat.items()},
+        'grid': grid.tolist(),
+        'n': n_phase,
+        'table': 2,  # the rows' generator: 2 = core.tables.load_table (run_batch)
+    }
+    text = json.dumps(inputs, sort_keys=True)
+    return 'core:' + hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -13,7 +13,8 @@ of libm): glibc's ``sincos`` was a third of the stepping time.
 Compiled code is cached on disk (``cache=True``). The cache lives in
 ``$FLAPWING_NUMBA_CACHE``, else ``$XDG_CACHE_HOME/flapwing/numba`` (default
 ``~/.cache/flapwing/numba``), set as ``NUMBA_CACHE_DIR`` unless the caller already chose one;
-``scripts/bootstrap.sh`` warms it (:func:`warm`), so a node or ``model`` call compiles nothing.
+``scripts/bootstrap.sh`` warms it (:func:`flapwing_sim.core.warmup.warm`), so a node or ``model``
+call compiles nothing.
 Entries are keyed by the resolved file path (:mod:`flapwing_sim.core.kernel_cache`), so the
 install and the source tree share them.
 
@@ -43,10 +44,8 @@ __all__ = [
     'advance_kernel',
     'cycles_kernel',
     'forcing_kernel',
-    'main',
     'outputs_kernel',
     'plan_kernel',
-    'warm',
 ]
 
 
@@ -62,9 +61,9 @@ CACHE_DIR = Path(os.environ.setdefault('NUMBA_CACHE_DIR', str(_cache_dir())))
 
 import numba  # noqa: E402  (after NUMBA_CACHE_DIR: numba reads it at import)
 
-from flapwing_sim.core import kernel_cache  # noqa: E402
+from flapwing_sim.core.kernel_cache import install as _share_cache  # noqa: E402
 
-kernel_cache.install()  # one cache entry whether imported from the install or the source tree
+_share_cache()  # one cache entry whether imported from the install or the source tree
 
 FloatArray = NDArray[np.float64]
 
@@ -1110,28 +1109,3 @@ def cycles_kernel(
                                      mass_moment, mass_inertia, modal, phi, rate, work,
                                      sub_flap, sub_fields, sub_loads, signal, basis, fp,
                                      prev)  # fmt: skip
-
-
-def warm() -> Path:
-    """Compile (or load from the cache) every kernel with tiny runs; returns the cache dir.
-
-    ``run`` uses :func:`cycles_kernel` (and :func:`forcing_kernel`), the live simulation
-    :func:`advance_kernel` and :func:`outputs_kernel`.
-    """
-    from flapwing_sim.core.live import WingSimulation
-    from flapwing_sim.core.params import ModelParams
-    from flapwing_sim.core.simulation import run
-
-    params = ModelParams()
-    run(params, cycles=1, with_aoa=True)
-    WingSimulation(params).advance_many(0.01, 2)
-    return CACHE_DIR
-
-
-def main() -> None:
-    """Warm the cache and say how long it took (called by scripts/bootstrap.sh)."""
-    import time
-
-    t0 = time.perf_counter()
-    where = warm()
-    print(f'flapwing model kernels ready in {time.perf_counter() - t0:.1f} s (cache: {where})')

@@ -1,7 +1,8 @@
 """Settled wing loads tabulated over flap phase and frequency (for the virtual rig).
 
 The virtual rig needs the loads the wings put on the load cell as a function of the flap phase
-at whatever frequency the emulated motor turns. :func:`load_table` runs the model to a settled
+at whatever frequency the emulated motor turns (``flapwing_rig.devices.load_model``
+``TableLoadModel.from_core`` samples this table). :func:`load_table` runs the model to a settled
 state at a list of frequencies (one batched run) and keeps each settled cycle as a truncated
 Fourier series in the flap phase, so :meth:`LoadTable.at` evaluates the band-limited
 interpolant at any phase (exact for the harmonics kept) and interpolates linearly in
@@ -12,7 +13,7 @@ frequency. For a live, transient-aware alternative use
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -61,6 +62,8 @@ class LoadTable:
             order as the fields of :class:`TableLoads`.
         settled: Whether each row's run settled, shape (F,).
         mean_thrust: Cycle-mean thrust per row [N], shape (F,).
+        cycles_run: Cycles each row's run completed, shape (F,).
+        errors: Per row, None or why its run stopped (e.g. divergence; ``CaseResult.error``).
     """
 
     params: ModelParams
@@ -68,6 +71,8 @@ class LoadTable:
     coefficients: NDArray[np.complex128]
     settled: NDArray[np.bool_]
     mean_thrust: FloatArray
+    cycles_run: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    errors: tuple[str | None, ...] = ()
 
     def at(self, frequency: ArrayLike, phase: ArrayLike) -> TableLoads:
         """Loads at a flap frequency and phase.
@@ -134,7 +139,9 @@ def load_table(
         if w.phase.size % 2 == 0:
             spec[:, -1] /= 2.0  # the Nyquist bin is not doubled
         rows.append(spec)
-    k_max = rows[0].shape[1]
+    # A row the step guard refined has more samples (and bins) than the others: keep the
+    # harmonics every row resolves.
+    k_max = min(row.shape[1] for row in rows)
     if harmonics is not None:
         k_max = min(k_max, harmonics + 1)
     coef = np.stack([row[:, :k_max] for row in rows], axis=1)  # (6, F, K)
@@ -144,4 +151,6 @@ def load_table(
         coefficients=coef,
         settled=np.asarray([r.settled for r in results]),
         mean_thrust=np.asarray([r.metrics.mean_thrust for r in results]),
+        cycles_run=np.asarray([r.cycles_run for r in results], dtype=np.int64),
+        errors=tuple(r.error for r in results),
     )
