@@ -26,6 +26,7 @@ flap:                   # the wing held at its two stroke stops (paper Table 1: 
   down_deg: -30.0
   dwell_s: 1.0
 motor:                  # the motor runs: steady frequency at each voltage (feed-forward map)
-  voltages_v: [3.0, 6.0, 9.0]
+  voltages_v: [3.0, 5.0, 7.0]   # 2.5-7.5 Hz on the nominal map; 9 V (10 Hz) tripped the rig's
+                                 # 20 N over-force limit on the virtual bench vehicle
   settle_s: 2.5
   dwell_s: 2.0
