@@ -60,6 +60,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return err.code
     except KeyboardInterrupt:
         return 0
+    except Exception as err:
+        # rclpy raises from a callback or a take when Ctrl-C shut the context down
+        if type(err).__name__ in ('ExternalShutdownException', 'RCLError', 'InvalidHandle'):
+            return 0
+        raise
     except BrokenPipeError:
         return 0
 

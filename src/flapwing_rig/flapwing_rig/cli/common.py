@@ -103,7 +103,12 @@ def interface_class(type_name: str, kind: str) -> Any:
         hasattr(cls, 'Request') if kind == 'srv' else hasattr(cls, 'get_fields_and_field_types')
     )
     if not ok:
-        known = [f'{pkg}/{sub}/{n}' for n in dir(module) if n[:1].isupper()]
+        suffixes = ('_Request', '_Response', '_Event', '_Goal', '_Result', '_Feedback')
+        known = [
+            f'{pkg}/{sub}/{n}'
+            for n in dir(module)
+            if n[:1].isupper() and not n.endswith(suffixes) and not n.startswith('Metaclass')
+        ]
         msg = f"The passed type is invalid: '{type_name}' not found" + closest(
             f'{pkg}/{sub}/{name}', known
         )

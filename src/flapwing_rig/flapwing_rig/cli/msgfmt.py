@@ -28,14 +28,19 @@ def _is_seq(value: Any) -> bool:
 
 
 def _type_str(t: Any) -> str:
-    """``double``, ``string``, ``geometry_msgs/Vector3``: rosidl's names for a slot type."""
+    """Rosidl's type name of a slot type: ``double``, ``string``, ``std_msgs/msg/Header``."""
+    kind = type(t).__name__
     if hasattr(t, 'typename'):  # BasicType
         return str(t.typename)
-    if hasattr(t, 'namespaces') and hasattr(t, 'name'):  # NamespacedType
-        return '/'.join([*t.namespaces[:1], t.name])
-    if hasattr(t, 'maximum_size') and not hasattr(t, 'value_type'):  # bounded string
+    if kind in ('UnboundedString', 'BoundedString'):
         return 'string'
-    return type(t).__name__.lower().replace('unboundedstring', 'string')
+    if kind in ('UnboundedWString', 'BoundedWString'):
+        return 'wstring'
+    if hasattr(t, 'namespaced_name'):  # NamespacedType
+        return '/'.join(t.namespaced_name())
+    if hasattr(t, 'name'):  # NamedType
+        return str(t.name)
+    return 'unknown'
 
 
 def _abbreviate(value: Any, slot_type: Any) -> str:
@@ -223,7 +228,7 @@ def fill_message(msg: Any, values: Any, *, path: str = '') -> Any:
                     raise TypeError(f'expected a list, got {value!r}')
                 setattr(msg, key, _list_value(msg, key, value, where))
                 continue
-            setattr(msg, key, _scalar(current, value))
+            setattr(msg, key, _scalar(current, value, expected))
         except FieldError:
             raise
         except (TypeError, ValueError, AssertionError, OverflowError) as err:
@@ -232,7 +237,21 @@ def fill_message(msg: Any, values: Any, *, path: str = '') -> Any:
     return msg
 
 
-def _scalar(current: Any, value: Any) -> Any:
+_INT_BOUNDS = {
+    'int8': (-(2**7), 2**7 - 1),
+    'uint8': (0, 2**8 - 1),
+    'byte': (0, 2**8 - 1),
+    'char': (0, 2**8 - 1),
+    'int16': (-(2**15), 2**15 - 1),
+    'uint16': (0, 2**16 - 1),
+    'int32': (-(2**31), 2**31 - 1),
+    'uint32': (0, 2**32 - 1),
+    'int64': (-(2**63), 2**63 - 1),
+    'uint64': (0, 2**64 - 1),
+}
+
+
+def _scalar(current: Any, value: Any, type_name: str = '') -> Any:
     if isinstance(current, bool):
         if not isinstance(value, bool):
             raise TypeError(f'expected true/false, got {type(value).__name__}')
@@ -240,6 +259,9 @@ def _scalar(current: Any, value: Any) -> Any:
     if isinstance(current, int) and not isinstance(current, bool):
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f'expected an integer, got {type(value).__name__}')
+        lo, hi = _INT_BOUNDS.get(type_name, (None, None))
+        if lo is not None and hi is not None and not lo <= value <= hi:
+            raise ValueError(f'out of the {type_name} range {lo}..{hi}')
         return value
     if isinstance(current, float):
         if isinstance(value, bool) or not isinstance(value, int | float):

@@ -21,6 +21,7 @@ from .common import (
 )
 
 CALL_TIMEOUT_S = 10.0
+WAIT_SERVICE_S = 10.0  # for a named service to be discovered (common.DISCOVERY_EMPTY_MAX_S)
 
 
 def service_types(node: CliNode, include_hidden: bool = True) -> dict[str, list[str]]:
@@ -60,8 +61,14 @@ def cmd_call(args: argparse.Namespace, ros_args: list[str]) -> int:
     except msgfmt.FieldError as err:
         raise CliError(f'Failed to populate field: {err}') from None
     with cli_node(ros_args) as node:
-        known = service_types(node)
-        if args.service_name not in known:
+        known: dict[str, list[str]] = {}
+
+        def found() -> bool:
+            nonlocal known
+            known = service_types(node)
+            return args.service_name in known
+
+        if not node.wait_for(found, WAIT_SERVICE_S):
             raise CliError(
                 f"Service not available: '{args.service_name}'"
                 + closest(args.service_name, [s for s in known if not is_hidden(s)])

@@ -188,9 +188,12 @@ def _draining_subscription(
         on_msg(msg)
         sub = holder['sub']
         handle = sub.handle
-        while True:
-            with handle:
-                taken = handle.take_message(cls, raw)
+        while node.context.ok():
+            try:
+                with handle:
+                    taken = handle.take_message(cls, raw)
+            except Exception:  # shut down by Ctrl-C between two takes
+                return
             if taken is None:
                 return
             on_msg(taken[0])
