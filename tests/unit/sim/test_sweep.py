@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from flapwing_sim.core import ModelParams, run
-from flapwing_sim.core import sweep as sweep_mod
+from flapwing_sim.core import cases as cases_mod
 from flapwing_sim.core.groups import GroupConstants, dimensionless_groups
 from flapwing_sim.core.sweep import (
     METRIC_COLUMNS,
@@ -37,6 +37,7 @@ from flapwing_sim.core.sweep import (
     save_table_npz,
     trend_checks,
 )
+from flapwing_sim.core.sweep import runner as sweep_runner
 from flapwing_sim.errors import ParameterError
 from flapwing_sim.tools import sweep as sweep_tool
 
@@ -137,7 +138,7 @@ def test_plan_chunks_keeps_solver_batches_together():
     assert sorted(i for c in chunks for i in c) == list(range(grid.size))
     for c in chunks:
         assert len(c) <= 4
-        assert len({sweep_mod._batch_key(cases[i]) for i in c}) == 1
+        assert len({cases_mod.batch_key(cases[i]) for i in c}) == 1
     # A preferred order is kept inside each batch group.
     backwards = plan_chunks(cases, 100, reversed(range(grid.size)))
     assert all(c == sorted(c, reverse=True) for c in backwards)
@@ -304,7 +305,7 @@ def test_resume_skips_finished_chunks(tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise AssertionError('a cached chunk was recomputed')
 
-    monkeypatch.setattr(sweep_mod, 'run_chunk', boom)
+    monkeypatch.setattr(sweep_runner, 'run_chunk', boom)
     again = run_sweep(grid, workers=1, chunk_size=2, cache_dir=tmp_path)
     assert (again.chunks_run, again.chunks_cached) == (0, 4)
     _assert_tables_equal(first.table, again.table)

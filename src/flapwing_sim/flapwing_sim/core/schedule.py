@@ -40,7 +40,6 @@ better than that range), ``rate-limited (optimum ...)``, ``next to unsettled cas
 
 from __future__ import annotations
 
-import concurrent.futures
 import csv
 import math
 from collections.abc import Callable
@@ -51,8 +50,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flapwing_sim.core.cases import settled_cases
 from flapwing_sim.core.params import ModelParams
-from flapwing_sim.core.simulation import CaseResult, run_batch
 from flapwing_sim.core.sweep import reduced_frequency, stiffness_parameter
 from flapwing_sim.errors import ParameterError
 
@@ -91,11 +90,6 @@ COARSE_POINTS = 41
 # New points per refinement round inside the bracket (the bracket shrinks by 2/5 per round).
 ROUND_POINTS = 4
 SCHEDULE_FORMAT = 1
-# Batching of model runs in a process pool: chunks per worker, and the smallest chunk (a batch
-# cycle costs a fixed overhead plus a per-case part; below ~32 cases the overhead dominates,
-# core.sweep.default_chunk_size).
-CHUNKS_PER_WORKER = 3
-MIN_CHUNK = 32
 
 
 # ---------------------------------------------------------------------------------- inputs
@@ -248,10 +242,6 @@ class CaseMetrics:
         )
 
 
-def _chunk_runner(cases: list[ModelParams]) -> list[CaseResult]:
-    return run_batch(cases)
-
-
 def evaluate_cases(
     base: ModelParams,
     frequency: ArrayLike,
@@ -266,8 +256,9 @@ def evaluate_cases(
         base: Vehicle, flight and numerics parameters.
         frequency: f [Hz], shape (n,).
         stiffness: GJ [N m^2], shape (n,).
-        workers: Processes; > 1 runs the cases in a local process pool, in a few batches per
-            worker (sorted by GJ, so that cases that settle alike travel together).
+        workers: Processes; > 1 runs the cases in a local process pool, in chunks of the
+            sweep's policy (:func:`flapwing_sim.core.cases.settled_cases`), sorted by GJ so that
+            cases that settle alike travel together.
         progress: Called as ``progress(cases_done, cases_total)`` after each finished batch.
 
     Returns:
@@ -284,29 +275,9 @@ def evaluate_cases(
         )
         for fi, gi in zip(f, g, strict=True)
     ]
-    results: list[CaseResult | None] = [None] * len(cases)
-    total = len(cases)
-    if workers <= 1 or total < 2 * MIN_CHUNK:
-        results = list(run_batch(cases, progress=progress))
-    else:
-        # Sorted by GJ: cases that settle after similar numbers of cycles share a batch; a few
-        # chunks per worker so the slow (soft, long-settling) chunks do not leave a core idle.
-        order = np.argsort(g, kind='stable')
-        n_chunks = max(1, min(CHUNKS_PER_WORKER * workers, total // MIN_CHUNK))
-        parts = [p.tolist() for p in np.array_split(order, n_chunks)]
-        count = 0
-        with concurrent.futures.ProcessPoolExecutor(workers) as pool:
-            futures = {
-                pool.submit(_chunk_runner, [cases[i] for i in part]): part for part in parts
-            }
-            for fut in concurrent.futures.as_completed(futures):
-                part = futures[fut]
-                for i, r in zip(part, fut.result(), strict=True):
-                    results[i] = r
-                count += len(part)
-                if progress is not None:
-                    progress(count, total)
-    done = [r for r in results if r is not None]
+    done = settled_cases(
+        cases, workers=workers, order=np.argsort(g, kind='stable'), progress=progress
+    )
     m = [r.metrics for r in done]
     return CaseMetrics(
         frequency=f,
