@@ -140,7 +140,12 @@ class VirtualBench:
             raise ConfigError(msg)
 
     def truth(self) -> dict[str, float]:
-        """Dotted truth values the identification reports on (wing and ``bench.*``)."""
+        """Dotted truth values the identification reports on (wing and ``bench.*``).
+
+        The ``bench:`` keys as written, except the terms the rig's calibration transforms
+        (gains, offsets, drifts; and the residual cross-talk, which the file does not hold):
+        those as the identification sees them (:meth:`calibrated_truth`).
+        """
         from flapwing_sim.core.params import load_params
 
         params = load_params(_prior_file(), dict(self.wing))  # type: ignore[arg-type]
@@ -149,7 +154,45 @@ class VirtualBench:
             'vehicle.torsional_stiffness': params.vehicle.torsional_stiffness,
         }
         out.update({f'bench.{k}': float(v) for k, v in self.bench.items()})
+        out.update(self.calibrated_truth())
         return out
+
+    def calibrated_truth(self, calibration: Calibration | None = None) -> dict[str, float]:
+        """The bench terms as the identification sees them, through the rig's calibration.
+
+        The rig reports ``F = M (g * C y + o + r t)`` with ``M`` the calibration's decoupling
+        matrix (config/rig.yaml: the inverse of the nominal cross-talk), ``g`` the true over
+        nominal sensitivities, ``C`` the true cross-talk and ``o``, ``r`` the offsets and drifts
+        [N]. The identification's bench is ``diag(g') [[1, c_xz], [c_zx, 1]]`` with offsets
+        and drifts in the calibrated frame, so its truth is ``R = M diag(g) C``: gains
+        ``R_xx``, ``R_zz``, residual cross-talk ``R_xz / R_xx``, ``R_zx / R_zz``, and ``M o``,
+        ``M r``. With the calibration matching the bench, ``R`` is the gains alone.
+
+        Args:
+            calibration: The calibration the data went through (default: config/rig.yaml's,
+                :class:`~flapwing_rig.signal_chain.Calibration`).
+        """
+        b = self.bench
+        cal = calibration or Calibration()
+        m = np.array(cal.crosstalk_matrix, dtype=float).reshape(2, 2)
+        nominal = SensorParams()
+        scale = np.array(cal.load_scale_n_per_count)
+        k_nom = np.array([nominal.counts_per_newton_x, nominal.counts_per_newton_z])
+        g = np.array([b['gain_x'], b['gain_z']]) * k_nom * scale
+        c = np.array([[1.0, b['crosstalk_xz']], [b['crosstalk_zx'], 1.0]])
+        r = m @ np.diag(g) @ c
+        off = m @ (g * np.array([b['offset_x_n'], b['offset_z_n']]))
+        drift = m @ (g * np.array([b['drift_x_n_per_s'], b['drift_z_n_per_s']]))
+        return {
+            'bench.gain_x': float(r[0, 0]),
+            'bench.gain_z': float(r[1, 1]),
+            'bench.residual_crosstalk_xz': float(r[0, 1] / r[0, 0]),
+            'bench.residual_crosstalk_zx': float(r[1, 0] / r[1, 1]),
+            'bench.offset_x_n': float(off[0]),
+            'bench.offset_z_n': float(off[1]),
+            'bench.drift_x_n_per_s': float(drift[0]),
+            'bench.drift_z_n_per_s': float(drift[1]),
+        }
 
     def model_params(self) -> Any:
         """``flapwing_sim`` ModelParams of the emulated wing (the prior with the wing keys)."""
@@ -211,10 +254,43 @@ class VirtualBench:
         # As many table phases as model steps per cycle: the rig interpolates the table linearly
         # in phase, which attenuates harmonic k by about sinc^2(k / n_phase); 256 keeps it under
         # 2 % up to the 20th harmonic (a real wing is not low-passed by a table).
-        kwargs: dict[str, Any] = {'n_phase': max(128, int(params.numerics.steps_per_cycle))}
+        # Settled far below what a run resolves (the default 1e-3 left up to 8e-5 of the
+        # harmonics' size in the table: a bias the identification would carry).
+        kwargs: dict[str, Any] = {
+            'n_phase': max(128, int(params.numerics.steps_per_cycle)),
+            'settle_tol': 1e-9,
+            'max_cycles': 200,
+        }
         if frequencies_hz is not None:
             kwargs['frequencies_hz'] = sorted({0.0, *(float(f) for f in frequencies_hz)})
-        return TableLoadModel.from_core(params, **kwargs)
+        table = TableLoadModel.from_core(params, **kwargs)
+        # ... and the rows refined by their band-limited (trigonometric) interpolant to
+        # TABLE_REFINE times as many phases: linear interpolation between the model's own steps
+        # low-passes harmonic k by sinc^2(k / n_phase) (0.6 % at the 10th of 256 phases), an
+        # artefact of the generator that the identification would read as a softer load cell
+        # (natural frequency 120.7 Hz for a true 120 with the noise off).
+        return _refined(table, TABLE_REFINE)
+
+
+TABLE_REFINE: Final = 4
+"""Phases of the virtual bench's load table per model step (:meth:`VirtualBench.load_model`)."""
+
+
+def _refined(table: TableLoadModel, factor: int) -> TableLoadModel:
+    """The table with each row's trigonometric interpolant on ``factor`` x the phases."""
+    n = table.n_phase
+    m = n * factor
+
+    def up(rows: np.ndarray) -> np.ndarray:
+        spec = np.fft.rfft(rows, axis=1)
+        if n % 2 == 0:
+            spec[:, -1] *= 0.5  # the Nyquist term splits between +/- n/2 on the finer grid
+        return np.asarray(np.fft.irfft(spec, m, axis=1) * (m / n))
+
+    return TableLoadModel(
+        table.frequencies_hz, up(table.thrust_n), up(table.lift_n), up(table.power_w),
+        f'{table.source} (refined x{factor})',
+    )  # fmt: skip
 
 
 def _prior_file() -> Path:

@@ -7,8 +7,8 @@ uses to *generate* a bench and the identification (:mod:`flapwing_sim.core.ident
 settled cycle is periodic in the flap phase ``theta`` and every linear bench term acts harmonic by
 harmonic:
 
-``measured_x(t) = g_x [H * B(thrust)](theta(t) - 2 pi f d) + o_x + r_x t``
-``measured_z(t) = g_z [H * lift](theta(t) - 2 pi f d) + o_z + r_z t``
+``measured_x(t) = g_x [H * (B(thrust) + c_xz lift)](theta(t) - 2 pi f d) + o_x + r_x t``
+``measured_z(t) = g_z [H * (lift + c_zx B(thrust))](theta(t) - 2 pi f d) + o_z + r_z t``
 
 * ``B``: downstroke backlash, a gap of ``backlash_fraction`` times the cycle's peak thrust taken
   off the thrust over the downstroke (:func:`backlash_window`; paper Sec. 7, Fig. 17: every
@@ -17,9 +17,13 @@ harmonic:
   gain), ``wn = 2 pi natural_frequency_hz``.
 * ``d``: a pure time shift (amplifier, filters, transport) [s]; positive: the bench lags.
 * ``g``: a gain per axis (calibration error) [-]; ``o``: offset [N]; ``r``: linear drift [N/s].
+* ``c_xz``, ``c_zx``: the cross-talk the calibration leaves (lift on the thrust channel, thrust
+  on the lift channel) [-]: ``diag(g) [[1, c_xz], [c_zx, 1]]`` is, to first order, the
+  calibration's decoupling matrix times the bench's true sensitivity and cross-talk.
 
-Electrical power (paper Sec. 6): ``P_el = P_wing / mechanism_efficiency + P_friction (1 -
-exp(-f / friction_onset_hz))``.
+Electrical power (paper Sec. 6), sample by sample: ``P_el(t) = clip(P_wing(theta(t)) /
+mechanism_efficiency + P_friction (1 - exp(-f / friction_onset_hz)), +-V I_max)`` with the
+supply's current limit ``I_max`` at the motor voltage ``V`` (:func:`electrical_power`).
 
 numpy/scipy/stdlib only.
 """
@@ -112,6 +116,12 @@ BENCH_SPECS: Final[tuple[BenchSpec, ...]] = (
     BenchSpec('bench.backlash_fraction', 0.0, '-',
               'Downstroke thrust gap as a fraction of the cycle peak thrust (paper Fig. 17)',
               0.0, 0.9, 0.03),
+    BenchSpec('bench.residual_crosstalk_xz', 0.0, '-',
+              'Lift on the thrust channel left after the calibration decouples the cell',
+              -0.5, 0.5, 0.005),
+    BenchSpec('bench.residual_crosstalk_zx', 0.0, '-',
+              'Thrust on the lift channel left after the calibration decouples the cell',
+              -0.5, 0.5, 0.005),
     BenchSpec('bench.mechanism_efficiency', 1.0, '-',
               'Wing power / shaft power of gearbox and four-bar (paper Sec. 6)',
               0.05, 1.0, 0.05, relative=True),
@@ -141,6 +151,8 @@ class BenchParams:
         drift_x_n_per_s: Thrust drift [N/s].
         drift_z_n_per_s: Lift drift [N/s].
         backlash_fraction: Downstroke gap / peak thrust [-].
+        residual_crosstalk_xz: Residual lift on the thrust channel [-].
+        residual_crosstalk_zx: Residual thrust on the lift channel [-].
         mechanism_efficiency: Wing power / shaft power [-].
         friction_power_w: Friction power [W].
         friction_onset_hz: Friction onset frequency scale [Hz].
@@ -156,6 +168,8 @@ class BenchParams:
     drift_x_n_per_s: float = 0.0
     drift_z_n_per_s: float = 0.0
     backlash_fraction: float = 0.0
+    residual_crosstalk_xz: float = 0.0
+    residual_crosstalk_zx: float = 0.0
     mechanism_efficiency: float = 1.0
     friction_power_w: float = 0.0
     friction_onset_hz: float = 0.5
@@ -325,8 +339,8 @@ def measured_cycle(
 ) -> tuple[ComplexArray, ComplexArray]:
     """The bench applied to one settled model cycle: harmonics of measured thrust and lift.
 
-    Backlash, load-cell dynamics, delay and gain; not the offset and drift (they depend on time,
-    see :func:`synthesise` and add ``offset + drift t``).
+    Backlash, cross-talk, load-cell dynamics, delay and gain; not the offset and drift (they
+    depend on time, see :func:`synthesise` and add ``offset + drift t``).
 
     Args:
         bench: Bench parameters.
@@ -352,15 +366,36 @@ def measured_cycle(
     transfer = load_cell_response(fk, bench.natural_frequency_hz, bench.damping_ratio) * np.exp(
         -1j * TWO_PI * fk * bench.delay_s
     )
-    return ct * transfer * bench.gain_x, cl * transfer * bench.gain_z
+    x = ct + bench.residual_crosstalk_xz * cl
+    z = cl + bench.residual_crosstalk_zx * ct
+    return x * transfer * bench.gain_x, z * transfer * bench.gain_z
 
 
 def electrical_power(
-    bench: BenchParams, wing_power_w: npt.ArrayLike, frequency_hz: npt.ArrayLike
+    bench: BenchParams,
+    wing_power_w: npt.ArrayLike,
+    frequency_hz: npt.ArrayLike,
+    power_limit_w: npt.ArrayLike | None = None,
 ) -> FloatArray:
-    """Electrical power drawn by the motor [W] for a mechanical wing power [W] at ``f`` [Hz]."""
+    """Electrical power drawn by the motor [W] for a mechanical wing power [W] at ``f`` [Hz].
+
+    The same chain as the virtual rig's motor (flapwing_rig.devices.virtual_rig): shaft power
+    ``P_wing / eta + P_friction (1 - exp(-f / f_on))``, then the supply's current limit, here as
+    the power it allows, ``power_limit_w = V I_max`` (None: no limit).
+
+    Args:
+        bench: Bench parameters (efficiency, friction power and onset).
+        wing_power_w: Instantaneous or mean mechanical wing power [W], any shape.
+        frequency_hz: Flap frequency [Hz], broadcastable.
+        power_limit_w: ``V I_max`` [W], broadcastable, or None.
+
+    Returns:
+        Electrical power [W], the broadcast shape.
+    """
     f = np.maximum(np.asarray(frequency_hz, dtype=float), 0.0)
     friction = bench.friction_power_w * (1.0 - np.exp(-f / bench.friction_onset_hz))
-    return np.asarray(
-        np.asarray(wing_power_w, dtype=float) / bench.mechanism_efficiency + friction
-    )
+    shaft = np.asarray(wing_power_w, dtype=float) / bench.mechanism_efficiency + friction
+    if power_limit_w is not None:
+        lim = np.asarray(power_limit_w, dtype=float)
+        shaft = np.clip(shaft, -lim, lim)
+    return np.asarray(shaft)
