@@ -768,9 +768,18 @@ def _check(
         return 2
     fs = np.asarray(plan.full_scale_n())
     worst = 0.0
-    print('check (against a fresh zero):')
-    for p in points[1:]:
-        f = forces_from_counts(p.counts, scale, zero.offset_counts, matrix)[0]
+    # The zero at each point: interpolated in time between the unloaded points around it (the
+    # load cell drifts; the plan's returns to zero bracket the loads).
+    zeros = [p for p in points if p.force_n == (0.0, 0.0)]
+    zt = np.array([p.time_s for p in zeros])
+    zc = np.array([p.counts for p in zeros])
+    del zero
+    print('check (against fresh zeros, interpolated in time):')
+    for p in points:
+        if p.force_n == (0.0, 0.0):
+            continue
+        offset = [float(np.interp(p.time_s, zt, zc[:, ch])) for ch in range(2)]
+        f = forces_from_counts(p.counts, scale, offset, matrix)[0]
         err = 100.0 * (f - np.asarray(p.force_n)) / fs
         worst = max(worst, float(np.max(np.abs(err))))
         print(
