@@ -30,3 +30,5 @@
     queue_depth: 4000        # [messages] KEEP_LAST depth of every subscription (2 s at 2 kHz)
     max_cache_size: 104857600  # [B] bound of the queue to the writer thread (100 MiB)
     receive_batch_s: 0.002   # [s] pause after each callback: messages taken in batches (CPU)
+    overwrite: false         # true: replace an existing output folder holding an old bag (only)
+    reserve_bytes: 2097152   # [B] kept free, released when the disk fills to finalise the bag

@@ -181,6 +181,7 @@ class Recorder(Node):
         self._discarded_paused = 0
         self.taken = 0  # messages taken since the main loop last looked (receive_batch_s)
         self._failed: BagError | None = None
+        self._after_failure = ''  # what became of the bag after a failure (diagnostics)
         self._closed: WrittenBag | None = None
         self._rec_clock = self.get_clock()
         try:
@@ -190,6 +191,7 @@ class Recorder(Node):
                 typestore=self._typestore,
                 parent=Path.cwd(),
                 custom_data={'flapwing.recorder': self.get_fully_qualified_name()},
+                overwrite=cfg.overwrite,
             ).open()
         except (BagError, ConfigError):
             self.destroy_node()
@@ -209,6 +211,10 @@ class Recorder(Node):
             ('~/resume', self._srv_resume),
         ):
             self.create_service(Trigger, name, cb, callback_group=self._control_group)
+        # The writer thread reports a failed write here; the bag is finalised in this thread.
+        self._failure_wake = self.create_guard_condition(
+            self._stop_after_failure, callback_group=self._control_group
+        )
         self._diag = DiagnosticsPublisher(self, period_s=1.0)
         self._diag.add('bag', self._diag_task)
         self._diag_last = (time.monotonic(), 0)
@@ -358,8 +364,45 @@ class Recorder(Node):
         return on_message
 
     def _on_writer_error(self, err: BagError) -> None:
+        # Writer (or diagnostics) thread: stop here, finalise in the executor thread.
+        if self._failed is not None:
+            return
         self._failed = err
-        self.get_logger().fatal(f'writing the bag failed, stopping: {err}')
+        self.get_logger().error(
+            f'writing the bag {self.bag.path} failed, recording stopped: {err}; '
+            'finalising what was written (the rest of the graph is not affected)'
+        )
+        self._failure_wake.trigger()
+
+    def _stop_after_failure(self) -> None:
+        """Unsubscribe and finalise the bag after a failed write (once; executor thread).
+
+        The node stays up (its /diagnostics status says ERROR and what became of the bag) until
+        it is stopped; nothing else in the graph depends on it.
+        """
+        if self._failed is None or self._after_failure:
+            return
+        log = self.get_logger()
+        self._discovery_timer.cancel()
+        for topic in self._topics.values():
+            if topic.subscription is not None:
+                self.destroy_subscription(topic.subscription)
+                topic.subscription = None
+        self._writer.stop()
+        unwritten = self._writer.unwritten
+        try:
+            written = self.bag.close()
+        except BagError as err:
+            self._after_failure = f'not finalised: {err}'
+            log.error(f'{self.bag.path}: {self._after_failure}')
+            return
+        self._closed = written
+        lost = written.lost_messages + unwritten
+        self._after_failure = (
+            f'finalised: {written.message_count} messages readable in {len(written.files)} '
+            f'file(s); {lost} received messages not in it ({written.note or "nothing to repair"})'
+        )
+        log.error(f'{self.bag.path}: {self._after_failure}')
 
     @property
     def failed(self) -> BagError | None:
@@ -432,8 +475,13 @@ class Recorder(Node):
         rep.add('dropped_messages', dropped)
         rep.add('paused', self._paused)
         rep.add('discarded_while_paused', self._discarded_paused)
-        if self._failed is not None:
-            rep.level, rep.message = ERROR, f'writing failed: {self._failed}'
+        failure = self._failed or self.bag.failure
+        if failure is not None and self._failed is None:
+            self._on_writer_error(failure)  # the flusher found it (e.g. the folder deleted)
+        if failure is not None:
+            rep.add('after_failure', self._after_failure or 'finalising')
+            rep.level = ERROR
+            rep.message = f'recording to {self.bag.path} stopped: {failure}'
         elif dropped:
             rep.level, rep.message = ERROR, f'{dropped} messages dropped (queue full)'
         elif self._refused:
@@ -454,6 +502,10 @@ class Recorder(Node):
         Returns:
             What was written, or None if the bag could not be finalised (run ``recover``).
         """
+        if self._failed is not None:
+            self._stop_after_failure()
+            self._diag.destroy()
+            return self._closed
         if self._closed is not None:
             return self._closed
         log = self.get_logger()
@@ -529,7 +581,9 @@ def main(args: Sequence[str] | None = None) -> int:
     executor.add_node(node)
     status = 0
     try:
-        while not stop.is_set() and node.failed is None:
+        # After a failed write the node stays up (not recording, /diagnostics ERROR) until
+        # stopped, so the failure stays visible; the exit status is then 1.
+        while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
             # Pause only while messages trickle in; a callback that took a backlog (a burst,
             # or catching up after this process was descheduled) is followed at once.

@@ -5,6 +5,7 @@ Split from :mod:`flapwing_rig.nodes.recorder` (the node), which describes what t
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -16,7 +17,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from flapwing_rig.bags import BagWriterOptions
-from flapwing_rig.bags.writer import COMPRESSIONS, STORAGES
+from flapwing_rig.bags.writer import COMPRESSIONS, DEFAULT_RESERVE_BYTES, STORAGES
 from flapwing_rig.errors import ConfigError
 from flapwing_sim.ros_common import declare_typed
 
@@ -62,6 +63,9 @@ class RecorderConfig:
         receive_batch_s: Pause of the executor thread after each callback [s] (messages are
             taken in batches; their log time is up to a few pauses after their arrival);
             0 = no pause.
+        overwrite: Replace an existing ``output`` that holds an old bag (never other files).
+        reserve_bytes: Space kept free in the bag's file system and released when a write fails
+            (disk full), so the bag can still be finalised [bytes]; 0 = none.
     """
 
     topics: tuple[str, ...] = ()
@@ -79,6 +83,8 @@ class RecorderConfig:
     queue_depth: int = DEFAULT_QUEUE_DEPTH
     max_cache_size: int = DEFAULT_MAX_CACHE_SIZE
     receive_batch_s: float = DEFAULT_RECEIVE_BATCH_S
+    overwrite: bool = False
+    reserve_bytes: int = DEFAULT_RESERVE_BYTES
     bag_options: BagWriterOptions = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -91,6 +97,7 @@ class RecorderConfig:
             flush_interval_s=self.flush_interval_s,
             fsync=self.fsync,
             compression=self.compression,
+            reserve_bytes=self.reserve_bytes,
         )
         object.__setattr__(self, 'bag_options', options)
         for name in ('regex', 'exclude_regex'):
@@ -122,9 +129,21 @@ class RecorderConfig:
                 'topics under it) or regex'
             )
             raise ConfigError(msg)
-        if self.output and Path(self.output).exists():
-            msg = f'output={self.output!r} exists already; a bag is always a new directory'
-            raise ConfigError(msg)
+        if self.output:
+            out = Path(self.output)
+            if out.exists() and not self.overwrite:
+                msg = (
+                    f'output={self.output!r} exists already; a bag is always a new directory '
+                    '(overwrite:=true replaces an old bag there)'
+                )
+                raise ConfigError(msg)
+            parent = out.absolute().parent
+            if not parent.is_dir():
+                msg = f'output={self.output!r}: the directory {parent} does not exist'
+                raise ConfigError(msg)
+            if not os.access(parent, os.W_OK):
+                msg = f'output={self.output!r}: the directory {parent} is not writable'
+                raise ConfigError(msg)
 
 
 def declare_config(node: Node) -> RecorderConfig:
@@ -184,6 +203,18 @@ def declare_config(node: Node) -> RecorderConfig:
                 d.max_cache_size,
                 'Bound of the queue to the writer thread, 0 = unbounded',
                 {'unit': 'B', 'min': 0},
+            ),
+            (
+                'overwrite',
+                d.overwrite,
+                'Replace an existing output folder that holds an old bag (never other files)',
+                {},
+            ),
+            (
+                'reserve_bytes',
+                d.reserve_bytes,
+                'Disk space kept free and released when the disk fills, to finalise the bag',
+                {'unit': 'B', 'min': 0, 'max': 1 << 30},
             ),
             (
                 'receive_batch_s',

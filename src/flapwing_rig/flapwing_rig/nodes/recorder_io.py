@@ -167,11 +167,17 @@ class WriterThread:
         self._queue.append((topic, t_ns, data))
         return True
 
+    @property
+    def unwritten(self) -> int:
+        """Messages still queued (after a failure: those the bag will never get)."""
+        return len(self._queue)
+
     def _drain(self) -> None:
         queue, write = self._queue, self._bag.write
         while queue:
-            topic, t_ns, data = queue.popleft()
+            topic, t_ns, data = queue[0]
             write(topic, t_ns, data)
+            queue.popleft()
             self._bytes_out += len(data)
             self.written += 1
 
