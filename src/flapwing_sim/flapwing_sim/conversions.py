@@ -413,8 +413,8 @@ def twist_frequency_from_cdr(raw: bytes) -> tuple[int, float]:
 
 # --------------------------------------------------------------------------------------------
 # Raw CDR writers of the sample streams (the simulator publishes 3 x 640 messages/s: building
-# and serialising message objects costs ~30 us per sample, these arrays ~1 us; rclpy publishes
-# the bytes as they are).
+# and serialising message objects costs some 30 times what these arrays do, benchmarks/README.md
+# "sample encoding"; rclpy publishes the bytes as they are).
 # --------------------------------------------------------------------------------------------
 
 __all__ += ['SampleEncoder']
