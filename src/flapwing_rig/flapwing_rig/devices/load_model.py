@@ -312,7 +312,7 @@ def table_from_core(
     power = np.zeros((grid.size, n_phase))
     note = 'no flapping frequencies'
     if rows.size:
-        core = load_table(base, grid[rows])
+        core = load_table(base, grid[rows].tolist())
         failed = [(float(f), e) for f, e in zip(core.frequencies, core.errors, strict=True) if e]
         if failed:
             msg = f'model core failed at f = {[f for f, _ in failed]} Hz: {failed[0][1]}'
