@@ -5,6 +5,14 @@ the flap phase is integrated, so ``set_operating_point(frequency=...)`` keeps th
 continuous and ``set_phase`` follows a measured rig phase; completed cycles come out of a
 built-in :class:`~flapwing_sim.core.metrics.CycleAnalyzer`.
 
+Long runs: after every block the whole cycles are taken out of the solver's phase and the whole
+seconds out of its time (:meth:`WingSimulation._rebase`) and counted in integers, so the
+numbers the kernel steps with stay below 2 pi (plus one block) and 1 s whatever the run's
+length. A run after 24 h at 10 Hz (864,000 cycles) therefore computes its cycles bit for bit
+like a fresh one (tests/unit/sim/test_long_run.py); without that the phase reached 5.4e6 rad,
+whose float spacing (9e-10 rad) entered every flap angle, and the model time 86,400 s
+(spacing 1.5e-11 s), to which each block's step was added with that rounding.
+
 Its time step is the one :func:`~flapwing_sim.core.simulation.run_batch` settles on: a live
 run cannot start again from t = 0 when the step guard (:mod:`flapwing_sim.core.stepguard`)
 finds a spurious oscillation, so an offline run of the same case
@@ -257,6 +265,9 @@ class WingSimulation:
         self.analyzer = CycleAnalyzer(params)
         self._completed: list[CycleMetrics] = []
         self._records: dict[int, StateRecord] = {}
+        # Whole cycles and seconds taken out of the solver's phase and time (long runs).
+        self._cycle_base = 0
+        self._time_base = 0
 
     @property
     def params(self) -> ModelParams:
@@ -265,13 +276,49 @@ class WingSimulation:
 
     @property
     def time(self) -> float:
-        """Model time [s]."""
-        return float(self._solver.time[0])
+        """Model time [s] (whole seconds counted exactly, the rest < 1 s as a float)."""
+        return self._time_base + float(self._solver.time[0])
 
     @property
     def phase(self) -> float:
-        """Unwrapped flap phase theta [rad]."""
-        return float(self._solver.phase[0])
+        """Unwrapped flap phase theta [rad] (its float spacing grows with the run's length)."""
+        return self._cycle_base * TWO_PI + float(self._solver.phase[0])
+
+    @property
+    def cycle_count(self) -> int:
+        """Completed flap cycles, floor(theta / 2 pi), counted exactly."""
+        return self._cycle_base + math.floor(float(self._solver.phase[0]) / TWO_PI + 1e-9)
+
+    def offset_clock(self, cycles: int, seconds: int) -> None:
+        """Count ``cycles`` more flap cycles and ``seconds`` more model time, state unchanged.
+
+        What a run that long would have counted: the stepping itself does not change (it never
+        sees the whole cycles and seconds). For tests of long runs, and for a simulation that
+        continues another's count.
+        """
+        if cycles < 0 or seconds < 0:
+            msg = f'offsets must be >= 0, got {cycles} cycles and {seconds} s'
+            raise ValueError(msg)
+        self._cycle_base += int(cycles)
+        self._time_base += int(seconds)
+        self.analyzer.cycle_offset += int(cycles)
+        self.analyzer.time_offset += int(seconds)
+
+    def _rebase(self) -> None:
+        """Move whole cycles out of the solver's phase and whole seconds out of its time."""
+        solver = self._solver
+        cycles = math.floor(float(solver.phase[0]) / TWO_PI + 1e-9)
+        seconds = math.floor(float(solver.time[0]))
+        if cycles < 1 and seconds < 1:
+            return
+        cycles, seconds = max(cycles, 0), max(seconds, 0)
+        if cycles:
+            solver.phase = solver.phase - cycles * TWO_PI
+        if seconds:
+            solver.time = solver.time - float(seconds)  # exact: t - floor(t) for t >= 1
+        self._cycle_base += cycles
+        self._time_base += seconds
+        self.analyzer.rebase(cycles, seconds)
 
     @property
     def span_stations(self) -> FloatArray:
@@ -303,6 +350,7 @@ class WingSimulation:
         self.analyzer = CycleAnalyzer(self._params)
         self._completed.clear()
         self._cycle_tip = []
+        self._cycle_base = self._time_base = 0
 
     def sample(self) -> WingSample:
         """Outputs at the current state (does not feed the cycle analyzer)."""
@@ -416,7 +464,9 @@ class WingSimulation:
         cycle_rows = [row // per for row, _metrics in closed]  # the sample holding the end
         self._completed.extend(cycles)
         self._check_cycles(tip, [row for row, _metrics in closed])
-        return self._block(outs, np.arange(per - 1, steps, per), tuple(cycles), tuple(cycle_rows))
+        block = self._block(outs, np.arange(per - 1, steps, per), tuple(cycles), tuple(cycle_rows))
+        self._rebase()
+        return block
 
     def _check_cycles(self, tip: FloatArray, ends: list[int]) -> None:
         """The live step check: refine after a cycle with step-scale tip-twist content.
@@ -461,9 +511,9 @@ class WingSimulation:
         theta = pick(outs.phase)
         loads = outs.loads
         return SampleBlock(
-            time=pick(outs.time),
+            time=pick(outs.time) + self._time_base,
             phase=theta % TWO_PI,
-            cycle_index=np.floor(theta / TWO_PI + 1e-9).astype(np.int64),
+            cycle_index=np.floor(theta / TWO_PI + 1e-9).astype(np.int64) + self._cycle_base,
             frequency=self._params.kinematics.frequency,
             flap_angle=pick(outs.flap_angle),
             flap_rate=pick(outs.flap_rate),
@@ -577,6 +627,6 @@ class WingSimulation:
         Args:
             phase: Flap phase [rad] (any real value).
         """
-        current = self.phase
+        current = float(self._solver.phase[0])
         delta = (float(phase) - current + math.pi) % TWO_PI - math.pi
         self._solver.set_phase(np.asarray([current + delta]))

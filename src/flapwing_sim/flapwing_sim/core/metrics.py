@@ -591,6 +591,26 @@ class CycleAnalyzer:
         self._cycle: int | None = None
         self._rows: list[tuple[float, ...]] = []
         self.last: CycleMetrics | None = None
+        # Whole cycles and seconds taken out of the phases and times it is fed (:meth:`rebase`)
+        # and added back to the metrics' cycle index and times.
+        self.cycle_offset = 0
+        self.time_offset = 0
+
+    def rebase(self, cycles: int, seconds: int) -> None:
+        """The caller subtracts ``cycles`` x 2 pi from the phase and ``seconds`` from the time.
+
+        A long-running caller (the live model) keeps its phase and time small this way, so they
+        stay exact; the pending samples are moved likewise and the metrics keep counting cycles
+        and time from the start (:attr:`cycle_offset`, :attr:`time_offset`).
+        """
+        if not cycles and not seconds:
+            return
+        shift = cycles * TWO_PI
+        self._rows = [(r[0] - seconds, r[1] - shift, *r[2:]) for r in self._rows]
+        if self._cycle is not None:
+            self._cycle -= cycles
+        self.cycle_offset += cycles
+        self.time_offset += seconds
 
     def update_params(self, params: ModelParams) -> None:
         """Use new parameters (operating point) from now on; the settle test restarts."""
@@ -686,9 +706,9 @@ class CycleAnalyzer:
         metrics = metrics_from_arrays(
             arrays,
             0,
-            cycle_index=self._cycle,
-            start_time=float(data[0][0]),
-            end_time=end_time,
+            cycle_index=self._cycle + self.cycle_offset,
+            start_time=float(data[0][0]) + self.time_offset,
+            end_time=end_time + self.time_offset,
             frequency=self.params.kinematics.frequency,
             samples=data.shape[1],
             params=self.params,
