@@ -116,14 +116,19 @@ def cmd_play(args: argparse.Namespace, ros_args: list[str]) -> int:
         argv += ['--start-offset', str(args.start_offset)]
     if args.delay:
         argv += ['--delay', str(args.delay)]
-    if args.remap:
-        argv += ['--remap', *args.remap]
+    remaps: list[str] = []
+    for item in args.remap:
+        # ROS remapping rules of the player node (its publishers carry the recorded names);
+        # rcl takes bare OLD:=NEW tokens as its own arguments, so they go after --ros-args
+        if ':=' not in item:
+            raise CliError(f"remap '{item}' is not of the form old_topic:=new_topic")
+        remaps += ['-r', item]
     if args.read_ahead_queue_size is not None:
         argv += ['--qos-depth', str(args.read_ahead_queue_size)]
     if args.wait_for_subscribers:
         argv += ['--wait-for-subscribers', '10']
-    if ros_args:
-        argv += ['--ros-args', *ros_args]
+    if ros_args or remaps:
+        argv += ['--ros-args', *remaps, *ros_args]
     sys.stdout.flush()
     os.execv(argv[0], argv)
     return 0  # pragma: no cover

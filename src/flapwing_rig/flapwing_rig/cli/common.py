@@ -200,7 +200,7 @@ class CliNode:
         }
         return sorted(n for n in names if include_hidden or not is_hidden(n))
 
-    def require_node(self, name: str, timeout_s: float = 10.0) -> str:
+    def require_node(self, name: str, timeout_s: float = 5.0) -> str:
         """The absolute node name, waiting up to ``timeout_s`` for it to appear.
 
         Raises:

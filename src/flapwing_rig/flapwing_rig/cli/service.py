@@ -21,7 +21,7 @@ from .common import (
 )
 
 CALL_TIMEOUT_S = 10.0
-WAIT_SERVICE_S = 10.0  # for a named service to be discovered (common.DISCOVERY_EMPTY_MAX_S)
+WAIT_SERVICE_S = 5.0  # for a named service after discovery (the graph may still be filling)
 
 
 def service_types(node: CliNode, include_hidden: bool = True) -> dict[str, list[str]]:

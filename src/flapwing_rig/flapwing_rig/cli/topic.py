@@ -147,7 +147,7 @@ def topic_types(node: CliNode, include_hidden: bool = True) -> dict[str, list[st
     }
 
 
-def resolve_topic(node: CliNode, topic: str, type_name: str | None, wait_s: float = 10.0) -> Any:
+def resolve_topic(node: CliNode, topic: str, type_name: str | None, wait_s: float = 5.0) -> Any:
     """The message class of ``topic``: from ``type_name`` or from the graph.
 
     Raises:
