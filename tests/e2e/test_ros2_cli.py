@@ -1,12 +1,14 @@
-"""The README's ``ros2`` commands, typed as a user types them (``source scripts/env.sh`` in a
-subshell), against a running graph: the rig node on its in-process virtual device and the
-simulator. The expected layouts are written from ros2cli's (Jazzy) source: ros2node/verb/info.py,
+"""The README's ``ros2`` commands, typed as a user types them, against a running graph.
+
+Each runs through ``source scripts/env.sh`` in a bash subshell; the graph is the rig node on its
+in-process virtual device and the simulator. The expected layouts are written from ros2cli's (Jazzy) source: ros2node/verb/info.py,
 ros2topic/verb/{list,info,hz,echo}.py, ros2param/verb/{get,set,describe}.py,
 ros2service/verb/call.py, ros2lifecycle/verb/{get,set}.py, rosbag2_py format_bag_metadata.cpp.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 import signal
@@ -177,9 +179,9 @@ def test_service_call_and_lifecycle_set(graph: GraphRunner) -> None:
     # run the motor: STOP arms it, then VOLTAGE set-points re-sent at 10 Hz (watchdog 0.5 s)
     ros2(f"topic pub --once {NS}/rig/motor_command flapwing_msgs/msg/MotorCommand '{{mode: 0}}'")
     pub = subprocess.Popen(
-        ['bash', '-c', f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
+        ['bash', '-c', (f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
          f"flapwing_rig.cli topic pub -r 10 {NS}/rig/motor_command "
-         "flapwing_msgs/msg/MotorCommand '{mode: 1, value: 4.0}'"],
+         "flapwing_msgs/msg/MotorCommand '{mode: 1, value: 4.0}'")],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )  # fmt: skip
@@ -214,41 +216,47 @@ def test_service_call_and_lifecycle_set(graph: GraphRunner) -> None:
         (
             'topic echo /fwcli/sim/wrnch',
             1,
-            r"'/fwcli/sim/wrnch' is not published \(closest: "
-            r'/fwcli/sim/wrench',
-        ),  # fmt: skip
+            (
+                r"'/fwcli/sim/wrnch' is not published \(closest: "
+                r'/fwcli/sim/wrench'
+            ),
+        ),
         (
             'param get /fwcli/simulator kinematics.frequncy',
             1,
-            r"Parameter not set: 'kinematics.frequncy' on /fwcli/simulator \(closest: "
-            r'kinematics.frequency',
-        ),  # fmt: skip
+            (
+                r"Parameter not set: 'kinematics.frequncy' on /fwcli/simulator \(closest: "
+                r'kinematics.frequency'
+            ),
+        ),
         (
             'param set /fwcli/simulator kinematics.frequency abc',
             1,
             r'Setting parameter failed: Wrong parameter type',
-        ),  # fmt: skip
+        ),
         (
             'service call /fwcli/rig/tar std_srvs/srv/Trigger',
             1,
             r"Service not available: '/fwcli/rig/tar' \(closest: /fwcli/rig/tare",
-        ),  # fmt: skip
+        ),
         (
             'service call /fwcli/rig/tare std_srvs/srv/Triger',
             1,
             r"'std_srvs/srv/Triger' not found \(closest: std_srvs/srv/Trigger[,)]",
-        ),  # fmt: skip
+        ),
         (
             'lifecycle set /fwcli/rig deactvate',
             1,
-            r"Unknown transition requested: 'deactvate' \(closest: deactivate\); available ones "
-            r'are: deactivate \[4\], shutdown \[7\]',
-        ),  # fmt: skip
+            (
+                r"Unknown transition requested: 'deactvate' \(closest: deactivate\); available ones "
+                r'are: deactivate \[4\], shutdown \[7\]'
+            ),
+        ),
         (
             "topic pub --once /fwcli/x flapwing_msgs/msg/MotorCommand '{mode: abc}'",
             1,
             r"Failed to populate field: field 'mode' \(uint8\): cannot take 'abc'",
-        ),  # fmt: skip
+        ),
         ('topic delay /fwcli/sim/wrench', 2, r"invalid choice: 'delay' \(choose from 'list', "),
         ('interface list', 2, r"invalid choice: 'interface' \(choose from 'bag', "),
     ],
@@ -273,7 +281,7 @@ def test_echo_csv_into_a_pipe_keeps_up_with_the_rig(graph: GraphRunner, tmp_path
     stamps = [int(s) * 1_000_000_000 + int(n) for s, n, *_ in
               (ln.split(',') for ln in out.read_text().splitlines())]  # fmt: skip
     assert len(stamps) == 21000
-    steps = {b - a for a, b in zip(stamps, stamps[1:], strict=False)}
+    steps = {b - a for a, b in itertools.pairwise(stamps)}
     # device time mapped onto the ROS clock: 500 us per sample (+- 1 us rounding)
     assert max(steps) <= 501_000, f'gap of {max(steps) / 1e6:.3f} ms: samples lost'
     assert min(steps) > 0
@@ -282,8 +290,8 @@ def test_echo_csv_into_a_pipe_keeps_up_with_the_rig(graph: GraphRunner, tmp_path
 def test_bag_record_info_play_with_clock(graph: GraphRunner, tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
     rec = subprocess.Popen(
-        ['bash', '-c', f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
-         f'flapwing_rig.cli bag record -o {bag} {NS}/sim/wrench {NS}/sim/cycle'],
+        ['bash', '-c', (f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
+         f'flapwing_rig.cli bag record -o {bag} {NS}/sim/wrench {NS}/sim/cycle')],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -312,9 +320,9 @@ def test_bag_record_info_play_with_clock(graph: GraphRunner, tmp_path: Path) -> 
     # played with --clock, the bag drives a node on use_sim_time: `topic hz` on the ROS clock
     # measures nothing without /clock (its clock stays at 0)
     play = subprocess.Popen(
-        ['bash', '-c', f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
+        ['bash', '-c', (f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
          f'flapwing_rig.cli bag play {bag} --clock --loop --remap {NS}/sim/wrench:=/fwplay/w '
-         f'{NS}/sim/cycle:=/fwplay/c'],
+         f'{NS}/sim/cycle:=/fwplay/c')],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )  # fmt: skip
@@ -339,9 +347,9 @@ def test_launch_runs_a_launch_file_and_refuses_unsupported_tags(tmp_path: Path) 
     assert missing.returncode == 1
     assert "argument 'prot' is not declared" in missing.stderr
     proc = subprocess.Popen(
-        ['bash', '-c', f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
+        ['bash', '-c', (f'source {REPO}/scripts/env.sh >/dev/null && exec python -m '
          'flapwing_rig.cli launch flapwing_rig rig.launch.yaml backend:=virtual '
-         'namespace:=/fwlaunch'],
+         'namespace:=/fwlaunch')],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
