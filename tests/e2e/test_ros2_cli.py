@@ -1,7 +1,8 @@
 """The README's ``ros2`` commands, typed as a user types them, against a running graph.
 
 Each runs through ``source scripts/env.sh`` in a bash subshell; the graph is the rig node on its
-in-process virtual device and the simulator. The expected layouts are written from ros2cli's (Jazzy) source: ros2node/verb/info.py,
+in-process virtual device and the simulator. The expected layouts are written from ros2cli's
+(Jazzy) source: ros2node/verb/info.py,
 ros2topic/verb/{list,info,hz,echo}.py, ros2param/verb/{get,set,describe}.py,
 ros2service/verb/call.py, ros2lifecycle/verb/{get,set}.py, rosbag2_py format_bag_metadata.cpp.
 """
@@ -248,8 +249,8 @@ def test_service_call_and_lifecycle_set(graph: GraphRunner) -> None:
             'lifecycle set /fwcli/rig deactvate',
             1,
             (
-                r"Unknown transition requested: 'deactvate' \(closest: deactivate\); available ones "
-                r'are: deactivate \[4\], shutdown \[7\]'
+                r"Unknown transition requested: 'deactvate' \(closest: deactivate\); "
+                r'available ones are: deactivate \[4\], shutdown \[7\]'
             ),
         ),
         (
