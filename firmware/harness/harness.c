@@ -128,9 +128,20 @@ static proto_decoder_t host_decoder;
 
 static double sim_s(void);
 
+/* Does this host frame feed the device watchdog (protocol 5.1)? HEARTBEAT, STOP, and a MOTOR
+ * command the firmware accepts (limits of firmware/src/config.h); a refused MOTOR does not. */
+static int feeds_watchdog(const proto_command_t *c) {
+    if (c->type == FT_HEARTBEAT) return 1;
+    if (c->type != FT_MOTOR) return 0;
+    if (c->mode == MODE_STOP) return 1;
+    /* both limits are 12 (V or Hz) and 100 (V/s or Hz/s); NaN fails every comparison */
+    return (c->mode == MODE_VOLTAGE || c->mode == MODE_FREQUENCY) && c->value >= 0.0f &&
+           c->value <= 12.0f && c->ramp_rate > 0.0f && c->ramp_rate <= 100.0f;
+}
+
 static void on_host_command(const proto_command_t *c, void *ctx) {
     (void)ctx;
-    if (c->type == FT_MOTOR || c->type == FT_HEARTBEAT) last_host_frame_s = sim_s();
+    if (feeds_watchdog(c)) last_host_frame_s = sim_s();
 }
 static uint64_t host_bytes, device_bytes;
 static volatile sig_atomic_t stop_requested;
@@ -151,13 +162,89 @@ static double wall_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* ------------------------------------------------------------------ the device's stream
+ * What the chip sends, framed as it leaves the UART (the firmware's frames are well formed; a
+ * frame is taken at its last byte): SAMPLE count and longest gap between two SAMPLEs (simulated
+ * time, per stats period), HELLOs, resets (a HELLO of sequence number 0 after the first frame),
+ * and the device clock against simulated time (device_time_us of the SAMPLEs since the last
+ * reset). This is how the fuzz benchmark measures the chip without the host's scheduling in it. */
+static struct {
+    uint8_t buf[PROTO_MAX_FRAME];
+    unsigned len, need;
+    uint64_t samples, hellos, resets, frames;
+    double last_sample_s, max_gap_s; /* max_gap_s: since the last stats event */
+    int have_clock;
+    double clock_t0_s, clock_t_s;   /* simulated time of the first / last SAMPLE since reset */
+    uint64_t clock_dev0_us, clock_dev_us; /* their device_time_us (unwrapped) */
+    uint32_t last_dev_us;
+    uint8_t last_reset_reason;
+} dev;
+
+static void on_device_frame(const uint8_t *f, unsigned n) {
+    double t = sim_s();
+    uint8_t type = f[3];
+    uint16_t seq = (uint16_t)(f[4] | (f[5] << 8));
+    dev.frames++;
+    if (type == FT_HELLO) {
+        dev.hellos++;
+        if (seq == 0 && dev.frames > 1) {
+            dev.resets++;
+            dev.have_clock = 0;
+        }
+        if (n >= PROTO_HEADER + 35u) dev.last_reset_reason = f[PROTO_HEADER + 34];
+    } else if (type == FT_SAMPLE && n >= PROTO_HEADER + 4u) {
+        const uint8_t *p = f + PROTO_HEADER;
+        uint32_t us = (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) |
+                      ((uint32_t)p[3] << 24);
+        if (dev.samples && t - dev.last_sample_s > dev.max_gap_s) dev.max_gap_s = t - dev.last_sample_s;
+        dev.samples++;
+        dev.last_sample_s = t;
+        if (!dev.have_clock) {
+            dev.have_clock = 1;
+            dev.clock_t0_s = t;
+            dev.clock_dev0_us = dev.clock_dev_us = us;
+        } else {
+            dev.clock_dev_us += (uint32_t)(us - dev.last_dev_us); /* unwrap */
+        }
+        dev.last_dev_us = us;
+        dev.clock_t_s = t;
+    }
+}
+
+static void track_device_byte(uint8_t b) {
+    if (dev.len == 0 && b != PROTO_SYNC0) return;
+    if (dev.len == 1 && b != PROTO_SYNC1) {
+        dev.len = b == PROTO_SYNC0 ? 1 : 0;
+        return;
+    }
+    dev.buf[dev.len++] = b;
+    if (dev.len == PROTO_HEADER) {
+        unsigned length = (unsigned)(dev.buf[6] | (dev.buf[7] << 8));
+        if (length > PROTO_MAX_PAYLOAD) {
+            dev.len = 0;
+            return;
+        }
+        dev.need = PROTO_HEADER + length + PROTO_CRC;
+    }
+    if (dev.len > PROTO_HEADER && dev.len == dev.need) {
+        on_device_frame(dev.buf, dev.len);
+        dev.len = 0;
+    }
+}
+
 static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param) {
     (void)irq;
     (void)param;
     ring_put(&to_host, (uint8_t)value);
     device_bytes++;
+    track_device_byte((uint8_t)value);
 }
 
+/* Host bytes go to simavr's UART while it signals XON (its receive FIFO, 64 bytes, delivers
+ * them at the line rate). This is flow control the board's USB bridge does not have: where the
+ * chip's UART would overrun and drop bytes, the emulated one holds them back (the harness's 64 KiB
+ * ring, then from_host_dropped). The firmware's own receive budget and ring (fw_diag) are what
+ * bound its work either way. */
 static void feed_uart(void) {
     while (xon && ring_used(&from_host)) {
         uint8_t b = from_host.buf[from_host.tail];
@@ -346,18 +433,37 @@ static uint32_t read_u32(uint32_t addr) {
     return v;
 }
 
+static avr_cycle_count_t window_cycle0, window_sleep0; /* busy fraction since the last stats */
+
 static void print_stats(uint32_t diag) {
     printf("{\"event\": \"stats\", \"t_s\": %.6f, \"host_bytes\": %llu, \"device_bytes\": %llu, "
-           "\"to_host_dropped\": %llu, \"from_host_dropped\": %llu, \"physics_wait_s\": %.3f, "
-           "\"cpu_busy\": %.4f",
+           "\"to_host_dropped\": %llu, \"from_host_dropped\": %llu, "
+           "\"physics_wait_s\": %.3f, \"cpu_busy\": %.4f, \"cpu_busy_window\": %.4f",
            sim_s(), (unsigned long long)host_bytes, (unsigned long long)device_bytes,
            (unsigned long long)to_host.dropped, (unsigned long long)from_host.dropped, physics_wait_s,
-           avr->cycle ? 1.0 - (double)sleep_cycles / (double)avr->cycle : 0.0);
+           avr->cycle ? 1.0 - (double)sleep_cycles / (double)avr->cycle : 0.0,
+           avr->cycle > window_cycle0
+               ? 1.0 - (double)(sleep_cycles - window_sleep0) / (double)(avr->cycle - window_cycle0)
+               : 0.0);
+    window_cycle0 = avr->cycle;
+    window_sleep0 = sleep_cycles;
+    double span = dev.clock_t_s - dev.clock_t0_s;
+    printf(", \"device\": {\"samples\": %llu, \"hellos\": %llu, \"resets\": %llu, "
+           "\"max_sample_gap_ms\": %.3f, \"last_sample_s\": %.6f, \"clock_span_s\": %.6f, "
+           "\"clock_ratio\": %.7f, \"reset_reason\": %u}",
+           (unsigned long long)dev.samples, (unsigned long long)dev.hellos,
+           (unsigned long long)dev.resets, dev.max_gap_s * 1e3, dev.last_sample_s, span,
+           span > 0.0 ? (double)(dev.clock_dev_us - dev.clock_dev0_us) * 1e-6 / span : 0.0,
+           dev.last_reset_reason);
+    dev.max_gap_s = 0.0;
     if (diag) {
         static const char *names[] = {"bad_version", "bad_length", "bad_crc", "truncated",
                                       "unknown_type", "bad_payload", "frames", "bytes_in",
                                       "bytes_accepted", "bytes_skipped", "frames_dropped",
-                                      "encoder_errors", "rx_overflows", "ticks"};
+                                      "encoder_errors", "rx_overflows", "ticks", "ticks_missed",
+                                      "rx_filtered", "rx_overruns", "rx_throttled",
+                                      "adc_overruns", "watchdog_trips", "reset_flags",
+                                      "tick_cycles_max", "tick_cycles_avg"};
         printf(", \"firmware\": {");
         for (unsigned i = 0; i < sizeof names / sizeof names[0]; i++) {
             printf("%s\"%s\": %lu", i ? ", " : "", names[i],
@@ -538,6 +644,7 @@ int main(int argc, char **argv) {
                 }
             }
             service_pty();
+            (void)slot_s;
             /* What the firmware drives: OC3A duty (if the output is on) and the enable pin. */
             int en = (avr->data[A_PORTH] >> EN_PIN_H) & 1;
             int pwm_on = ((avr->data[A_TCCR3A] >> COM3A1_BIT) & 1) &&
@@ -561,7 +668,6 @@ int main(int argc, char **argv) {
                        last_host_frame_s >= 0 ? (t - last_host_frame_s) * 1e3 : -1.0);
                 fflush(stdout);
             }
-            (void)slot_s;
         }
         if (write_full(phys_fd, &out, sizeof out) < 0) break;
         if (sim_s() >= next_stats) {

@@ -2,7 +2,8 @@
  * The firmware's codec (src/proto.c) compiled for the host, driven line by line from stdin, for
  * the golden-bytes test against flapwing_rig.protocol (tests/unit/rig/test_firmware_codec.py).
  *
- *   hello SEQ FW0 FW1 FW2 DEVICE_ID RATE WATCHDOG_MS FULL_SCALE PPR CAPS MODEL  -> frame hex
+ *   hello SEQ FW0 FW1 FW2 DEVICE_ID RATE WATCHDOG_MS FULL_SCALE PPR CAPS MODEL [RESET]
+ *                                                                               -> frame hex
  *   sample SEQ T_US X Z FLAP TACH PERIOD MV MA STATUS                          -> frame hex
  *   ack SEQ TYPE CMD_SEQ / nack SEQ TYPE CMD_SEQ REASON                        -> frame hex
  *   crc HEX                                                                    -> crc (decimal)
@@ -49,12 +50,12 @@ int main(void) {
         const char *rest = line + strlen(op);
         if (!strcmp(op, "hello")) {
             proto_hello_t h;
-            unsigned seq, f0, f1, f2, ppr, caps, rate, wd;
+            unsigned seq, f0, f1, f2, ppr, caps, rate, wd, reset = 0;
             unsigned long id, fs;
             char model[17] = {0};
             memset(&h, 0, sizeof h);
-            if (sscanf(rest, "%u %u %u %u %lu %u %u %lu %u %u %16s", &seq, &f0, &f1, &f2, &id,
-                       &rate, &wd, &fs, &ppr, &caps, model) < 10) {
+            if (sscanf(rest, "%u %u %u %u %lu %u %u %lu %u %u %16s %u", &seq, &f0, &f1, &f2, &id,
+                       &rate, &wd, &fs, &ppr, &caps, model, &reset) < 10) {
                 printf("error\n");
                 continue;
             }
@@ -68,6 +69,7 @@ int main(void) {
             h.tach_pulses_per_rev = (uint8_t)ppr;
             h.capabilities = (uint8_t)caps;
             memcpy(h.model, model, strlen(model));
+            h.reset_reason = (uint8_t)reset;
             print_hex(frame, proto_encode_hello(frame, (uint16_t)seq, &h));
         } else if (!strcmp(op, "sample")) {
             proto_sample_t s;

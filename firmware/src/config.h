@@ -15,7 +15,7 @@
 
 /* ---- identity (HELLO) */
 #define FW_VERSION_MAJOR 1
-#define FW_VERSION_MINOR 0
+#define FW_VERSION_MINOR 1
 #define FW_VERSION_PATCH 0
 #define FW_DEVICE_ID 0x00002560UL /* serial number; set per board */
 #define FW_MODEL "flapwing-avr"   /* <= 16 ASCII characters */
@@ -34,6 +34,9 @@
  * FREQUENCY mode (emulated chip: 1,880 ticks/s, falling behind the 2 kHz timer without end).
  * 4 ms is still far below the motor's 0.25 s time constant and the flap period (>= 50 ms). */
 #define CONTROL_DIV 8u
+/* A main loop at most this many ticks late catches up; later, it skips ticks (counted in
+ * fw_diag.ticks_missed): device time is Timer1's, never the count of ticks processed. */
+#define TICK_BACKLOG_MAX 2u
 #define CONTROL_HZ (SAMPLE_RATE_HZ / CONTROL_DIV)
 #define TIMER1_PRESCALE 8u /* 2 MHz timer clock: 0.5 us resolution of device_time_us */
 #define TIMER1_TOP ((F_CPU / TIMER1_PRESCALE / SAMPLE_RATE_HZ) - 1UL)
@@ -79,13 +82,23 @@
 #define VDIV_DEN 10L
 #define CURRENT_MA_PER_MV 1L /* 1 V/A: 1 mA per mV at the pin */
 
-/* ---- buffers [bytes]; RAM of the ATmega2560 is 8 KiB, of the ATmega328P 2 KiB */
+/* ---- buffers [bytes]; RAM of the ATmega2560 is 8 KiB, of the ATmega328P 2 KiB. uint8_t ring
+ * indices (the UART interrupts are the hot path: 36 TX bytes a tick): at most 256. The TX ring
+ * holds 7 SAMPLE frames (3.5 ms of stream), more than the link (50 bytes a tick) ever falls
+ * behind by the few replies a tick's commands can add. */
+#define TX_RING_SIZE 256u
 #if defined(__AVR_ATmega328P__)
-#define TX_RING_SIZE 512u
 #define RX_RING_SIZE 128u
 #else
-#define TX_RING_SIZE 2048u
-#define RX_RING_SIZE 256u /* uint8_t indices: at most 256 */
+#define RX_RING_SIZE 256u
 #endif
+
+/* ---- host input per tick (issue 31): bounded work, so no input rate starves the sampling loop
+ * or trips the AVR watchdog. The UART interrupt takes at most RX_ISR_BUDGET bytes a tick (the
+ * 1 Mbaud link carries 50 a tick; the rest is lost in the UART, counted as overruns) and passes
+ * only candidate-frame bytes on; the main loop decodes at most RX_DECODE_BUDGET ring bytes a
+ * tick. Measured with benchmarks/link_fuzz.py (firmware/README.md, CPU budget). */
+#define RX_ISR_BUDGET 24u
+#define RX_DECODE_BUDGET 6u
 
 #endif

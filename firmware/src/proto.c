@@ -1,4 +1,4 @@
-/* Protocol v1 codec, device side. See proto.h and docs/rig-protocol.md. */
+/* Protocol v2 codec (decodes v1 too), device side. See proto.h and docs/rig-protocol.md. */
 #include "proto.h"
 
 #include <string.h>
@@ -70,6 +70,7 @@ uint8_t proto_encode_hello(uint8_t *out, uint16_t seq, const proto_hello_t *h) {
     p[16] = h->tach_pulses_per_rev;
     p[17] = h->capabilities;
     memcpy(p + 18, h->model, 16);
+    p[34] = h->reset_reason;
     return finish(out, FT_HELLO, seq, PL_HELLO);
 }
 
@@ -115,6 +116,13 @@ int8_t proto_payload_size(uint8_t type) {
     }
 }
 
+int8_t proto_payload_size_v(uint8_t version, uint8_t type) {
+    if (version == 1u && type == FT_HELLO) return PL_HELLO_V1;
+    return proto_payload_size(type);
+}
+
+static uint8_t version_ok(uint8_t v) { return v >= PROTO_VERSION_MIN && v <= PROTO_VERSION; }
+
 void proto_decoder_init(proto_decoder_t *d) { memset(d, 0, sizeof *d); }
 
 /* Is there a sync pair wholly inside buf[lo, hi)? */
@@ -137,28 +145,25 @@ static float get_f32(const uint8_t *p) {
     return f;
 }
 
-static uint8_t finite_f32(const uint8_t *p) { return ((get_u32(p) >> 23) & 0xFFu) != 0xFFu; }
-
 /* Field domains (bad_payload); fills cmd for host commands. Returns 1 if the payload is valid. */
 static uint8_t parse_payload(uint8_t type, uint16_t seq, const uint8_t *p, proto_command_t *cmd) {
     memset(cmd, 0, sizeof *cmd);
     cmd->type = type;
     cmd->seq = seq;
     switch (type) {
-    case FT_MOTOR:
-        if (p[0] > MODE_FREQUENCY || !finite_f32(p + 1) || !finite_f32(p + 5)) return 0;
+    case FT_MOTOR: /* v2: any mode and value; the device answers NACK BAD_MODE / BAD_VALUE */
         cmd->mode = p[0];
         cmd->value = get_f32(p + 1);
         cmd->ramp_rate = get_f32(p + 5);
         return 1;
-    case FT_TARE:
+    case FT_TARE: /* v2: 0 samples is the device's to refuse (NACK OUT_OF_RANGE) */
         cmd->samples = get_u16(p);
-        return cmd->samples != 0;
+        return 1;
     case FT_HEARTBEAT:
         cmd->token = get_u32(p);
         return 1;
     case FT_NACK:
-        return p[3] >= NACK_OUT_OF_RANGE && p[3] <= NACK_FAULT;
+        return p[3] >= NACK_OUT_OF_RANGE && p[3] <= NACK_BAD_VALUE;
     case FT_HELLO: {
         /* model: ASCII, NUL padding only at the end */
         uint8_t end = 16;
@@ -173,8 +178,9 @@ static uint8_t parse_payload(uint8_t type, uint16_t seq, const uint8_t *p, proto
     }
 }
 
-void proto_decoder_feed(proto_decoder_t *d, uint8_t byte, proto_command_cb cb, void *ctx) {
+uint8_t proto_decoder_feed(proto_decoder_t *d, uint8_t byte, proto_command_cb cb, void *ctx) {
     proto_rx_stats_t *st = &d->stats;
+    uint8_t crcs = 0;
     st->bytes_in++;
     d->buf[d->len++] = byte;
     for (;;) {
@@ -188,22 +194,22 @@ void proto_decoder_feed(proto_decoder_t *d, uint8_t byte, proto_command_cb cb, v
             st->bytes_skipped += i;
             drop(d, i);
         }
-        if (d->len < 2) return;
+        if (d->len < 2) return crcs;
         int8_t reason = -1;
         uint8_t type = 0;
         uint16_t seq = 0, length = 0;
         if (d->len < PROTO_HEADER) {
-            if (d->len >= 3 && d->buf[2] != PROTO_VERSION) {
+            if (d->len >= 3 && !version_ok(d->buf[2])) {
                 reason = REJ_BAD_VERSION;
             } else {
-                return; /* wait for the header */
+                return crcs; /* wait for the header */
             }
         } else {
             type = d->buf[3];
             seq = get_u16(d->buf + 4);
             length = get_u16(d->buf + 6);
-            int8_t expected = proto_payload_size(type);
-            if (d->buf[2] != PROTO_VERSION) {
+            int8_t expected = proto_payload_size_v(d->buf[2], type);
+            if (!version_ok(d->buf[2])) {
                 reason = REJ_BAD_VERSION;
             } else if (length > PROTO_MAX_PAYLOAD || (expected >= 0 && length != (uint16_t)expected)) {
                 reason = REJ_BAD_LENGTH;
@@ -218,7 +224,8 @@ void proto_decoder_feed(proto_decoder_t *d, uint8_t byte, proto_command_cb cb, v
             continue;
         }
         uint8_t end = (uint8_t)(PROTO_HEADER + length + PROTO_CRC);
-        if (end > d->len) return; /* wait for the rest */
+        if (end > d->len) return crcs; /* wait for the rest */
+        if (crcs < 255u) crcs++;
         uint16_t crc = proto_crc16(d->buf + 2, (uint16_t)(end - 2 - PROTO_CRC), 0xFFFFu);
         if (crc != get_u16(d->buf + end - 2)) {
             uint8_t hi = d->len < end + 1 ? d->len : (uint8_t)(end + 1);

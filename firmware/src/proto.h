@@ -1,5 +1,8 @@
 /*
- * Protocol v1 codec of the flapwing rig, device side (docs/rig-protocol.md is the contract).
+ * Protocol v2 codec of the flapwing rig, device side (docs/rig-protocol.md is the contract).
+ * v2 (issue 31): HELLO carries the reset reason; NACK BAD_VALUE; MOTOR / TARE field domains are
+ * the device's to check and answer (NACK), not the decoder's. Frames of version 1 are decoded
+ * too (their layouts are those of v2 but for HELLO's last byte).
  *
  * No hardware access: this file compiles for the AVR and, unchanged, for the host (the
  * golden-bytes test compiles it with cc and compares its bytes with flapwing_rig.protocol).
@@ -10,7 +13,8 @@
 
 #include <stdint.h>
 
-#define PROTO_VERSION 1u
+#define PROTO_VERSION 2u
+#define PROTO_VERSION_MIN 1u /* oldest version decoded */
 #define PROTO_SYNC0 0xA5u
 #define PROTO_SYNC1 0x5Au
 #define PROTO_HEADER 8u
@@ -31,7 +35,8 @@ enum {
 };
 
 /* Payload sizes [bytes] (fixed per type in v1). */
-#define PL_HELLO 34u
+#define PL_HELLO 35u
+#define PL_HELLO_V1 34u
 #define PL_SAMPLE 26u
 #define PL_ACK 3u
 #define PL_NACK 4u
@@ -41,7 +46,22 @@ enum {
 #define PL_GET_VERSION 0u
 
 /* NACK reasons. */
-enum { NACK_OUT_OF_RANGE = 1, NACK_BAD_MODE = 2, NACK_BUSY = 3, NACK_UNSUPPORTED = 4, NACK_FAULT = 5 };
+enum {
+    NACK_OUT_OF_RANGE = 1,
+    NACK_BAD_MODE = 2,
+    NACK_BUSY = 3,
+    NACK_UNSUPPORTED = 4,
+    NACK_FAULT = 5,
+    NACK_BAD_VALUE = 6, /* v2: NaN or inf in a field */
+};
+
+/* HELLO reset_reason bits (v2): the chip's MCUSR at start-up; 0 = not known (a bootloader
+ * that clears MCUSR, or a v1 device). */
+#define RESET_POWER_ON (1u << 0)
+#define RESET_EXTERNAL (1u << 1)
+#define RESET_BROWN_OUT (1u << 2)
+#define RESET_WATCHDOG (1u << 3)
+#define RESET_JTAG (1u << 4)
 
 /* Motor modes. */
 enum { MODE_STOP = 0, MODE_VOLTAGE = 1, MODE_FREQUENCY = 2 };
@@ -75,6 +95,7 @@ typedef struct {
     uint8_t tach_pulses_per_rev;
     uint8_t capabilities;
     char model[16]; /* ASCII, NUL-padded */
+    uint8_t reset_reason; /* v2: RESET_* bits */
 } proto_hello_t;
 
 typedef struct {
@@ -138,14 +159,18 @@ uint8_t proto_encode_ack(uint8_t *out, uint16_t seq, uint8_t cmd_type, uint16_t 
 uint8_t proto_encode_nack(uint8_t *out, uint16_t seq, uint8_t cmd_type, uint16_t cmd_seq,
                           uint8_t reason);
 
-/* Payload size of a known frame type, or -1 if unknown. */
+/* Payload size of a known frame type in protocol v2, or -1 if unknown. */
 int8_t proto_payload_size(uint8_t type);
+/* ... in a given version (HELLO differs between v1 and v2). */
+int8_t proto_payload_size_v(uint8_t version, uint8_t type);
 
 void proto_decoder_init(proto_decoder_t *d);
 /* Called for every accepted host command frame. Device -> host frames that arrive at the
  * device are validated and counted as frames like any other, but not passed on. */
 typedef void (*proto_command_cb)(const proto_command_t *cmd, void *ctx);
-/* Feed one byte (the decision rules are those of the host's StreamDecoder fed byte by byte). */
-void proto_decoder_feed(proto_decoder_t *d, uint8_t byte, proto_command_cb cb, void *ctx);
+/* Feed one byte (the decision rules are those of the host's StreamDecoder fed byte by byte).
+ * Returns the number of candidate frames whose CRC it checked (the costly part, ~20 cycles a
+ * byte on the AVR): the firmware stops decoding for the tick after that work. */
+uint8_t proto_decoder_feed(proto_decoder_t *d, uint8_t byte, proto_command_cb cb, void *ctx);
 
 #endif

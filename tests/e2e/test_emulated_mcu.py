@@ -250,8 +250,8 @@ def listener(ros_context: Any, bench: Bench) -> Iterator[Listener]:
 def test_hello_fields_and_an_uninterrupted_2khz_stream(bench: Bench, listener: Listener) -> None:
     dev = dict(listener.status['device'])
     assert dev['model'] == 'flapwing-avr'
-    assert dev['firmware'] == '1.0.0'
-    assert dev['protocol_version'] == '1'
+    assert dev['firmware'] == '1.1.0'
+    assert dev['protocol_version'] == '2'
     assert dev['sample_rate_hz'] == '2000'
     assert dev['device_watchdog_ms'] == '200'
     assert dev['device_id'] == str(0x2560)

@@ -59,7 +59,8 @@ def command_log(frame: MotorCommand, was_running: bool, was_armed: bool) -> tupl
             return INFO, 'motor: STOP command: armed (the next command may start the motor)'
         return None
     unit = 'V' if frame.mode == MotorMode.VOLTAGE else 'Hz'
-    text = f'{frame.mode.name} {frame.value:g} {unit}, ramp {frame.ramp_rate:g} {unit}/s'
+    name = MotorMode(frame.mode).name
+    text = f'{name} {frame.value:g} {unit}, ramp {frame.ramp_rate:g} {unit}/s'
     if was_running:
         return DEBUG, f'motor: {text}'
     return INFO, f'motor: started: {text}'

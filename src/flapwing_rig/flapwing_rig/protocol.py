@@ -1,10 +1,10 @@
-"""Pure codec of the flapwing rig wire protocol (version 1); no I/O, no threads.
+"""Pure codec of the flapwing rig wire protocol (version 2, decodes 1 too); no I/O, no threads.
 
 The specification is ``docs/rig-protocol.md``. In short, every frame is::
 
     offset  size  field
     0       2     sync bytes 0xA5 0x5A
-    2       1     protocol version (1)
+    2       1     protocol version (2; frames of version 1 are decoded too)
     3       1     frame type (FrameType)
     4       2     sequence number, uint16, per direction, wraps
     6       2     payload length in bytes (fixed per type, at most MAX_PAYLOAD)
@@ -18,6 +18,7 @@ never raising on any input, and counting every rejected candidate frame by reaso
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import struct
@@ -33,6 +34,7 @@ __all__ = [
     'MAX_PAYLOAD',
     'PAYLOAD_SIZES',
     'PROTOCOL_VERSION',
+    'SUPPORTED_VERSIONS',
     'SYNC',
     'Ack',
     'Capability',
@@ -49,6 +51,7 @@ __all__ = [
     'Nack',
     'NackReason',
     'RejectReason',
+    'ResetReason',
     'Sample',
     'Status',
     'StreamDecoder',
@@ -59,8 +62,11 @@ __all__ = [
     'frame_size',
 ]
 
-PROTOCOL_VERSION: Final = 1
+PROTOCOL_VERSION: Final = 2
 """Wire protocol version carried in every frame header (docs/rig-protocol.md, version history)."""
+SUPPORTED_VERSIONS: Final = (1, 2)
+"""Header versions the decoder accepts: v1 frames (recordings, older firmware) decode too; their
+layouts are v2's but for HELLO, which has no ``reset_reason`` in v1."""
 
 SYNC: Final = b'\xa5\x5a'
 """The two bytes that open every frame (alternating bit patterns, rare on an idle line)."""
@@ -163,6 +169,24 @@ class NackReason(enum.IntEnum):
     BUSY = 3
     UNSUPPORTED = 4
     FAULT = 5
+    BAD_VALUE = 6
+    """v2: a NaN or inf in a command field."""
+
+
+class ResetReason(enum.IntFlag):
+    """Why the device last (re)started: HELLO ``reset_reason`` (v2), the AVR's MCUSR bits.
+
+    0 means not known (a v1 device, or a bootloader that cleared MCUSR before the firmware).
+    """
+
+    POWER_ON = 1 << 0
+    EXTERNAL = 1 << 1
+    BROWN_OUT = 1 << 2
+    WATCHDOG = 1 << 3
+    JTAG = 1 << 4
+
+
+_RESET_UNKNOWN: Final = ResetReason(0)
 
 
 class Capability(enum.IntFlag):
@@ -217,12 +241,6 @@ class _BadPayloadError(Exception):
     """Internal: a CRC-valid payload holds a value outside its field's domain."""
 
 
-def _finite(value: float) -> float:
-    if not math.isfinite(value):
-        raise _BadPayloadError
-    return value
-
-
 # --------------------------------------------------------------------------------------------
 # Frames
 # --------------------------------------------------------------------------------------------
@@ -241,6 +259,7 @@ class Hello:
         capabilities: Capability flags.
         model: Device model name (ASCII, at most 16 characters, no NUL).
         seq: Sequence number from the frame header.
+        reset_reason: Why the device last started (v2; 0 = not known, and for v1 frames).
     """
 
     protocol_version: int
@@ -253,9 +272,11 @@ class Hello:
     capabilities: Capability
     model: str
     seq: int = 0
+    reset_reason: ResetReason = _RESET_UNKNOWN
 
     TYPE: ClassVar[FrameType] = FrameType.HELLO
-    STRUCT: ClassVar[struct.Struct] = struct.Struct('<BBBBIHHIBB16s')
+    STRUCT: ClassVar[struct.Struct] = struct.Struct('<BBBBIHHIBB16sB')
+    STRUCT_V1: ClassVar[struct.Struct] = struct.Struct('<BBBBIHHIBB16s')
 
     def _pack(self) -> bytes:
         n = 'Hello'
@@ -276,11 +297,21 @@ class Hello:
             _int(n, 'tach_pulses_per_rev', self.tach_pulses_per_rev, 'B'),
             _int(n, 'capabilities', int(self.capabilities), 'B'),
             model,
+            _int(n, 'reset_reason', int(self.reset_reason), 'B'),
         )
+
+    def _pack_v1(self) -> bytes:
+        return self._pack()[:-1]
 
     @classmethod
     def _unpack(cls, buf: bytes | bytearray, offset: int, seq: int) -> Hello:
-        v = cls.STRUCT.unpack_from(buf, offset)
+        hello = cls._unpack_v1(buf, offset, seq)
+        reason = ResetReason(buf[offset + cls.STRUCT_V1.size])
+        return dataclasses.replace(hello, reset_reason=reason)
+
+    @classmethod
+    def _unpack_v1(cls, buf: bytes | bytearray, offset: int, seq: int) -> Hello:
+        v = cls.STRUCT_V1.unpack_from(buf, offset)
         raw_model: bytes = v[10]
         model = raw_model.rstrip(b'\x00')
         if b'\x00' in model or not model.isascii():
@@ -423,16 +454,21 @@ class Nack:
 
 @dataclass(frozen=True, slots=True)
 class MotorCommand:
-    """Motor set-point (host -> device). Also feeds the device watchdog.
+    """Motor set-point (host -> device). Also feeds the device watchdog once accepted.
+
+    Decoded as sent (v2): the device, not the decoder, checks the fields and answers (NACK
+    BAD_MODE for an unknown mode, kept as a plain int; BAD_VALUE for NaN/inf; OUT_OF_RANGE).
+    The encoder refuses such fields.
 
     Attributes:
-        mode: STOP (value and ramp ignored, motor disabled at once), VOLTAGE or FREQUENCY.
+        mode: STOP (value and ramp ignored, motor disabled at once), VOLTAGE or FREQUENCY (an
+            int outside MotorMode only in a decoded frame).
         value: Target motor voltage [V] (VOLTAGE) or flap frequency [Hz] (FREQUENCY), float32.
         ramp_rate: Slew rate of the set-point [V/s or Hz/s], float32, > 0 except for STOP.
         seq: Sequence number from the frame header.
     """
 
-    mode: MotorMode
+    mode: MotorMode | int
     value: float = 0.0
     ramp_rate: float = 0.0
     seq: int = 0
@@ -455,16 +491,16 @@ class MotorCommand:
     @classmethod
     def _unpack(cls, buf: bytes | bytearray, offset: int, seq: int) -> MotorCommand:
         m, value, ramp = cls.STRUCT.unpack_from(buf, offset)
-        try:
-            mode = MotorMode(m)
-        except ValueError:
-            raise _BadPayloadError from None
-        return cls(mode, _finite(value), _finite(ramp), seq)
+        mode: MotorMode | int = MotorMode(m) if m in MotorMode._value2member_map_ else m
+        return cls(mode, value, ramp, seq)
 
 
 @dataclass(frozen=True, slots=True)
 class Tare:
     """Zero the load channels on the device: average the next ``samples`` samples and subtract.
+
+    A decoded TARE of 0 samples is the device's to refuse (NACK OUT_OF_RANGE, v2); the encoder
+    refuses it.
 
     Attributes:
         samples: Number of samples to average (1..65535).
@@ -486,8 +522,6 @@ class Tare:
     @classmethod
     def _unpack(cls, buf: bytes | bytearray, offset: int, seq: int) -> Tare:
         (n,) = cls.STRUCT.unpack_from(buf, offset)
-        if n == 0:
-            raise _BadPayloadError
         return cls(n, seq)
 
 
@@ -549,9 +583,13 @@ _CLASSES: Final[dict[int, type[Frame]]] = {
 PAYLOAD_SIZES: Final[dict[FrameType, int]] = {
     FrameType(t): cls.STRUCT.size for t, cls in _CLASSES.items()
 }
-"""Payload length in bytes of every frame type (fixed in v1)."""
+"""Payload length in bytes of every frame type (fixed per type and version; this is v2)."""
 
 _SIZES_BY_INT: Final[dict[int, int]] = {int(t): n for t, n in PAYLOAD_SIZES.items()}
+_SIZES_BY_VERSION: Final[dict[int, dict[int, int]]] = {
+    2: _SIZES_BY_INT,
+    1: {**_SIZES_BY_INT, int(FrameType.HELLO): Hello.STRUCT_V1.size},
+}
 
 
 def frame_size(frame_type: FrameType) -> int:
@@ -559,12 +597,15 @@ def frame_size(frame_type: FrameType) -> int:
     return PAYLOAD_SIZES[frame_type] + FRAME_OVERHEAD
 
 
-def encode(frame: Frame, seq: int | None = None) -> bytes:
+def encode(frame: Frame, seq: int | None = None, *, version: int = PROTOCOL_VERSION) -> bytes:
     """Encode one frame.
 
     Args:
         frame: The frame.
         seq: Sequence number to put in the header; ``None`` uses ``frame.seq``.
+        version: Header version, one of :data:`SUPPORTED_VERSIONS` (a v1 HELLO has no
+            ``reset_reason``; every other layout is the same). Hosts send GET_VERSION as v1,
+            which devices of either version answer.
 
     Returns:
         The frame's bytes, sync to CRC.
@@ -576,8 +617,11 @@ def encode(frame: Frame, seq: int | None = None) -> bytes:
     if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < SEQ_MODULO:
         msg = f'{type(frame).__name__}.seq={s!r} is not an integer in [0, 65535]'
         raise ProtocolError(msg)
-    payload = frame._pack()
-    body = _HEADER.pack(PROTOCOL_VERSION, frame.TYPE, s, len(payload)) + payload
+    if version not in SUPPORTED_VERSIONS:
+        msg = f'version={version!r} is not one of {SUPPORTED_VERSIONS}'
+        raise ProtocolError(msg)
+    payload = frame._pack_v1() if version == 1 and isinstance(frame, Hello) else frame._pack()
+    body = _HEADER.pack(version, frame.TYPE, s, len(payload)) + payload
     return SYNC + body + _CRC.pack(crc16_ccitt(body))
 
 
@@ -702,7 +746,7 @@ class StreamDecoder:
     def _scan(self, *, final: bool) -> list[Frame]:
         buf = self._buf
         counts = self._counts
-        sizes = _SIZES_BY_INT
+        by_version = _SIZES_BY_VERSION
         classes = _CLASSES
         out: list[Frame] = []
         n = len(buf)
@@ -721,7 +765,7 @@ class StreamDecoder:
             pos = i
             avail = n - pos
             if avail < HEADER_SIZE:
-                if avail >= 3 and buf[pos + 2] != PROTOCOL_VERSION:
+                if avail >= 3 and buf[pos + 2] not in by_version:
                     reason = 'bad_version'
                 elif final:
                     reason = 'truncated'
@@ -729,8 +773,9 @@ class StreamDecoder:
                     break
             else:
                 version, ftype, seq, length = _HEADER.unpack_from(buf, pos + 2)
-                expected = sizes.get(ftype)
-                if version != PROTOCOL_VERSION:
+                sizes = by_version.get(version)
+                expected = sizes.get(ftype) if sizes is not None else None
+                if sizes is None:
                     reason = 'bad_version'
                 elif length > MAX_PAYLOAD or (expected is not None and length != expected):
                     reason = 'bad_length'
@@ -770,7 +815,10 @@ class StreamDecoder:
                 pos = end
                 continue
             try:
-                frame = cls._unpack(buf, pos + HEADER_SIZE, seq)
+                if version == 1 and cls is Hello:
+                    frame: Frame = Hello._unpack_v1(buf, pos + HEADER_SIZE, seq)
+                else:
+                    frame = cls._unpack(buf, pos + HEADER_SIZE, seq)
             except _BadPayloadError:
                 counts['bad_payload'] += 1
                 skipped += end - pos

@@ -1,7 +1,8 @@
 """The firmware's C codec (firmware/src/proto.c, compiled for the host) against the Python codec.
 
-Golden bytes: every device frame the firmware sends (HELLO, SAMPLE, ACK, NACK) must be
-byte-identical to ``flapwing_rig.protocol.encode`` of the same fields. Decoding: a host byte
+Golden bytes: every device frame the firmware sends (HELLO with its v2 reset reason, SAMPLE, ACK,
+NACK with every reason, BAD_VALUE included) must be byte-identical to
+``flapwing_rig.protocol.encode`` of the same fields. Decoding: a host byte
 stream with valid commands, garbage, flipped bits, cut frames, bad versions/lengths/payloads and
 unknown types must give the same accepted commands and the same per-reason reject counts in C
 (fed one byte at a time, as the UART interrupt delivers them) as ``StreamDecoder`` fed the same
@@ -29,6 +30,7 @@ from flapwing_rig.protocol import (
     Nack,
     NackReason,
     RejectReason,
+    ResetReason,
     Sample,
     Status,
     StreamDecoder,
@@ -112,17 +114,18 @@ def _random_device_frames(rng: np.random.Generator, n: int) -> list[tuple[Frame,
             fw = tuple(int(v) for v in rng.integers(0, 256, 3))
             model = ''.join(chr(c) for c in rng.integers(33, 127, int(rng.integers(1, 17))))
             ints = [int(rng.integers(0, hi)) for hi in (2**32, 2**16, 2**16, 2**32, 256, 16)]
-            h = Hello(1, fw, ints[0], ints[1], ints[2], ints[3], ints[4], Capability(ints[5]),
-                      model)  # fmt: skip
+            reset = ResetReason(int(rng.integers(0, 32)))
+            h = Hello(2, fw, ints[0], ints[1], ints[2], ints[3], ints[4], Capability(ints[5]),
+                      model, reset_reason=reset)  # fmt: skip
             line = (f'hello {seq} {fw[0]} {fw[1]} {fw[2]} {h.device_id} {h.sample_rate_hz} '
                     f'{h.watchdog_ms} {h.load_full_scale_counts} {h.tach_pulses_per_rev} '
-                    f'{int(h.capabilities)} {model}')  # fmt: skip
+                    f'{int(h.capabilities)} {model} {int(reset)}')  # fmt: skip
             out.append((h, seq, line))
         elif kind == 2:
             a = Ack(int(rng.integers(0, 256)), int(rng.integers(0, 65536)))
             out.append((a, seq, f'ack {seq} {a.acked_type} {a.acked_seq}'))
         else:
-            reason = NackReason(int(rng.integers(1, 6)))
+            reason = NackReason(int(rng.integers(1, 7)))  # BAD_VALUE (6) included
             k = Nack(int(rng.integers(0, 256)), int(rng.integers(0, 65536)), reason)
             out.append((k, seq, f'nack {seq} {k.nacked_type} {k.nacked_seq} {int(reason)}'))
     return out
@@ -137,7 +140,7 @@ def test_crc_check_value(codec: CodecHost) -> None:
 def test_worked_example_sample_is_byte_identical(codec: CodecHost) -> None:
     # docs/rig-protocol.md section 9
     doc = bytes.fromhex(
-        'a55a0102 2a001a00 e8030000 e02e0000 ccdeffff 2800 0700 400d0300 7017 dc05 0100 71f1'
+        'a55a0202 2a001a00 e8030000 e02e0000 ccdeffff 2800 0700 400d0300 7017 dc05 0100 bb1a'
     )
     assert codec.ask('sample 42 1000 12000 -8500 40 7 200000 6000 1500 1') == doc.hex()
 
@@ -146,8 +149,9 @@ def test_device_frames_are_byte_identical_to_the_python_encoder(codec: CodecHost
     rng = np.random.default_rng(16)
     frames = _random_device_frames(rng, 400)
     # the firmware's own HELLO, as main.c fills it
-    hello = Hello(1, (1, 0, 0), 0x2560, 2000, 200, 8388607, 1, Capability(15), 'flapwing-avr')
-    frames.append((hello, 0, 'hello 0 1 0 0 9568 2000 200 8388607 1 15 flapwing-avr'))
+    hello = Hello(2, (1, 1, 0), 0x2560, 2000, 200, 8388607, 1, Capability(15), 'flapwing-avr',
+                  reset_reason=ResetReason.WATCHDOG)  # fmt: skip
+    frames.append((hello, 0, 'hello 0 1 1 0 9568 2000 200 8388607 1 15 flapwing-avr 8'))
     mismatches = [
         (line, encode(frame, seq=seq).hex(), got)
         for frame, seq, line in frames
@@ -156,6 +160,8 @@ def test_device_frames_are_byte_identical_to_the_python_encoder(codec: CodecHost
     assert not mismatches, mismatches[:3]
     kinds = {type(f).__name__ for f, _, _ in frames}
     assert kinds == {'Sample', 'Hello', 'Ack', 'Nack'}
+    reasons = {f.reason for f, _, _ in frames if isinstance(f, Nack)}
+    assert NackReason.BAD_VALUE in reasons
 
 
 def _host_stream(rng: np.random.Generator, n: int) -> bytes:
@@ -163,7 +169,14 @@ def _host_stream(rng: np.random.Generator, n: int) -> bytes:
     out = bytearray()
     seq = 0
     for _ in range(n):
-        kind = int(rng.integers(0, 4))
+        kind = int(rng.integers(0, 5))
+        version = 1 if rng.random() < 0.2 else 2  # v1 host frames decode too
+        if kind == 4:  # a device frame (validated and counted, not passed on): v1 or v2 HELLO
+            hello = Hello(2, (1, 1, 0), 1, 2000, 200, 1, 1, Capability(15), 'x',
+                          reset_reason=ResetReason.POWER_ON)  # fmt: skip
+            out += encode(hello, seq=seq, version=version)
+            seq = (seq + 1) % 65536
+            continue
         if kind == 0:
             mode = MotorMode(int(rng.integers(0, 3)))
             frame: Frame = MotorCommand(mode, float(rng.uniform(0, 12)), float(rng.uniform(0, 50)))
@@ -173,7 +186,7 @@ def _host_stream(rng: np.random.Generator, n: int) -> bytes:
             frame = Heartbeat(int(rng.integers(0, 2**32)))
         else:
             frame = GetVersion()
-        buf = bytearray(encode(frame, seq=seq))
+        buf = bytearray(encode(frame, seq=seq, version=version))
         seq = (seq + 1) % 65536
         damage = int(rng.integers(0, 10))
         if damage == 0:  # one flipped bit
@@ -187,13 +200,17 @@ def _host_stream(rng: np.random.Generator, n: int) -> bytes:
         elif damage == 3:  # bad version / length, CRC fixed up so only that rule applies
             field = int(rng.integers(0, 2))
             if field == 0:
-                buf[2] = int(rng.integers(2, 256))
+                buf[2] = int(rng.choice([0, int(rng.integers(3, 256))]))
             else:
                 buf[6] = int(rng.integers(0, 256))
             crc = crc16_ccitt(bytes(buf[2:-2]))
             buf[-2:] = crc.to_bytes(2, 'little')
-        elif damage == 4:  # CRC-valid bad payload or unknown type
-            if rng.random() < 0.5:
+        elif damage == 4:  # CRC-valid: fields for the device to refuse (v2), bad payload, unknown
+            if rng.random() < 0.25:  # a NACK of reason 0: bad payload
+                nack = bytearray(b'\xa5\x5a\x02\x04') + seq.to_bytes(2, 'little') + b'\x04\x00'
+                nack += b'\x81\x01\x00\x00'
+                buf = nack + crc16_ccitt(bytes(nack[2:])).to_bytes(2, 'little') + buf
+            elif rng.random() < 0.5:
                 bad = bytearray(encode(MotorCommand(MotorMode.VOLTAGE, 1.0, 1.0), seq=seq))
                 choice = int(rng.integers(0, 3))
                 if choice == 0:
@@ -231,14 +248,19 @@ def test_decoder_agrees_with_the_python_decoder_on_a_damaged_stream(codec: Codec
     assert stats[10] == st.bytes_pending
     host = [f for f in frames if isinstance(f, MotorCommand | Tare | Heartbeat | GetVersion)]
     assert len(commands) == len(host) > 500
+    # v2: commands the device must answer with a NACK reach it (mode 3, NaN, TARE 0)
+    assert any(isinstance(f, MotorCommand) and int(f.mode) == 3 for f in host)
+    assert any(isinstance(f, MotorCommand) and np.isnan(f.value) for f in host)
+    assert any(isinstance(f, Tare) and f.samples == 0 for f in host)
     for words, frame in zip(commands, host, strict=True):
         ftype, seq, mode, value, ramp, samples, token = words
         assert int(seq) == frame.seq
         if isinstance(frame, MotorCommand):
             assert int(ftype) == 0x81
             assert int(mode) == int(frame.mode)
-            assert np.float32(float(value)) == np.float32(frame.value)
-            assert np.float32(float(ramp)) == np.float32(frame.ramp_rate)
+            for got, want in ((value, frame.value), (ramp, frame.ramp_rate)):
+                g, w = np.float32(float(got)), np.float32(want)
+                assert g == w or (np.isnan(g) and np.isnan(w))
         elif isinstance(frame, Tare):
             assert int(ftype) == 0x82
             assert int(samples) == frame.samples

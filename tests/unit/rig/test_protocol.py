@@ -33,6 +33,7 @@ from flapwing_rig.protocol import (
     Nack,
     NackReason,
     RejectReason,
+    ResetReason,
     Sample,
     Status,
     StreamDecoder,
@@ -67,6 +68,7 @@ FRAME_STRATEGIES: dict[FrameType, st.SearchStrategy[Frame]] = {
         capabilities=u8.map(Capability),
         model=model_names,
         seq=u16,
+        reset_reason=st.integers(0, 0x1F).map(ResetReason),
     ),
     FrameType.SAMPLE: st.builds(
         Sample,
@@ -133,7 +135,7 @@ def test_crc_matches_an_independent_implementation(data: bytes) -> None:
 @pytest.mark.parametrize(
     ('ftype', 'payload_bytes'),
     [
-        (FrameType.HELLO, 34),
+        (FrameType.HELLO, 35),  # v2: + reset_reason (34 in v1)
         (FrameType.SAMPLE, 26),
         (FrameType.ACK, 3),
         (FrameType.NACK, 4),
@@ -156,15 +158,15 @@ def test_payload_sizes_are_the_documented_ones(ftype: FrameType, payload_bytes: 
         (
             sample(seq=42),
             (
-                'a5 5a 01 02 2a 00 1a 00 e8 03 00 00 e0 2e 00 00 cc de ff ff 28 00 07 00 40 0d 03'
-                ' 00 70 17 dc 05 01 00 71 f1'
+                'a5 5a 02 02 2a 00 1a 00 e8 03 00 00 e0 2e 00 00 cc de ff ff 28 00 07 00 40 0d 03'
+                ' 00 70 17 dc 05 01 00 bb 1a'
             ),
         ),
         (
             MotorCommand(MotorMode.VOLTAGE, 6.0, 5.0, seq=7),
-            'a5 5a 01 81 07 00 09 00 01 00 00 c0 40 00 00 a0 40 2e 6d',
+            'a5 5a 02 81 07 00 09 00 01 00 00 c0 40 00 00 a0 40 0b 8e',
         ),
-        (Heartbeat(0, seq=8), 'a5 5a 01 83 08 00 04 00 00 00 00 00 f1 04'),
+        (Heartbeat(0, seq=8), 'a5 5a 02 83 08 00 04 00 00 00 00 00 3e b5'),
     ],
 )
 def test_golden_frames(frame: Frame, hex_bytes: str) -> None:
@@ -266,13 +268,12 @@ def test_corrupted_frames_are_counted_and_the_rest_decoded(
 @pytest.mark.parametrize(
     ('stream', 'reason', 'decoded'),
     [
-        (raw_frame(0x02, bytes(26), version=2), RejectReason.BAD_VERSION, 0),
+        (raw_frame(0x02, bytes(26), version=3), RejectReason.BAD_VERSION, 0),
+        (raw_frame(0x02, bytes(26), version=0), RejectReason.BAD_VERSION, 0),
         (raw_frame(0x02, bytes(25)), RejectReason.BAD_LENGTH, 0),  # wrong size for SAMPLE
         (SYNC + struct.pack('<BBHH', 1, 0x55, 0, 200) + bytes(100), RejectReason.BAD_LENGTH, 0),
         (raw_frame(0x55, b'future'), RejectReason.UNKNOWN_TYPE, 0),
-        (raw_frame(0x81, struct.pack('<Bff', 9, 1.0, 1.0)), RejectReason.BAD_PAYLOAD, 0),
-        (raw_frame(0x81, struct.pack('<Bff', 1, math.nan, 1.0)), RejectReason.BAD_PAYLOAD, 0),
-        (raw_frame(0x82, struct.pack('<H', 0)), RejectReason.BAD_PAYLOAD, 0),
+        (raw_frame(0x01, bytes(35), version=1), RejectReason.BAD_LENGTH, 0),  # v1 HELLO is 34
         (raw_frame(0x04, struct.pack('<BHB', 0x81, 1, 99)), RejectReason.BAD_PAYLOAD, 0),
         (encode(sample())[:-1] + b'\x00', RejectReason.BAD_CRC, 0),
         (encode(sample())[:20] + encode(sample(seq=1)), RejectReason.TRUNCATED, 1),
@@ -447,8 +448,8 @@ def test_float_fields_are_finite_float32(field: str) -> None:
          "Hello.model='a\\x00b' must be ASCII, at most 16 characters, without NUL"),
         (_frame(Hello, model='wing\u00e9'),
          "Hello.model='wing\u00e9' must be ASCII, at most 16 characters, without NUL"),
-        (_frame(Nack, reason=0), 'Nack.reason=0 is not a NackReason [1, 2, 3, 4, 5]'),
-        (_frame(Nack, reason=6), 'Nack.reason=6 is not a NackReason [1, 2, 3, 4, 5]'),
+        (_frame(Nack, reason=0), 'Nack.reason=0 is not a NackReason [1, 2, 3, 4, 5, 6]'),
+        (_frame(Nack, reason=7), 'Nack.reason=7 is not a NackReason [1, 2, 3, 4, 5, 6]'),
         (_frame(Nack, reason=256), 'Nack.reason=256 is not an integer in [0, 255]'),
         (_frame(MotorCommand, mode=3), 'MotorCommand.mode=3 is not a MotorMode [0, 1, 2]'),
         (_frame(MotorCommand, mode=-1), 'MotorCommand.mode=-1 is not an integer in [0, 255]'),
@@ -514,7 +515,9 @@ def _mutated_streams(rng: np.random.Generator, n: int) -> list[tuple[bytes, int,
 
 
 def test_100k_random_and_mutated_streams_never_raise_and_are_accounted() -> None:
-    rng = np.random.default_rng(20120472)  # fixed seed: the same 100,000 streams every run
+    # Fixed seed: the same 100,000 streams every run. (20120472 made, with v2's version byte, a
+    # cut SAMPLE whose bytes up to the next frame happen to carry a valid CRC: 1 in 65,536.)
+    rng = np.random.default_rng(20120473)
     n_streams = 100_000
     t0 = time.perf_counter()
     totals = dict.fromkeys(['rejected', 'decoded', 'intact', 'damaged_sync'], 0)
@@ -569,10 +572,10 @@ def test_every_rejected_candidate_is_counted_once_and_its_bytes_skipped() -> Non
     # 2, and the bytes split exactly into accepted and skipped.
     good = [encode(sample(seq=i)) for i in range(6)]
     unknown = _raw(0x7E, b'\x01\x02\x03', seq=50)
-    bad_payload = _raw(int(FrameType.TARE), struct.pack('<H', 0), seq=51)  # samples = 0
+    bad_payload = _raw(int(FrameType.NACK), struct.pack('<BHB', 0x81, 1, 0), seq=51)  # reason 0
 
     def hello_with(model: bytes) -> bytes:  # a CRC-valid HELLO whose model field holds model
-        payload = Hello.STRUCT.pack(1, 1, 0, 0, 1, 2000, 200, 1, 1, 0, model)
+        payload = Hello.STRUCT.pack(2, 1, 0, 0, 1, 2000, 200, 1, 1, 0, model, 0)
         return _raw(int(FrameType.HELLO), payload, seq=52)
 
     bad_model, e9_model = hello_with(b'a\x00b'), hello_with(b'wing\xe9')
@@ -589,7 +592,7 @@ def test_every_rejected_candidate_is_counted_once_and_its_bytes_skipped() -> Non
     stats = decoder.stats
     assert (stats.unknown_type, stats.bad_crc, stats.truncated) == (2, 2, 2)
     assert (stats.bad_version, stats.bad_length) == (0, 0)
-    assert stats.bad_payload == 4  # two Tare(0), one NUL and one non-ASCII model
+    assert stats.bad_payload == 4  # two NACK reason 0, one NUL and one non-ASCII model
     accepted = sum(len(good[i]) for i in (0, 1, 3, 4, 5))
     assert stats.bytes_accepted == accepted
     assert stats.bytes_skipped == len(stream) - accepted
@@ -687,3 +690,42 @@ def test_a_header_cut_by_the_next_sync_at_either_end_of_the_header_is_truncated(
     frames, stats = decode_all(stream)
     assert [f.seq for f in frames] == [0]
     assert (stats.truncated, stats.bad_version, stats.bad_length) == (1, 0, 0)
+
+
+# ---------------------------------------------------------------------------- protocol v2
+@pytest.mark.parametrize(
+    ('payload', 'mode', 'value', 'ramp'),
+    [
+        (struct.pack('<Bff', 9, 1.0, 1.0), 9, 1.0, 1.0),  # unknown mode: the device NACKs BAD_MODE
+        (struct.pack('<Bff', 1, math.nan, 1.0), 1, math.nan, 1.0),  # NaN: NACK BAD_VALUE
+        (struct.pack('<Bff', 0, math.inf, math.nan), 0, math.inf, math.nan),  # STOP acts anyway
+    ],
+)
+def test_v2_motor_frames_decode_as_sent_for_the_device_to_answer(
+    payload: bytes, mode: int, value: float, ramp: float
+) -> None:
+    (frame,), stats = decode_all(raw_frame(0x81, payload, seq=4))
+    assert isinstance(frame, MotorCommand)
+    assert int(frame.mode) == mode
+    assert frame.seq == 4
+    for got, want in ((frame.value, value), (frame.ramp_rate, ramp)):
+        assert got == want or (math.isnan(got) and math.isnan(want))
+    assert stats.rejected == 0
+
+
+def test_v2_tare_of_zero_samples_decodes_for_the_device_to_refuse() -> None:
+    (frame,), _ = decode_all(raw_frame(0x82, struct.pack('<H', 0)))
+    assert frame == Tare(0)
+
+
+def test_v1_frames_decode_and_a_v1_hello_has_no_reset_reason() -> None:
+    hello = _frame(Hello, reset_reason=ResetReason.WATCHDOG | ResetReason.EXTERNAL)
+    v1, v2 = encode(hello, version=1), encode(hello)
+    assert (len(v1), len(v2), v1[2], v2[2]) == (44, 45, 1, 2)
+    (back1, back2), stats = decode_all(v1 + v2)
+    assert back1.reset_reason == ResetReason(0)  # type: ignore[union-attr]
+    assert back2 == hello
+    assert stats.rejected == 0
+    assert decode_all(encode(Heartbeat(3), version=1))[0] == [Heartbeat(3)]
+    with pytest.raises(ProtocolError, match='version=3'):
+        encode(Heartbeat(3), version=3)

@@ -341,7 +341,10 @@ class StreamingDevice:
                 msg = f'{self.backend} device {self.port!r} is not open'
                 raise DeviceError(msg)
             seq = self._tx_seq
-            data = encode(frame, seq=seq)
+            # GET_VERSION goes out as a v1 frame (same layout): a device of either version
+            # answers it, so an older one is refused by name, not by a handshake timeout
+            version = 1 if isinstance(frame, GetVersion) else PROTOCOL_VERSION
+            data = encode(frame, seq=seq, version=version)
             try:
                 transport.write(data)
             except DeviceLostError as err:

@@ -55,6 +55,7 @@ from flapwing_rig.protocol import (
     MotorMode,
     Nack,
     NackReason,
+    ResetReason,
     Sample,
     Status,
     StreamDecoder,
@@ -586,6 +587,7 @@ class VirtualRig:
             | Capability.WATCHDOG
             | Capability.CURRENT_SENSE,
             model=fw.model,
+            reset_reason=ResetReason.POWER_ON,  # the virtual device never resets by itself
         )
 
     def link_up(self) -> None:
@@ -749,6 +751,13 @@ class VirtualRig:
         self._latched |= latch
 
     def _execute(self, frame: Frame) -> None:
+        """One host frame (protocol v2, docs/rig-protocol.md 5.1 and 5.4, as the firmware).
+
+        Every MOTOR and TARE is answered. STOP acts whatever its other fields hold; an unknown
+        mode is NACK BAD_MODE, a NaN/inf field NACK BAD_VALUE, a value or ramp outside the
+        limits NACK OUT_OF_RANGE, without touching the motor. Only accepted MOTOR commands and
+        HEARTBEATs feed the watchdog: a host stuck re-sending a refused command lets it trip.
+        """
         self._stats['commands'] += 1
         self._streaming = self._link_up
         t = self.time_s
@@ -758,7 +767,9 @@ class VirtualRig:
         elif isinstance(frame, Heartbeat):
             self._last_alive = t
         elif isinstance(frame, Tare):
-            if self._tare_left > 0:
+            if frame.samples == 0:
+                self._nack(frame, NackReason.OUT_OF_RANGE)
+            elif self._tare_left > 0:
                 self._nack(frame, NackReason.BUSY)
             else:
                 self._tare_left = frame.samples
@@ -766,32 +777,35 @@ class VirtualRig:
                 self._tare_sum[:] = 0.0
                 self._ack(frame)
         elif isinstance(frame, MotorCommand):
-            self._last_alive = t
-            if frame.mode == MotorMode.STOP:
+            mode = int(frame.mode)
+            if mode == MotorMode.STOP:
+                self._last_alive = t
                 self._stop()
                 self._ack(frame)
-            elif frame.mode == MotorMode.VOLTAGE:
-                if not (
-                    0.0 <= frame.value <= fw.max_voltage_v
-                    and 0.0 < frame.ramp_rate <= fw.max_ramp_v_per_s
-                ):
-                    self._nack(frame, NackReason.OUT_OF_RANGE)
-                    return
+                return
+            if mode not in (MotorMode.VOLTAGE, MotorMode.FREQUENCY):
+                self._nack(frame, NackReason.BAD_MODE)
+                return
+            if not (math.isfinite(frame.value) and math.isfinite(frame.ramp_rate)):
+                self._nack(frame, NackReason.BAD_VALUE)
+                return
+            if mode == MotorMode.VOLTAGE:
+                v_max, r_max = fw.max_voltage_v, fw.max_ramp_v_per_s
+            else:
+                v_max, r_max = fw.max_frequency_hz, fw.max_ramp_hz_per_s
+            if not (0.0 <= frame.value <= v_max and 0.0 < frame.ramp_rate <= r_max):
+                self._nack(frame, NackReason.OUT_OF_RANGE)
+                return
+            self._last_alive = t
+            if mode == MotorMode.VOLTAGE:
                 self._start(MotorMode.VOLTAGE, frame.ramp_rate)
                 self._v_target = frame.value
-                self._ack(frame)
             else:
-                if not (
-                    0.0 <= frame.value <= fw.max_frequency_hz
-                    and 0.0 < frame.ramp_rate <= fw.max_ramp_hz_per_s
-                ):
-                    self._nack(frame, NackReason.OUT_OF_RANGE)
-                    return
                 if self._mode != MotorMode.FREQUENCY:
                     self._f_set = self.config.motor.steady_frequency_hz(self._v)
                 self._start(MotorMode.FREQUENCY, frame.ramp_rate)
                 self._f_target = frame.value
-                self._ack(frame)
+            self._ack(frame)
         # Device-to-host frames arriving at the device are ignored (counted as commands).
 
     def _start(self, mode: MotorMode, ramp: float) -> None:
