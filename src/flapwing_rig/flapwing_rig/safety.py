@@ -51,7 +51,7 @@ from dataclasses import dataclass
 from typing import Final
 
 from flapwing_rig.errors import ConfigError
-from flapwing_rig.protocol import MotorCommand, MotorMode, NackReason, Status
+from flapwing_rig.protocol import MotorCommand, MotorMode, NackReason, ResetReason, Status
 
 __all__ = [
     'BACKLOG_ACK_FACTOR',
@@ -61,6 +61,7 @@ __all__ = [
     'Decision',
     'MotorSupervisor',
     'hello_is_restart',
+    'reset_reason_text',
 ]
 
 REJECT_REASONS: Final = (
@@ -575,3 +576,18 @@ _UNAVAILABLE: Final = {
     'device_unavailable': 'no device connected (reconnecting)',
     'no_device_watchdog': 'the device announced no watchdog (watchdog_ms 0): refusing to drive',
 }
+
+
+def reset_reason_text(reason: int) -> str:
+    """The HELLO ``reset_reason`` (protocol v2, the AVR's MCUSR bits) for logs and diagnostics.
+
+    Args:
+        reason: :class:`~flapwing_rig.protocol.ResetReason` bits.
+
+    Returns:
+        E.g. ``'power_on'``, ``'watchdog'`` (the firmware's hang guard reset the chip),
+        ``'brown_out|external'``; ``'unknown'`` for 0 (a v1 device, or a bootloader that cleared
+        MCUSR).
+    """
+    names = [flag.name.lower() for flag in ResetReason if flag.name and reason & flag]
+    return '|'.join(names) if names else 'unknown'
