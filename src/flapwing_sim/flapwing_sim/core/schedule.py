@@ -53,6 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from flapwing_sim.core.cases import settled_cases
 from flapwing_sim.core.params import ModelParams
 from flapwing_sim.core.sweep import reduced_frequency, stiffness_parameter
+from flapwing_sim.core.sweep.trends import parabola_vertex
 from flapwing_sim.errors import ParameterError
 
 __all__ = [
@@ -354,7 +355,7 @@ class Schedule:
                 'torsional_stiffness': float(self.torsional_stiffness[i]),
                 'stiffness_parameter': float(self.stiffness_parameter[i]),
                 'reduced_frequency': float(self.reduced_frequency[i]),
-                'objective_value': _num(self.objective_value[i]),
+                'objective_value': num_or_none(self.objective_value[i]),
                 'note': self.note[i],
             }
             for i in range(self.frequency.size)
@@ -467,7 +468,8 @@ class Schedule:
         return cls.from_dict(data if isinstance(data, dict) else {}, str(p))
 
 
-def _num(v: float) -> float | None:
+def num_or_none(v: float) -> float | None:
+    """``float(v)``, or None where it is not finite (JSON has no NaN)."""
     return float(v) if math.isfinite(v) else None
 
 
@@ -478,16 +480,6 @@ def _float(v: object) -> float:
         return float(v)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return math.nan
-
-
-def _parabola_vertex(u: FloatArray, v: FloatArray) -> float:
-    """Abscissa of the vertex of the parabola through three points (u increasing)."""
-    d0, d2 = u[1] - u[0], u[1] - u[2]
-    den = d0 * (v[1] - v[2]) - d2 * (v[1] - v[0])
-    if den == 0.0:
-        return float(u[1])
-    us = u[1] - 0.5 * (d0 * d0 * (v[1] - v[2]) - d2 * d2 * (v[1] - v[0])) / den
-    return float(min(max(us, u[0]), u[2]))
 
 
 @dataclass
@@ -700,7 +692,8 @@ def compute_schedule(
                 )
         else:
             if p.ok[k - 1] and p.ok[k + 1]:
-                optimum[i] = math.exp(_parabola_vertex(u[k - 1 : k + 2], v[k - 1 : k + 2]))
+                us = parabola_vertex(u[k - 1 : k + 2], v[k - 1 : k + 2])[0]
+                optimum[i] = math.exp(min(max(us, u[k - 1]), u[k + 1]))
             else:
                 optimum[i] = math.exp(u[k])
                 notes[i].append('next to unsettled cases')

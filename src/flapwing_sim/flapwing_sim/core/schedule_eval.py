@@ -29,14 +29,11 @@ from flapwing_sim.core.schedule import (
     default_fixed_grid,
     design_space,
     evaluate_cases,
+    num_or_none,
 )
 from flapwing_sim.errors import ParameterError
 
 __all__ = ['ProgrammeEvaluation', 'evaluate_programme', 'programme_means']
-
-
-def _num(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,10 +112,10 @@ def _nan(v: float | None) -> float:
 def _case_row(m: CaseMetrics, i: int) -> dict[str, Any]:
     return {
         'torsional_stiffness': float(m.torsional_stiffness[i]),
-        'mean_thrust': _num(float(m.mean_thrust[i])),
-        'mean_power': _num(float(m.mean_power[i])),
-        'propulsive_efficiency': _num(float(m.propulsive_efficiency[i])),
-        'thrust_coefficient': _num(float(m.thrust_coefficient[i])),
+        'mean_thrust': num_or_none(float(m.mean_thrust[i])),
+        'mean_power': num_or_none(float(m.mean_power[i])),
+        'propulsive_efficiency': num_or_none(float(m.propulsive_efficiency[i])),
+        'thrust_coefficient': num_or_none(float(m.thrust_coefficient[i])),
         'settled': bool(m.settled[i]),
     }
 
@@ -143,10 +140,10 @@ def programme_means(m: CaseMetrics, forward_speed: float) -> dict[str, Any]:
     eta = thrust * forward_speed / power if power > 0.0 and forward_speed > 0.0 else math.nan
     cf = float(np.mean(m.thrust_coefficient))
     return {
-        'mean_thrust': _num(thrust) if ok else None,
-        'mean_power': _num(power) if ok else None,
-        'propulsive_efficiency': _num(eta) if ok else None,
-        'thrust_coefficient': _num(cf) if ok else None,
+        'mean_thrust': num_or_none(thrust) if ok else None,
+        'mean_power': num_or_none(power) if ok else None,
+        'propulsive_efficiency': num_or_none(eta) if ok else None,
+        'thrust_coefficient': num_or_none(cf) if ok else None,
         'settled': ok,
     }
 

@@ -63,8 +63,8 @@ def _json_list(values: NDArray[Any]) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in values]
 
 
-def _parabola_vertex(u: FloatArray, v: FloatArray) -> tuple[float, float]:
-    """Vertex of the parabola through three points (u non-uniform allowed)."""
+def parabola_vertex(u: FloatArray, v: FloatArray) -> tuple[float, float]:
+    """Vertex (abscissa, value) of the parabola through three points (u non-uniform allowed)."""
     d0, d2 = u[1] - u[0], u[1] - u[2]
     den = d0 * (v[1] - v[2]) - d2 * (v[1] - v[0])
     if den == 0.0:
@@ -118,7 +118,7 @@ def optimum_curve(
         y_opt[i], v_opt[i] = y[j], values[i, j]
         if 0 < j < ny - 1 and valid[i, j - 1] and valid[i, j + 1]:
             interior[i] = True
-            us, vs = _parabola_vertex(u[j - 1 : j + 2], values[i, j - 1 : j + 2])
+            us, vs = parabola_vertex(u[j - 1 : j + 2], values[i, j - 1 : j + 2])
             y_opt[i] = 10.0**us if grid.y.log else us
             v_opt[i] = vs
     return OptimumCurve(metric, grid.x.key, grid.y.key, grid.x.values, y_opt, v_opt, index,
