@@ -10,8 +10,8 @@ zero-load reading, ``d`` a linear drift [counts/s] and ``t`` the device time. :f
 estimates ``o``, ``K`` (and ``d`` when the plan returns to zero often enough to separate it from
 the loads) by ordinary least squares over every measured point, one channel at a time, and turns
 ``K`` into the rig's parameters: ``s = 1 / diag(K)`` and ``M = inv(diag(s) K)``. Standard errors
-come from the residual scatter (``sigma^2 = RSS / dof``) and are propagated to ``s`` and ``M`` by
-the delta method.
+come from the residual scatter (``sigma^2 = RSS / dof``, never below the points' own averaging
+noise) and are propagated to ``s`` and ``M`` by the delta method.
 
 Also here: the plan file (:func:`load_plan`), the settling criterion of a step
 (:class:`SettleDetector`), the zero step (:func:`fit_zero`), the flap-angle scale from the two
@@ -156,7 +156,11 @@ class Plan:
             'zero_dwell_s': self.zero_dwell_s,
             'local_g_m_s2': self.local_g_m_s2,
             'points': [
-                {**s.entry, 'force_n': [float(s.force_n[0]), float(s.force_n[1])]}
+                {
+                    **s.entry,
+                    'dwell_s': s.dwell_s,
+                    'force_n': [float(s.force_n[0]), float(s.force_n[1])],
+                }
                 for s in self.loads
             ],
         }
@@ -640,13 +644,17 @@ def fit_loads(
         b, *_ = np.linalg.lstsq(x, c[:, ch], rcond=None)
         beta[ch] = b
         resid_c[:, ch] = c[:, ch] - x @ b
+        # The points' own averaging noise (white noise over each dwell) is a floor: with few
+        # residual degrees of freedom RSS/dof can fall below it by chance (3 dof: a third of
+        # the time by half or more), which would make the errors too small.
+        ns = np.array([pt.std_counts[ch] / math.sqrt(pt.samples) for pt in points])
+        if zero_noise is not None:
+            ns = np.append(ns, zero_noise.offset_se_counts[ch])
+        floor = float(np.sqrt(np.mean(ns**2)))
         if dof > 0:
-            sigma[ch] = math.sqrt(float(resid_c[:, ch] @ resid_c[:, ch]) / dof)
+            sigma[ch] = max(math.sqrt(float(resid_c[:, ch] @ resid_c[:, ch]) / dof), floor)
         else:
-            ns = np.array([pt.std_counts[ch] / math.sqrt(pt.samples) for pt in points])
-            if zero_noise is not None:
-                ns = np.append(ns, zero_noise.offset_se_counts[ch])
-            sigma[ch] = float(np.sqrt(np.mean(ns**2)))
+            sigma[ch] = floor
     if dof <= 0:
         warnings.append(
             'no residual degree of freedom: standard errors from the sample noise only '

@@ -39,9 +39,11 @@ RAW_FIELDS = (
     'motor_voltage_mv',
     'motor_current_ma',
     'status',
+    'stamp_s',
 )
 """Columns of ``rig/raw`` (std_msgs/Float64MultiArray, one row per SAMPLE; float64 holds every
-int32/uint32 field exactly)."""
+int32/uint32 field exactly; ``stamp_s`` is the sample's stamp on the node clock [s], as on
+rig/wrench, to 0.3 us)."""
 
 _NS = 1_000_000_000
 
@@ -137,7 +139,7 @@ def motor_command(mode: int, value: float = 0.0, ramp_rate: float = 0.0) -> Moto
     return MotorCommand(mode=mode, value=float(value), ramp_rate=float(ramp_rate))
 
 
-def raw_message(rows: list[tuple[int, ...]]) -> Float64MultiArray:
+def raw_message(rows: list[tuple[float, ...]]) -> Float64MultiArray:
     """``rig/raw``: the raw SAMPLE fields of a batch, rows x :data:`RAW_FIELDS` (row-major)."""
     msg = Float64MultiArray()
     msg.layout.dim = [

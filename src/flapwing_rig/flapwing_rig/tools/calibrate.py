@@ -83,6 +83,9 @@ _MOTOR_ENABLED = int(Status.MOTOR_ENABLED)
 _TARED = int(Status.TARED)
 _SATURATION = int(Status.SATURATION_X | Status.SATURATION_Z)
 _U32 = 1 << 32
+LOAD_LATENCY_S = 0.06
+"""Time from a load change to its counts, beyond which samples count [s]: the virtual rig
+polls its load file every 20 ms of device time and sends batches every 4 ms."""
 
 
 class _InterruptedError(Exception):
@@ -185,7 +188,8 @@ class RigLink:
 
         self.node, self.executor = node, executor
         self.rows: collections.deque[tuple[float, ...]] = collections.deque()
-        self.frequencies: collections.deque[float] = collections.deque(maxlen=4000)
+        # (stamp [s], frequency [Hz]) of rig/flap_state
+        self.frequencies: collections.deque[tuple[float, float]] = collections.deque(maxlen=20000)
         self.device: dict[str, str] = {}
         self.motor: dict[str, str] = {}
         ns = node.get_namespace().rstrip('/')
@@ -199,7 +203,9 @@ class RigLink:
             node.create_subscription(
                 FlapState,
                 f'{rig_name}/flap_state',
-                lambda m: self.frequencies.append(m.frequency),
+                lambda m: self.frequencies.append(
+                    (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.frequency)
+                ),
                 sample_qos(),
             ),
             node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10),
@@ -306,13 +312,20 @@ class RigLink:
         m.header.stamp = self.node.get_clock().now().to_msg()
         self._cmd.publish(m)
 
+    def now_s(self) -> float:
+        """The node clock [s] (the clock of the rig's stamps)."""
+        return float(self.node.get_clock().now().nanoseconds) * 1e-9
+
     def drain(self) -> np.ndarray:
-        """Raw rows received since the last call, shape (n, 9), device time unwrapped [us]."""
+        """Raw rows received since the last call, shape (n, 10) (conversions.RAW_FIELDS).
+
+        The device time (column 0) is unwrapped [us].
+        """
         rows = []
         while self.rows:
             rows.append(self.rows.popleft())
         if not rows:
-            return np.empty((0, 9))
+            return np.empty((0, 10))
         a = np.array(rows, dtype=float)
         for i in range(len(a)):
             us = int(a[i, 0])
@@ -347,9 +360,12 @@ class Operator:
 def _measure(
     link: RigLink, label: str, dwell_s: float, settle_timeout_s: float, *, load_step: bool
 ) -> np.ndarray:
-    """Wait for settled counts, then average ``dwell_s``: the rows of the dwell."""
-    link.spin(0.15)  # the load reaches the counts (load file polled every 20 ms)
-    link.drain()
+    """Wait for settled counts, then average ``dwell_s``: the rows of the dwell.
+
+    Only samples stamped after the load was applied count (a subscriber that lags behind on a
+    loaded machine would otherwise see the previous load's steady counts as settled).
+    """
+    since = link.now_s() + LOAD_LATENCY_S
     det = SettleDetector()
     t0 = time.monotonic()
     kept: list[np.ndarray] = []
@@ -358,6 +374,7 @@ def _measure(
     while True:
         link.spin(0.05)
         rows = link.drain()
+        rows = rows[rows[:, 9] >= since]
         if len(rows):
             got_any = True
             if load_step and np.any(rows[:, 8].astype(np.int64) & _MOTOR_ENABLED):
@@ -468,10 +485,16 @@ def _measure_motor(
         for v in m.voltages_v:
             print(f'motor: {v:g} V, settling {m.settle_s:g} s', flush=True)
             refresh = functools.partial(link.command, VOLTAGE, v)
-            link.spin(m.settle_s + v / 5.0, refresh=refresh)
+            start = link.now_s() + m.settle_s + v / 5.0  # the ramp at the rig's 5 V/s default
+            end = start + m.dwell_s
+            # until a state stamped after the dwell has arrived (a lagging subscriber), bounded
+            deadline = time.monotonic() + m.settle_s + v / 5.0 + m.dwell_s + 10.0
+            while time.monotonic() < deadline and not (
+                link.frequencies and link.frequencies[-1][0] >= end
+            ):
+                link.spin(0.1, refresh=refresh)
+            freqs = np.array([f for t, f in link.frequencies if start <= t < end], dtype=float)
             link.frequencies.clear()
-            link.spin(m.dwell_s, refresh=refresh)
-            freqs = np.array(link.frequencies, dtype=float)
             if link.motor.get('trip_reason'):
                 msg = f'motor step: the rig stopped the motor ({link.motor["trip_reason"]})'
                 raise StepError(msg)
