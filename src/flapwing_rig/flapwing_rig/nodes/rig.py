@@ -84,7 +84,7 @@ from flapwing_rig.protocol import (
     Tare,
 )
 from flapwing_rig.protocol import MotorCommand as DeviceMotorCommand
-from flapwing_rig.safety import MotorSupervisor, hello_is_restart
+from flapwing_rig.safety import MotorSupervisor, hello_is_restart, reset_reason_text
 from flapwing_rig.signal_chain import CycleTracker, DeviceClock, FlapTracker, HostTare
 from flapwing_sim.ros_common import (
     ERROR,
@@ -168,6 +168,7 @@ class RigNode(LifecycleNode):
         self.host_tare = HostTare(cfg.tare_samples)
         self.active = False
         self.reconnects = 0
+        self.device_resets = 0  # HELLOs that said the device restarted on a running link
         self.reconnect_attempts = 0
         self.last_lost_reason = ''
         # The node's own event times (time.monotonic(); -inf: never), for latency checks.
@@ -696,9 +697,19 @@ class RigNode(LifecycleNode):
             # The handshake HELLO, or the answer to a repeated GET_VERSION: its sequence
             # number continues the device's stream, so the device did not restart.
             return
-        self.get_logger().warning(
+        self.device_resets += 1
+        reason = reset_reason_text(hello.reset_reason)
+        # any restart is a stop the node did not command (it disarms); the chip's own hang
+        # guard (watchdog) or a brown-out is a fault worth an error
+        log = (
+            self.get_logger().warning
+            if reason in ('power_on', 'external')
+            else self.get_logger().error
+        )
+        log(
             f'the device announced itself again ({hello.model}) with sequence number '
-            f'{hello.seq} after {prev_seq}: it restarted; motor stopped'
+            f'{hello.seq} after {prev_seq}: it restarted (reset reason: {reason}); motor '
+            'stopped, disarmed until a STOP command'
         )
         self._trip('device_reset')
         self.hello = hello
@@ -941,6 +952,8 @@ class RigNode(LifecycleNode):
             rep.add('protocol_version', hello.protocol_version)
             rep.add('sample_rate_hz', hello.sample_rate_hz)
             rep.add('device_watchdog_ms', hello.watchdog_ms)
+            rep.add('reset_reason', reset_reason_text(hello.reset_reason))
+        rep.add('device_resets', self.device_resets)
         rep.add('frame_rate_hz', rate)
         rep.add('samples_received', st.samples_received)
         rep.add('frames_received', st.frames_received)
@@ -1000,7 +1013,7 @@ class RigNode(LifecycleNode):
         sup = self.supervisor
         cmd = sup.command
         rep.add('running', sup.running)
-        rep.add('mode', cmd.mode.name if cmd is not None else 'STOP')
+        rep.add('mode', MotorMode(cmd.mode).name if cmd is not None else 'STOP')
         rep.add('value', cmd.value if cmd is not None else 0.0)
         rep.add('ramp_rate', cmd.ramp_rate if cmd is not None else 0.0)
         rep.add('armed', sup.armed)
