@@ -229,6 +229,7 @@ def test_steps_cut_at_setpoint_changes_and_status_words(ros_context: Any, execut
     assert not est.steps
     bench.k, bench.theta = 0, 0.0
     bench.command(FREQUENCY_MODE, 4.0)
+    assert spin_until(executor, lambda: est._stats['command'].count >= 1, timeout=5.0)
     n_before = len(bench.reports)
     for _ in range(chunks):
         bench.publish(per_chunk, est)

@@ -341,6 +341,7 @@ import struct  # noqa: E402
 __all__ += [
     'flap_state_from_cdr',
     'flap_state_with_angle_from_cdr',
+    'motor_command_from_cdr',
     'power_electrical_from_cdr',
     'twist_frequency_from_cdr',
     'wrench_from_cdr',
@@ -387,6 +388,21 @@ def flap_state_with_angle_from_cdr(raw: bytes) -> tuple[int, float, float, float
     endian, sec, nsec, off = _cdr_header_end(raw)
     angle, _rate, phase, freq = struct.unpack_from(endian + 'dddd', raw, off)
     return sec * NS_PER_S + nsec, phase, freq, angle
+
+
+def motor_command_from_cdr(raw: bytes) -> tuple[int, int, float]:
+    """``(stamp ns, mode, value)`` of a serialized flapwing_msgs/MotorCommand.
+
+    Raises:
+        struct.error: Truncated or malformed bytes.
+    """
+    endian = '<' if raw[1] & 1 else '>'
+    sec, nsec, strlen = struct.unpack_from(endian + 'iII', raw, 4)
+    pos = 12 + strlen  # relative to the end of the 4-byte encapsulation header
+    (mode,) = struct.unpack_from('B', raw, 4 + pos)
+    pos = (pos + 1 + 7) & ~7
+    (value,) = struct.unpack_from(endian + 'd', raw, 4 + pos)
+    return sec * NS_PER_S + nsec, int(mode), float(value)
 
 
 def power_electrical_from_cdr(raw: bytes) -> tuple[int, float]:

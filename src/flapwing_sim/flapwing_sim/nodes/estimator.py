@@ -89,6 +89,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue, SetParametersResult
 from rcl_interfaces.srv import SetParameters
 from rclpy.client import Client
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -132,7 +133,8 @@ STREAM_QUEUE_DEPTH = 2048
 #: Stamps this much older than the newest of their stream are a backwards time jump [s] (a
 #: replayed bag looping); smaller steps back are reordering and only drop the sample.
 BACKWARD_JUMP_S = 0.5
-#: A step's end waits this long [s] (wall) for its samples to arrive, then is cut with what came.
+#: A step's end waits for its samples up to its end; when the bench streams have been quiet this
+#: long [s] (wall: the rig stopped publishing, a replay ended) it is cut with what came.
 STEP_DATA_WAIT_S = 2.0
 #: MotorCommand.STOP (flapwing_msgs/MotorCommand): the motor stopped, not a step.
 STOP_MODE = 0
@@ -299,12 +301,16 @@ class EstimatorNode(Node):
         # the settled steps so far (what every fit covers).
         self._setpoint: tuple[int, float] | None = None
         self._step_begin: float | None = None
-        self._cuts: list[tuple[float, float, float]] = []  # (start, end, wall time queued)
+        self._cuts: list[tuple[float, float]] = []  # (start, end) [s]
         self.steps: list[StepData] = []
         self.steps_skipped = 0
         self.step_notes: list[str] = []
         self.resets = 0
         self._generation = 0
+        # Newest stamp per bench stream, and after a reset the streams whose samples of the old
+        # time base may still be queued (their newest stamp then) [s].
+        self._last_stamp: dict[str, float] = {}
+        self._stale_before_jump: dict[str, float] = {}
         self.reports = 0
         self.failed_windows = 0
         self.excluded_cycles = 0
@@ -343,11 +349,13 @@ class EstimatorNode(Node):
             (FlapState, 'rig/flap_state', self._on_flap_state),
             (WingTwist, 'sim/twist', self._on_twist),
             (Power, 'rig/power', self._on_power),
+            # Set-point changes cut the steps. The controller re-sends its command at >= 5 Hz
+            # (20 Hz from freq_sweep, 80 Hz in a replay at --rate 4): a queue of the streams'
+            # depth, drained like them, so no change is lost behind the sample streams (with
+            # the rig's depth of 50 and one message per wake-up, half were lost at --rate 4).
+            (MotorCommand, 'rig/motor_command', self._on_motor_command),
         ):
             draining_subscription(self, msg_type, topic, handler, qos, raw=True)
-        # Set-point changes cut the steps (the controller re-sends its command at >= 5 Hz).
-        self.create_subscription(MotorCommand, 'rig/motor_command', self._on_motor_command,
-                                 cycle_qos())  # fmt: skip
         # The simulator's settled flag (per cycle): push_trim waits for it.
         self.sim_settled = False
         self.push_blocked = ''
@@ -358,7 +366,11 @@ class EstimatorNode(Node):
             CycleMetrics, 'sim/cycle', self._on_sim_cycle, cycle_qos(), raw=True
         )
         self._pub = self.create_publisher(ValidationReport, 'estimator/report', cycle_qos())
-        self._timer = self.create_timer(POLL_PERIOD, self._on_poll)
+        # On the steady clock, not the ROS clock: with use_sim_time a paused or finished replay
+        # stops /clock, and the fits queued meanwhile must still start and be collected.
+        self._timer = self.create_timer(
+            POLL_PERIOD, self._on_poll, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self._diagnostics = DiagnosticsPublisher(self, 'none', self.config.diagnostics_period)
         self._diagnostics.add('comparison', self._diag_comparison)
         self._diagnostics.add('trim', self._diag_trim)
@@ -467,24 +479,47 @@ class EstimatorNode(Node):
             self._raw_failed('rig/wrench', err)
             return
         t = self._t_ns(ns)
-        self._check_backwards('rig/wrench', self._meas, t)
+        if not self._accept('rig/wrench', t):
+            return
         self.comparator.add_measured(t, fx, fz)
         newer = not len(self._meas) or t > self._meas.last_time
         if newer and math.isfinite(fx) and math.isfinite(fz):
             self._meas.append(t, (fx, fz))
         self._stats['rig/wrench'].seen()
 
-    def _check_backwards(self, topic: str, buf: RingBuffer, t: float) -> None:
-        """Reset everything when a stream's stamps jump back (a bag looping or restarting)."""
-        if len(buf) and t < buf.last_time - BACKWARD_JUMP_S:
-            self.reset(f'{topic} stamps went back by {buf.last_time - t:.3f} s')
+    def _accept(self, topic: str, t: float) -> bool:
+        """Check a bench stream's stamp ``t`` [s]: False for a sample of the old time base.
 
-    def reset(self, reason: str) -> None:
+        A stamp more than :data:`BACKWARD_JUMP_S` older than the stream's newest starts a new
+        time base (a bag looping or restarting): everything is reset. The other streams may
+        still have samples of the old time base queued; each of them is dropped until that
+        stream's own stamps go back too.
+        """
+        floor = self._stale_before_jump.get(topic)
+        if floor is not None:
+            if t >= floor - BACKWARD_JUMP_S:
+                return False
+            del self._stale_before_jump[topic]  # this stream has jumped as well
+        else:
+            last = self._last_stamp.get(topic)
+            if last is not None and t < last - BACKWARD_JUMP_S:
+                self.reset(f'{topic} stamps went back by {last - t:.3f} s', topic)
+        self._last_stamp[topic] = max(t, self._last_stamp.get(topic, -math.inf))
+        return True
+
+    def reset(self, reason: str, topic: str = '') -> None:
         """Forget the samples, the steps, queued fits and the trim (a new time base).
 
         A fit still running is left to finish; its result is discarded (generation count).
+
+        Args:
+            reason: What happened (logged).
+            topic: The stream whose stamps jumped back ('' for none): the other streams' samples
+                of the old time base are dropped until their stamps go back too.
         """
         self.resets += 1
+        self._stale_before_jump = {k: v for k, v in self._last_stamp.items() if k != topic}
+        self._last_stamp = {}
         self.get_logger().warning(
             f'{reason} (a replayed bag looping or restarting?): estimator reset; '
             f'{len(self.steps)} settled step(s) and the trim forgotten'
@@ -512,7 +547,8 @@ class EstimatorNode(Node):
             self._raw_failed('rig/flap_state', err)
             return
         t = self._t_ns(ns)
-        self._check_backwards('rig/flap_state', self._phase, t)
+        if not self._accept('rig/flap_state', t):
+            return
         self._stats['flap'].seen()
         newer = not len(self._phase) or t > self._phase.last_time
         if newer and math.isfinite(phase) and math.isfinite(f):
@@ -528,30 +564,34 @@ class EstimatorNode(Node):
             self._raw_failed('rig/power', err)
             return
         t = self._t_ns(ns)
+        if not self._accept('rig/power', t):
+            return
         self._stats['power'].seen()
         newer = not len(self._power) or t > self._power.last_time
         if newer and math.isfinite(electrical):
             self._power.append(t, (electrical,))
 
-    def _on_motor_command(self, msg: MotorCommand) -> None:
+    def _on_motor_command(self, data: bytes) -> None:
         """A set-point change ends the step in progress (refreshes of the same one do not)."""
+        try:
+            ns, mode, value = conv.motor_command_from_cdr(data)
+        except (struct.error, IndexError) as err:
+            self._raw_failed('rig/motor_command', err)
+            return
         self._stats['command'].seen()
-        ns = conv.time_to_ns(msg.header.stamp)
         if ns <= 0:  # unstamped: the node clock (the ROS clock: /clock with use_sim_time)
             ns = int(self.get_clock().now().nanoseconds)
             if ns <= 0:
                 return  # use_sim_time before the first /clock
         t = self._t_ns(ns)
-        if self._step_begin is not None and t < self._step_begin - BACKWARD_JUMP_S:
-            self.reset(f'rig/motor_command stamps went back by {self._step_begin - t:.3f} s')
-        mode = int(msg.mode)
-        value = float(msg.value) if mode != STOP_MODE else 0.0
-        key = (mode, value)
+        if not self._accept('rig/motor_command', t):
+            return
+        key = (mode, value if mode != STOP_MODE else 0.0)
         if key == self._setpoint:
             return
         if self._setpoint is not None and self._setpoint[0] != STOP_MODE:
             assert self._step_begin is not None
-            self._cuts.append((self._step_begin, t, time.monotonic()))
+            self._cuts.append((self._step_begin, t))
         self._setpoint = key
         self._step_begin = t
 
@@ -682,14 +722,17 @@ class EstimatorNode(Node):
     def _cut_steps(self) -> None:
         """Cut the ended steps whose samples have arrived (or waited long enough)."""
         while self._cuts:
-            start, end, queued = self._cuts[0]
+            start, end = self._cuts[0]
             arrived = (
                 len(self._meas) > 0
                 and len(self._phase) > 0
                 and self._meas.last_time >= end
                 and self._phase.last_time >= end
             )
-            if not arrived and time.monotonic() - queued < STEP_DATA_WAIT_S:
+            # Wait for the samples up to the step's end (the node may lag behind a fast
+            # replay or a loaded machine by seconds), unless the streams went quiet.
+            quiet = min(self._stats['rig/wrench'].age(), self._stats['flap'].age())
+            if not arrived and quiet < STEP_DATA_WAIT_S:
                 return
             self._cuts.pop(0)
             self._cut_step(start, end)
@@ -820,7 +863,7 @@ class EstimatorNode(Node):
             self._trim.wall_s.append(wall)
         self.get_logger().info(
             f'fit over {fit.steps} settled step(s) ({freqs} Hz): '
-            f'U = {fit.forward_speed:.5g} ± {fit.forward_speed_stderr:.2g} m/s, {status}; '
+            f'U = {fit.forward_speed:.6g} ± {fit.forward_speed_stderr:.2g} m/s, {status}; '
             f'{fit.cpu_s:.2f} s CPU in the worker, {wall:.2f} s from submit to result'
         )
 
