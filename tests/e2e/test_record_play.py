@@ -95,7 +95,12 @@ def test_recorder_finalises_on_signal(
             twist.publish(t)
             wrench.publish(w)
             time.sleep(0.001)
-        time.sleep(0.5)  # delivery; the recorder also takes what is queued when it stops
+        # Delivery: wait until the recorder's readers acknowledged every message (reliable QoS),
+        # not a fixed time a loaded machine may overrun.
+        from rclpy.duration import Duration
+
+        for pub in (twist, wrench):
+            assert pub.wait_for_all_acked(Duration(seconds=30.0)), 'recorder did not ack'
         out = stop(rec, sig)
     finally:
         node.destroy_node()
