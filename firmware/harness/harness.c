@@ -242,9 +242,9 @@ static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param) {
 
 /* Host bytes go to simavr's UART while it signals XON (its receive FIFO, 64 bytes, delivers
  * them at the line rate). This is flow control the board's USB bridge does not have: where the
- * chip's UART would overrun and drop bytes, the emulated one holds them back (the harness's 64 KiB
- * ring, then from_host_dropped). The firmware's own receive budget and ring (fw_diag) are what
- * bound its work either way. */
+ * chip's UART would overrun and drop bytes, the emulated one holds them back, at most the
+ * from_host ring's 2 KiB, then they are dropped (from_host_dropped). The firmware's own receive
+ * budget and ring (fw_diag) are what bound its work either way. */
 static void feed_uart(void) {
     while (xon && ring_used(&from_host)) {
         uint8_t b = from_host.buf[from_host.tail];
@@ -434,6 +434,7 @@ static uint32_t read_u32(uint32_t addr) {
 }
 
 static avr_cycle_count_t window_cycle0, window_sleep0; /* busy fraction since the last stats */
+static int32_t last_duty_ppm; /* the PWM duty at the driver in the last slot */
 
 static void print_stats(uint32_t diag) {
     printf("{\"event\": \"stats\", \"t_s\": %.6f, \"host_bytes\": %llu, \"device_bytes\": %llu, "
@@ -447,6 +448,7 @@ static void print_stats(uint32_t diag) {
                : 0.0);
     window_cycle0 = avr->cycle;
     window_sleep0 = sleep_cycles;
+    printf(", \"duty\": %.6f", last_duty_ppm * 1e-6);
     double span = dev.clock_t_s - dev.clock_t0_s;
     printf(", \"device\": {\"samples\": %llu, \"hellos\": %llu, \"resets\": %llu, "
            "\"max_sample_gap_ms\": %.3f, \"last_sample_s\": %.6f, \"clock_span_s\": %.6f, "
@@ -559,7 +561,11 @@ int main(int argc, char **argv) {
     avr->log = LOG_ERROR;
 
     ring_init(&to_host, 4u << 20);
-    ring_init(&from_host, 1u << 16);
+    /* 2 KiB towards the chip: the board's USB bridge does not hold back what the chip's UART
+     * cannot take (it is lost there, in overruns), so neither may this ring for long: a host
+     * flooding the link sees its excess dropped (from_host_dropped) within tens of ms instead
+     * of a backlog of seconds that delays every later frame, heartbeats included. */
+    ring_init(&from_host, 1u << 11);
 
     uint32_t flags = 0;
     avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
@@ -654,6 +660,7 @@ int main(int argc, char **argv) {
             int32_t duty = (en && pwm_on && top) ? (int32_t)((uint64_t)ocr * 1000000u / top) : 0;
             if (duty > 1000000) duty = 1000000;
             out.slot[j].duty_ppm = duty;
+            last_duty_ppm = duty;
             out.slot[j].enabled = en;
             int on = duty > 0;
             if (on != motor_on) {

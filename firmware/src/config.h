@@ -98,7 +98,8 @@
  * 1 Mbaud link carries 50 a tick; the rest is lost in the UART, counted as overruns) and passes
  * only candidate-frame bytes on; the main loop decodes at most RX_DECODE_BUDGET ring bytes a
  * tick. Measured with benchmarks/link_fuzz.py (firmware/README.md, CPU budget). */
-#define RX_ISR_BUDGET 24u
+#define RX_ISR_BUDGET 32u
 #define RX_DECODE_BUDGET 6u
+#define RX_DECODE_CHECKS 1u /* candidate frames CRC-checked a tick at most (2: 1,809 SAMPLE/s at 20 kB/s of fuzz) */
 
 #endif

@@ -658,14 +658,16 @@ static void tick(void) {
         adc_overruns++; /* still converting: leave it, its values land next tick */
     }
 
-    /* Host bytes: at most RX_DECODE_BUDGET a tick, and no more once a candidate frame was
-     * checked (CRC, maybe a command executed): the rest waits in the ring, which the
+    /* Host bytes: at most RX_DECODE_BUDGET a tick, and no more once RX_DECODE_CHECKS candidate
+     * frames were checked (CRC, maybe a command executed): the rest waits in the ring, which the
      * interrupt's budget keeps from growing without end; the decoder never blocks. */
+    uint8_t checks = 0;
     for (uint8_t n = RX_DECODE_BUDGET; n && rx_tail != rx_head; n--) {
         uint8_t tail = rx_tail;
         uint8_t b = rx_ring[tail];
         rx_tail = (uint8_t)((tail + 1u) & (RX_RING_SIZE - 1u));
-        if (proto_decoder_feed(&decoder, b, execute, 0)) break;
+        checks = (uint8_t)(checks + proto_decoder_feed(&decoder, b, execute, 0));
+        if (checks >= RX_DECODE_CHECKS) break;
     }
     if (uart_break) { /* link loss (protocol 5.2): stop at once, HELLO when it comes back */
         uart_break = 0;

@@ -472,3 +472,72 @@ def test_the_watchdog_latch_survives_stop_and_a_new_host_sees_it() -> None:
     samples = new.run(0.1)
     assert not samples[-1].status & Status.WATCHDOG_TRIPPED
     assert rig.stats.motor_starts == 2
+
+
+# ------------------------------------------------------------------ protocol v2 (issue 31)
+def _raw_motor(mode: int, value: float, ramp: float, seq: int) -> bytes:
+    """A CRC-valid MOTOR frame with any field values (the encoder refuses invalid ones)."""
+    import struct
+
+    from flapwing_rig.link_fuzz import raw_frame
+
+    return raw_frame(int(FrameType.MOTOR), struct.pack('<Bff', mode, value, ramp), seq)
+
+
+def test_stop_acts_whatever_its_ignored_fields_hold() -> None:
+    rig = rig_with()
+    host = Host(rig)
+    host.send(MotorCommand(MotorMode.VOLTAGE, 5.0, ramp_rate=50.0))
+    host.run(0.5)
+    assert rig.state.motor_enabled
+    rig.receive(_raw_motor(0, math.nan, math.inf, seq=900))
+    host.run(0.05)
+    assert not rig.state.motor_enabled
+    acks = [a.acked_seq for a in host.frames if isinstance(a, Ack)]
+    assert acks[-1] == 900
+
+
+@pytest.mark.parametrize(
+    ('mode', 'value', 'ramp', 'reason'),
+    [
+        (3, 5.0, 5.0, NackReason.BAD_MODE),
+        (255, 5.0, 5.0, NackReason.BAD_MODE),
+        (1, math.nan, 5.0, NackReason.BAD_VALUE),
+        (2, 5.0, -math.inf, NackReason.BAD_VALUE),
+        (1, 12.5, 5.0, NackReason.OUT_OF_RANGE),
+    ],
+)
+def test_every_refused_motor_frame_is_answered_and_does_not_feed_the_watchdog(
+    mode: int, value: float, ramp: float, reason: NackReason
+) -> None:
+    rig = rig_with()
+    host = Host(rig)
+    host.send(MotorCommand(MotorMode.VOLTAGE, 5.0, ramp_rate=50.0))
+    host.run(0.5)
+    last_alive = host.sent_at
+    # the refused frame every 50 ms and no heartbeat: the watchdog still trips on time
+    samples: list[Sample] = []
+    for k in range(10):
+        rig.receive(_raw_motor(mode, value, ramp, seq=1000 + k))
+        samples += host.run(0.05, heartbeat_s=None)
+    nacks = [(n.nacked_seq, n.reason) for n in host.frames if isinstance(n, Nack)]
+    assert nacks == [(1000 + k, reason) for k in range(10)]
+    enabled = [s for s in samples if s.status & Status.MOTOR_ENABLED]
+    t_off = enabled[-1].device_time_us * 1e-6 - last_alive
+    assert t_off == pytest.approx(rig.config.firmware.watchdog_s, abs=1.5 / FS)
+    assert samples[-1].status & Status.WATCHDOG_TRIPPED
+
+
+def test_tare_of_zero_samples_is_nacked_out_of_range() -> None:
+    import struct
+
+    from flapwing_rig.link_fuzz import raw_frame
+
+    rig = rig_with()
+    host = Host(rig)
+    rig.receive(raw_frame(int(FrameType.TARE), struct.pack('<H', 0), 77))
+    host.run(0.05)
+    assert [(n.nacked_seq, n.reason) for n in host.frames if isinstance(n, Nack)] == [
+        (77, NackReason.OUT_OF_RANGE)
+    ]
+    assert not rig.state.tare_offset_counts[0]

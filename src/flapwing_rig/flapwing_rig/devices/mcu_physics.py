@@ -64,11 +64,15 @@ class McuBenchConfig:
         supply_v: Motor supply voltage at the driver [V] (a 15 V bench supply; it must exceed
             the firmware's 12 V limit so that every set-point is reachable).
         batch: Sample slots per exchange with the harness (40 at 2 kHz = 20 ms).
+        fixed_inputs: Constant sensor inputs instead of the plant's, for tests of the chip's
+            front end (issue 31: each value in its own SAMPLE field): ``(load_x_counts,
+            load_z_counts, flap_counts, supply_mv, motor_mv, current_ma)``; None: the plant.
     """
 
     rig: VirtualRigConfig = dataclasses.field(default_factory=VirtualRigConfig)
     supply_v: float = 15.0
     batch: int = 40
+    fixed_inputs: tuple[int, int, int, int, int, int] | None = None
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.supply_v <= 32.0:
@@ -196,6 +200,10 @@ class McuBench:
         slots[:n, 4] = round(self.config.supply_v * 1000.0)
         slots[:n, 5] = rec['motor_mv']
         slots[:n, 6] = rec['current_ma']
+        fixed = self.config.fixed_inputs
+        if fixed is not None:
+            for col, value in zip((0, 1, 2, 4, 5, 6), fixed, strict=True):
+                slots[:n, col] = value
         out = struct.pack('<II', self.batches, n) + slots.tobytes()
         self.batches += 1
         return out

@@ -159,7 +159,27 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--saturate-axis', choices=['x', 'z', 'both'], help='which channel')
     g.add_argument('--stall-at', type=float, help='jam the mechanism at this time [s]')
     g.add_argument('--stall-for', type=float, help='... for this long [s]')
+    g.add_argument(
+        '--fixed-inputs',
+        metavar='X,Z,FLAP,SUPPLY_MV,MOTOR_MV,CURRENT_MA',
+        help='constant sensor inputs instead of the bench physics: load counts x and z, flap '
+        'counts, supply / motor voltage [mV] and motor current [mA] (tests of the front end)',
+    )
     return p
+
+
+def _fixed_inputs(text: str | None) -> tuple[int, int, int, int, int, int] | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(int(v) for v in text.split(','))
+    except ValueError:
+        values = ()
+    if len(values) != 6:
+        msg = f'--fixed-inputs {text!r}: six integers X,Z,FLAP,SUPPLY_MV,MOTOR_MV,CURRENT_MA'
+        raise ConfigError(msg)
+    x, z, flap, supply, motor, current = values
+    return x, z, flap, supply, motor, current
 
 
 def _bench_config(args: argparse.Namespace) -> tuple[McuBenchConfig, str]:
@@ -181,7 +201,12 @@ def _bench_config(args: argparse.Namespace) -> tuple[McuBenchConfig, str]:
     if faults:
         virtual['faults'] = faults
     config = DeviceConfig.from_mapping({'virtual': virtual})
-    return McuBenchConfig(rig=config.virtual.rig, supply_v=args.supply_v), args.load_model
+    bench = McuBenchConfig(
+        rig=config.virtual.rig,
+        supply_v=args.supply_v,
+        fixed_inputs=_fixed_inputs(args.fixed_inputs),
+    )
+    return bench, args.load_model
 
 
 def _set_fifo(pid: int, priority: int) -> str | None:
