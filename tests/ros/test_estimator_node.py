@@ -234,10 +234,11 @@ def test_steps_cut_at_setpoint_changes_and_status_words(ros_context: Any, execut
     for _ in range(chunks):
         bench.publish(per_chunk, est)
     assert spin_until(executor, lambda: len(bench.reports) >= n_before + 2, timeout=5.0)
-    pending = bench.reports[n_before:]
-    assert all(r.status.startswith('pending: no settled step yet') for r in pending), [
-        r.status for r in pending
-    ]
+    # Reports published before the command was taken may still be in flight: from the first
+    # report that knows of the set-point on, every one waits for the step to end.
+    words = [r.status for r in bench.reports[n_before:]]
+    first = next(i for i, w in enumerate(words) if w.startswith('pending: no settled step yet'))
+    assert all(w.startswith('pending: no settled step yet') for w in words[first:]), words
     bench.command(FREQUENCY_MODE, 5.0)  # the 4 Hz step ends at t = 3 s; the ramp starts
     for _ in range(chunks):
         bench.publish(per_chunk, est)

@@ -252,6 +252,22 @@ class _TrimState:
     wall_s: list[float] = field(default_factory=list)  # submit to result, per fit [s]
 
 
+def _append_newer(buf: RingBuffer, rows: np.ndarray) -> None:
+    """Append the ``rows`` ((m, 1 + width): stamp, values) newer than all before them.
+
+    Newer than the buffer's last stamp and than every earlier row: a stream's stamps only
+    grow, so repeats and stragglers are dropped.
+    """
+    if not rows.size:
+        return
+    t = rows[:, 0]
+    last = buf.last_time if len(buf) else -math.inf
+    before = np.maximum.accumulate(np.concatenate([[last], t[:-1]]))
+    keep = t > before
+    if np.any(keep):
+        buf.append(t[keep], rows[keep, 1:])
+
+
 class _StreamStats:
     def __init__(self) -> None:
         self.count = 0
@@ -311,6 +327,11 @@ class EstimatorNode(Node):
         # time base may still be queued (their newest stamp then) [s].
         self._last_stamp: dict[str, float] = {}
         self._stale_before_jump: dict[str, float] = {}
+        # Samples decoded since the last poll, (t, values...) per stream (see _flush).
+        self._batch_sim: list[tuple[float, float, float]] = []
+        self._batch_meas: list[tuple[float, float, float]] = []
+        self._batch_phase: list[tuple[float, float, float, float]] = []
+        self._batch_power: list[tuple[float, float]] = []
         self.reports = 0
         self.failed_windows = 0
         self.excluded_cycles = 0
@@ -458,7 +479,7 @@ class EstimatorNode(Node):
         except (struct.error, IndexError) as err:
             self._raw_failed('sim/wrench', err)
             return
-        self.comparator.add_simulated(self._t_ns(ns), fx, fz)
+        self._batch_sim.append((self._t_ns(ns), fx, fz))
         self._stats['sim/wrench'].seen()
 
     def _t_ns(self, ns: int) -> float:
@@ -481,11 +502,32 @@ class EstimatorNode(Node):
         t = self._t_ns(ns)
         if not self._accept('rig/wrench', t):
             return
-        self.comparator.add_measured(t, fx, fz)
-        newer = not len(self._meas) or t > self._meas.last_time
-        if newer and math.isfinite(fx) and math.isfinite(fz):
-            self._meas.append(t, (fx, fz))
+        self._batch_meas.append((t, fx, fz))
         self._stats['rig/wrench'].seen()
+
+    def _flush(self) -> None:
+        """Move the samples taken since the last poll into the buffers, one append per stream.
+
+        The handlers only decode and queue (a per-sample numpy append cost ~10-30 us, the
+        largest share of the node's CPU in a replay at --rate 4).
+        """
+        if self._batch_sim:
+            a = np.array(self._batch_sim, dtype=np.float64)
+            self._batch_sim = []
+            self.comparator.add_simulated(a[:, 0], a[:, 1], a[:, 2])
+        if self._batch_meas:
+            a = np.array(self._batch_meas, dtype=np.float64)
+            self._batch_meas = []
+            self.comparator.add_measured(a[:, 0], a[:, 1], a[:, 2])
+            _append_newer(self._meas, a[np.all(np.isfinite(a), axis=1)])
+        if self._batch_phase:
+            a = np.array(self._batch_phase, dtype=np.float64)
+            self._batch_phase = []
+            _append_newer(self._phase, a)
+        if self._batch_power:
+            a = np.array(self._batch_power, dtype=np.float64)
+            self._batch_power = []
+            _append_newer(self._power, a)
 
     def _accept(self, topic: str, t: float) -> bool:
         """Check a bench stream's stamp ``t`` [s]: False for a sample of the old time base.
@@ -525,6 +567,7 @@ class EstimatorNode(Node):
             f'{len(self.steps)} settled step(s) and the trim forgotten'
         )
         self._generation += 1
+        self._batch_sim, self._batch_meas, self._batch_phase, self._batch_power = [], [], [], []
         for buf in (self._meas, self._phase, self._power):
             buf.clear()
         self.comparator.reset()
@@ -550,9 +593,8 @@ class EstimatorNode(Node):
         if not self._accept('rig/flap_state', t):
             return
         self._stats['flap'].seen()
-        newer = not len(self._phase) or t > self._phase.last_time
-        if newer and math.isfinite(phase) and math.isfinite(f):
-            self._phase.append(t, (float(phase), f, angle if math.isfinite(angle) else math.nan))
+        if math.isfinite(phase) and math.isfinite(f):
+            self._batch_phase.append((t, phase, f, angle if math.isfinite(angle) else math.nan))
         if self.config.frequency_source in ('rig', 'auto'):
             self._last_rig_frequency_wall = time.monotonic()
             self.comparator.set_frequency(f)
@@ -567,9 +609,8 @@ class EstimatorNode(Node):
         if not self._accept('rig/power', t):
             return
         self._stats['power'].seen()
-        newer = not len(self._power) or t > self._power.last_time
-        if newer and math.isfinite(electrical):
-            self._power.append(t, (electrical,))
+        if math.isfinite(electrical):
+            self._batch_power.append((t, electrical))
 
     def _on_motor_command(self, data: bytes) -> None:
         """A set-point change ends the step in progress (refreshes of the same one do not)."""
@@ -622,6 +663,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------- windows
     def _on_poll(self) -> None:
         self._collect_pushes()
+        self._flush()
         self._cut_steps()
         for _ in range(100):  # bounded: a stalled stream cannot spin here
             before = self.comparator.window_start
