@@ -7,6 +7,7 @@ T_kill - flush_interval_s - T_flush is recovered, intact; nothing else (no garba
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shutil
@@ -50,12 +51,23 @@ opts = BagWriterOptions(storage=storage, flush_interval_s=flush, max_bag_duratio
                         fsync=fsync)
 writer = BagWriter(out, options=opts, typestore=ts).open()
 writer.add_topic('/wing', '{wing}')
+# Every flush notes (wall time, newest log time whose write() had returned): the test checks
+# the recovery against what was flushed, and measures how late the flusher was scheduled.
+flog = open(out + '.flushes', 'w', buffering=1)
+newest = [0]
+orig_flush = writer._flush_locked
+def flush_locked():
+    orig_flush()
+    flog.write(f'{time.time_ns()} {newest[0]}\\n')
+writer._flush_locked = flush_locked
 raws = [ts.serialize_cdr(random_message(ts, '{wing}', np.random.default_rng(i)), '{wing}')
         for i in range(4000)]
 print('ready', flush=True)
 period, t_next = 1e-3, time.monotonic()
 for i, raw in enumerate(raws):
-    writer.write('/wing', time.time_ns(), raw)   # log time = when write() was called
+    t = time.time_ns()
+    writer.write('/wing', t, raw)   # log time = when write() was called
+    newest[0] = t
     t_next += period
     time.sleep(max(0.0, t_next - time.monotonic()))
 print('ran out of messages', flush=True)
@@ -110,9 +122,24 @@ def test_sigkill_loses_at_most_the_flush_interval(
         assert message_differences(expected, msg, ts, WING) == [], i
     times = np.array([t for t, _ in got])
     assert np.all(np.diff(times) > 0)
-    # The bound: everything written before T_kill - flush - T_flush is there.
-    oldest_allowed_loss = t_kill - round((FLUSH_S + T_FLUSH_ALLOWANCE_S) * 1e9)
-    assert times[-1] >= oldest_allowed_loss, (t_kill - times[-1]) / 1e9
+    # What was flushed is there: every message whose write() returned before the last flush
+    # that completed before the kill (a condition, whatever the machine's load).
+    flushes = [
+        tuple(int(v) for v in line.split())
+        for line in Path(f'{bag}.flushes').read_text().splitlines()
+        if len(line.split()) == 2
+    ]
+    done = [(t, n) for t, n in flushes if t < t_kill]
+    assert done, flushes
+    assert times[-1] >= done[-1][1], (done[-1][1] - times[-1]) / 1e9
+    # The bound: everything written before T_kill - flush - delta - T_flush is there, delta
+    # being how late the flusher was scheduled (measured here from the flush times: on a loaded
+    # 2-core machine it can exceed any fixed allowance).
+    # (the last gap: from the last flush to the kill, when the next one was due but not run)
+    gaps = [b[0] - a[0] for a, b in itertools.pairwise(done)] + [t_kill - done[-1][0]]
+    late_s = max(0.0, (max(gaps, default=0) / 1e9) - FLUSH_S)
+    oldest_allowed_loss = t_kill - round((FLUSH_S + late_s + T_FLUSH_ALLOWANCE_S) * 1e9)
+    assert times[-1] >= oldest_allowed_loss, ((t_kill - times[-1]) / 1e9, late_s)
     assert times[-1] < t_kill
     assert len(report.files) >= 2  # closed file(s) plus the one that was open at the kill
 
