@@ -233,6 +233,7 @@ class GraphRunner:
         env: extra environment for the children (on top of this process's environment).
         log: where prefixed output lines go (default stdout); ``None`` keeps them only in memory.
         on_line: optional callback ``(process_name, line)`` for every output line.
+        cwd: working directory of the processes (default: this process's).
     """
 
     def __init__(
@@ -244,8 +245,10 @@ class GraphRunner:
         env: Mapping[str, str] | None = None,
         log: TextIO | None = sys.stdout,
         on_line: Callable[[str, str], None] | None = None,
+        cwd: Path | None = None,
     ) -> None:
         self._specs = list(specs)
+        self._cwd = cwd
         self._namespace = namespace
         self._base_dir = base_dir
         self._env = {
@@ -298,6 +301,7 @@ class GraphRunner:
         proc = subprocess.Popen(
             cmd,
             env={**self._env, **spec.env},
+            cwd=self._cwd,
             text=True,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

@@ -46,6 +46,7 @@ launch:
   - arg: {name: dwell_cycles, default: '12', description: settled cycles per step}
   - arg: {name: sweep_json, default: /tmp/flapwing-sweep.json, description: programme results (JSON)}
   - arg: {name: respawn, default: 'false', description: restart a crashed simulator/estimator/recorder/live}
+  - arg: {name: rig_respawn, default: 'false', description: "restart a crashed rig node (after >= 1 s: the device watchdog has stopped the motor; it comes back disarmed)"}
 
   - push_ros_namespace: {namespace: $(var namespace)}
 
@@ -83,6 +84,8 @@ launch:
       exec: rig
       name: rig
       launch-prefix: nice -n $(var rig_nice)
+      respawn: $(var rig_respawn)
+      respawn_delay: 1.0
       param:
         - from: $(find-pkg-share flapwing_rig)/config/rig.yaml
         - {name: autostart, value: true}

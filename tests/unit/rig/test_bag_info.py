@@ -110,3 +110,41 @@ def test_unreadable_bag_points_to_recover(tmp_path: Path, capsys: pytest.Capture
         summarize_bag(bag)
     assert bag_info.main([str(bag)]) == 1
     assert 'recover' in capsys.readouterr().err
+
+
+def test_gaps_use_header_stamps_where_the_type_has_one(tmp_path: Path) -> None:
+    # 1 kHz samples published in batches of 10 (one receive time per batch), 3 samples lost:
+    # on the header stamps that is 1 gap; on the receive times every batch boundary would be.
+    from flapwing_rig.bags.info import has_header, header_stamp_ns
+
+    ws = 'geometry_msgs/msg/WrenchStamped'
+    bag = tmp_path / 'stamped'
+    period = 1_000_000
+    with BagWriter(bag, typestore=TS) as w:
+        w.add_topic('/w', ws)
+        for k in range(1000):
+            if 500 <= k <= 502:
+                continue  # the lost samples: a 4-period step
+            stamp = T0 + k * period
+            msg = TS.types[ws](
+                TS.types['std_msgs/msg/Header'](
+                    TS.types['builtin_interfaces/msg/Time'](stamp // 10**9, stamp % 10**9), 'x'
+                ),
+                TS.types['geometry_msgs/msg/Wrench'](
+                    TS.types['geometry_msgs/msg/Vector3'](1.0, 0.0, 0.0),
+                    TS.types['geometry_msgs/msg/Vector3'](0.0, 0.0, 0.0),
+                ),
+            )
+            data = bytes(TS.serialize_cdr(msg, ws))
+            assert header_stamp_ns(data) == stamp
+            w.write('/w', T0 + (k // 10) * 10 * period + 7_000_000, data)  # batch arrival
+    topic = summarize_bag(bag).topics[0]
+    assert topic.gap_clock == 'header'
+    assert topic.gaps == 1
+    assert topic.max_gap_s == pytest.approx(4e-3)
+    assert topic.median_period_s == pytest.approx(1e-3)
+    assert topic.max_gap_at_ns == T0 + 499 * period
+    assert 'Gap clock' in summarize_bag(bag).format()
+    # types without a header (and constants before the fields) keep the receive times
+    assert not has_header('uint64 data\n')
+    assert has_header('uint8 STOP=0  # a constant\nstd_msgs/Header header\nuint8 mode\n')

@@ -1,12 +1,18 @@
 """Summary of a bag (``ros2 bag info`` plus rates and gaps), computed with rosbags only.
 
-Rates and gaps use the log (receive) times the recorder stored, which is what shows dropped or
-delayed messages; the header stamps are the publisher's business.
+Rates use the log (receive) times the recorder stored. Gaps use the messages' header stamps
+where the type has a ``std_msgs/Header`` first field (the sample time the publisher assigned):
+a batch of samples published together arrives at one receive time but is not a gap, while a
+lost sample is a stamp step of two periods whatever the delivery did. Topics without a header
+fall back to the log times; each topic says which clock its gap columns use (``gap_clock``:
+``'header'`` or ``'log'``). The stamp is read from the CDR bytes (its first 8 bytes after the
+encapsulation header), so no message is deserialised.
 """
 
 from __future__ import annotations
 
 import json
+import struct
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -42,10 +48,13 @@ class TopicSummary:
         first_ns: First message time [ns since epoch]; 0 if none.
         last_ns: Last message time [ns since epoch]; 0 if none.
         median_period_s: Median inter-message interval [s]; 0 with fewer than 2 messages.
-        max_gap_s: Largest inter-message interval [s]; 0 with fewer than 2 messages.
-        max_gap_at_ns: Time of the message that starts the largest interval [ns].
-        gaps: Intervals longer than ``gap_factor`` x median period.
+        max_gap_s: Largest inter-message interval [s] on ``gap_clock``; 0 with fewer than 2.
+        max_gap_at_ns: Time of the message that starts the largest interval [ns] (on
+            ``gap_clock``).
+        gaps: Intervals longer than ``gap_factor`` x median period (on ``gap_clock``).
         qos: Offered QoS of the publishers, as rosbag2 short strings (e.g. 'reliable/volatile/10').
+        gap_clock: ``'header'`` (header stamps) or ``'log'`` (receive times): what the median
+            period, the max gap and the gap count use.
     """
 
     name: str
@@ -59,6 +68,7 @@ class TopicSummary:
     max_gap_at_ns: int
     gaps: int
     qos: tuple[str, ...] = ()
+    gap_clock: str = 'log'
 
 
 @dataclass(frozen=True)
@@ -121,6 +131,7 @@ class BagSummary:
                     'max_gap_s': t.max_gap_s,
                     'max_gap_at_ns': t.max_gap_at_ns,
                     'gaps': t.gaps,
+                    'gap_clock': t.gap_clock,
                     'qos': list(t.qos),
                 }
                 for t in self.topics
@@ -142,7 +153,10 @@ class BagSummary:
             f'Messages:  {self.message_count}',
         ]
         lines.extend(f'Custom:    {k} = {v}' for k, v in self.custom_data.items())
-        header = ('Topic', 'Type', 'Count', 'Rate Hz', 'Max gap s', f'Gaps>{self.gap_factor:g}x')
+        header = (
+            'Topic', 'Type', 'Count', 'Rate Hz', 'Max gap s', f'Gaps>{self.gap_factor:g}x',
+            'Gap clock',
+        )  # fmt: skip
         rows = [
             (
                 t.name,
@@ -151,17 +165,22 @@ class BagSummary:
                 f'{t.rate_hz:.2f}',
                 f'{t.max_gap_s:.4f}',
                 str(t.gaps),
+                t.gap_clock,
             )
             for t in self.topics
         ]
         widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-        align = ('<', '<', '>', '>', '>', '>')
+        align = ('<', '<', '>', '>', '>', '>', '<')
 
         def fmt(row: tuple[str, ...]) -> str:
             return '  '.join(f'{c:{a}{w}}' for c, a, w in zip(row, align, widths, strict=True))
 
         lines += ['', fmt(header), '  '.join('-' * w for w in widths)]
         lines.extend(fmt(r) for r in rows)
+        lines.append(
+            'Rates: log (receive) times. Gaps: header stamps (publisher sample times) where the '
+            'type has a header, else log times.'
+        )
         return '\n'.join(lines)
 
 
@@ -206,6 +225,32 @@ def _qos_short(qos: object) -> str:
     return f'{rel}/{dur}/{getattr(qos, "depth", "?")}'
 
 
+def has_header(msgdef: object) -> bool:
+    """Whether a message definition's first field is a ``std_msgs/Header``.
+
+    Args:
+        msgdef: rosbags ``Connection.msgdef`` (``(format, text)`` or the text).
+    """
+    text = msgdef[1] if isinstance(msgdef, tuple) else msgdef
+    if not isinstance(text, str):
+        return False
+    for raw in text.splitlines():
+        line = raw.split('#', 1)[0].strip()
+        if not line or '=' in line:  # blank, comment, or a constant (uint8 STOP=0)
+            continue
+        return line.split()[0] in ('std_msgs/Header', 'std_msgs/msg/Header', 'Header')
+    return False
+
+
+def header_stamp_ns(data: bytes | memoryview) -> int | None:
+    """The header stamp [ns] of a CDR-serialised message whose first field is a Header."""
+    if len(data) < 12:
+        return None
+    fmt = '<iI' if data[1] == 1 else '>iI'  # encapsulation: CDR_LE (0x0001) or CDR_BE
+    sec, nsec = struct.unpack_from(fmt, data, 4)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
 def summarize_bag(
     path: Path | str,
     *,
@@ -241,12 +286,21 @@ def summarize_bag(
                 short = _qos_short(q)
                 if short not in qos[c.topic]:
                     qos[c.topic].append(short)
-        for conn, t_ns, _ in reader.messages(connections=conns):
+        stamped = {c.id for c in conns if has_header(getattr(c, 'msgdef', None))}
+        stamps: dict[str, list[int]] = {c.topic: [] for c in conns if c.id in stamped}
+        for conn, t_ns, data in reader.messages(connections=conns):
             times[conn.topic].append(t_ns)
+            if conn.id in stamped:
+                st = header_stamp_ns(data)
+                if st is not None:
+                    stamps[conn.topic].append(st)
     summaries = []
     for name in sorted(times):
         t = np.asarray(times[name], dtype=np.int64)
-        median, max_gap, at, gaps = interval_stats(t, gap_factor)
+        st = np.asarray(stamps.get(name, ()), dtype=np.int64)
+        # header stamps when every message had one (an unset stamp, 0, is no sample time)
+        use_header = st.size == t.size and st.size > 0 and bool(np.all(st > 0))
+        median, max_gap, at, gaps = interval_stats(st if use_header else t, gap_factor)
         first, last = (int(t.min()), int(t.max())) if t.size else (0, 0)
         rate = (t.size - 1) / ((last - first) / _NS_PER_S) if t.size > 1 and last > first else 0.0
         summaries.append(
@@ -262,6 +316,7 @@ def summarize_bag(
                 at,
                 gaps,
                 tuple(qos[name]),
+                'header' if use_header else 'log',
             )
         )
     info = load_metadata(bag) if bag.is_dir() else None

@@ -4,7 +4,9 @@ The paper's Fig. 8 experiment on the bench: for each frequency the tool commands
 with a ramp on ``rig/motor_command`` (re-sent every ``--refresh-period``, faster than the rig
 node's command watchdog), waits on ``rig/cycle`` for a *settled* cycle within ``--tolerance`` of
 the set-point, then averages ``--dwell-cycles`` settled cycles. At the end it sends STOP, prints
-a table (and optionally writes JSON/CSV) and exits.
+a table (and optionally writes JSON/CSV) and exits. A step during which the rig node went away
+(and came back disarmed: it is re-armed), rig/cycle stopped, or a cycle left the band after
+settling is reported as disturbed (``step I/N ... disturbed: why``, ``disturbed`` in the JSON).
 
 Progress lines all start with ``step I/N f=F.FF Hz`` (a progress display parses them)::
 
@@ -63,6 +65,9 @@ class StepResult:
         cycles: Dwell cycles averaged.
         settle_s: Time from the step's command to its first settled cycle [s] (NaN if never).
         ok: Whether the step settled and completed its dwell.
+        disturbed: Whether something interrupted the step (the rig node went away or came
+            back, rig/cycle stopped, or a cycle fell out of the band after settling).
+        disturbances: What was seen, in order (one line each).
     """
 
     step: int
@@ -75,6 +80,8 @@ class StepResult:
     cycles: int = 0
     settle_s: float = math.nan
     ok: bool = False
+    disturbed: bool = False
+    disturbances: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -268,6 +275,18 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
     pub = node.create_publisher(MotorCommand, 'rig/motor_command', cycle_qos())
     inbox: list[Any] = []
     node.create_subscription(CycleMetrics, 'rig/cycle', inbox.append, cycle_qos())
+    # A rig node that crashed and was restarted (graph runner respawn) comes back disarmed; its
+    # activation shows here at once, while DDS may list the dead node's subscription until its
+    # lease expires (so the subscription count does not drop).
+    from lifecycle_msgs.msg import TransitionEvent
+
+    activations: list[Any] = []
+    node.create_subscription(
+        TransitionEvent,
+        'rig/transition_event',
+        lambda ev: activations.append(ev) if ev.goal_state.id == 3 else None,  # 3: active
+        10,
+    )
     command = MotorCommand(mode=STOP)
     results: list[StepResult] = []
     n = len(freqs)
@@ -320,16 +339,49 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
                 spin_for(0.05, refresh=False)
             step = _Step(StepResult(i, f), started=time.monotonic())
             inbox.clear()
+            activations.clear()
             send(FREQUENCY, f, args.ramp)
             last_sent[0] = time.monotonic()
             print(f'{tag} settling', flush=True)
             dwell_limit = math.inf
+            last_cycle = time.monotonic()
+            rig_up = True
+            stalled = False
+
+            def disturb(why: str, step: _Step = step, tag: str = tag) -> None:
+                step.result.disturbed = True
+                step.result.disturbances.append(why)
+                print(f'{tag} disturbed: {why}', flush=True)
+
             while len(step.cycles) < args.dwell_cycles:
                 spin_for(0.01, refresh=True)
                 now = time.monotonic()
+                # A crashed rig node (restarted by the graph runner) comes back disarmed: see it
+                # go and come back, and re-arm it with STOP before the set-point again.
+                up = pub.get_subscription_count() > 0
+                if rig_up and not up:
+                    disturb('rig node gone (no subscriber on rig/motor_command)')
+                if (up and not rig_up) or activations:
+                    activations.clear()
+                    disturb('rig node (re)activated: re-arming (STOP) and commanding the step')
+                    for _ in range(ARMING_STOPS):
+                        send(STOP)
+                        spin_for(ARMING_S / ARMING_STOPS, refresh=False)
+                    send(FREQUENCY, f, args.ramp)
+                    last_sent[0] = time.monotonic()
+                rig_up = up
+                if inbox:
+                    last_cycle, stalled = now, False
+                elif not stalled and now - last_cycle > 2.0 / f + 1.0:
+                    stalled = True
+                    disturb(f'no rig/cycle for {now - last_cycle:.1f} s (rig node gone?)')
                 for msg in inbox:
                     near = abs(msg.frequency - f) <= args.tolerance * f
                     if not (msg.settled and near):
+                        if not math.isnan(step.settled_at) and not step.result.disturbed:
+                            disturb(
+                                f'cycle out of the band after settling (f={msg.frequency:.3f} Hz)'
+                            )
                         continue
                     if math.isnan(step.settled_at):
                         step.settled_at = now
@@ -388,6 +440,11 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
         executor.shutdown(timeout_sec=1.0)
     if results:
         print(_table(results), flush=True)
+        hit = [r for r in results if r.disturbed]
+        if hit:
+            print('disturbed steps: ' + '; '.join(
+                f'{r.step} ({r.frequency_cmd_hz:g} Hz): {r.disturbances[0]}' for r in hit),
+                flush=True)  # fmt: skip
         _write(results, args, freqs)
     return status
 
