@@ -291,9 +291,9 @@ def summarize_bag(
         for conn, t_ns, data in reader.messages(connections=conns):
             times[conn.topic].append(t_ns)
             if conn.id in stamped:
-                st = header_stamp_ns(data)
-                if st is not None:
-                    stamps[conn.topic].append(st)
+                stamp = header_stamp_ns(data)
+                if stamp is not None:
+                    stamps[conn.topic].append(stamp)
     summaries = []
     for name in sorted(times):
         t = np.asarray(times[name], dtype=np.int64)

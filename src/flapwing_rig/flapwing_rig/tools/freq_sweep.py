@@ -281,12 +281,12 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
     from lifecycle_msgs.msg import TransitionEvent
 
     activations: list[Any] = []
-    node.create_subscription(
-        TransitionEvent,
-        'rig/transition_event',
-        lambda ev: activations.append(ev) if ev.goal_state.id == 3 else None,  # 3: active
-        10,
-    )
+
+    def on_transition(ev: Any) -> None:
+        if ev.goal_state.id == 3:  # lifecycle_msgs/State PRIMARY_STATE_ACTIVE
+            activations.append(ev)
+
+    node.create_subscription(TransitionEvent, 'rig/transition_event', on_transition, 10)
     command = MotorCommand(mode=STOP)
     results: list[StepResult] = []
     n = len(freqs)
