@@ -15,10 +15,16 @@ Targets (issue 31): 0 resets, 0 spurious starts, longest gap < 20 ms, rate withi
 line says which were missed. The ratio asked of benchmarks is the SAMPLE rate against the
 device's nominal 2000/s, per row.
 
+``--cpu-budget`` instead measures the emulated chip's CPU budget without host input (busy
+fraction, SAMPLE rate, skipped ticks and the mean ``tick()`` length with the motor stopped, at
+3 V and at 5 Hz; ``--firmware-dir`` runs another build, e.g. an older firmware of protocol v1,
+on the same harness: the commands then go out as v1 frames).
+
 Run (after ``make firmware``; about ``--minutes`` in all)::
 
     .venv/bin/python benchmarks/link_fuzz.py --minutes 3
     .venv/bin/python benchmarks/link_fuzz.py --minutes 1 --targets emulated_mcu --seed 4
+    .venv/bin/python benchmarks/link_fuzz.py --cpu-budget
 """
 
 from __future__ import annotations
@@ -26,10 +32,22 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import tempfile
+import time
+from pathlib import Path
 
 from tqdm import tqdm
 
-from flapwing_rig.link_fuzz import HEADER, INPUT_KINDS, Campaign, PhaseResult, started
+from flapwing_rig.link_fuzz import (
+    HEADER,
+    INPUT_KINDS,
+    Campaign,
+    EmulatedTarget,
+    PhaseResult,
+    _Link,
+    started,
+)
+from flapwing_rig.protocol import GetVersion, Heartbeat, MotorCommand, MotorMode, encode
 
 NOMINAL_HZ = 2000.0
 WATCHDOG_LIMIT_MS = 204.0  # 200 ms + one 4 ms control period (firmware/src/config.h)
@@ -53,11 +71,60 @@ def _misses(r: PhaseResult) -> list[str]:
         and not math.isfinite(r.watchdog_ms)
     ):
         out.append('watchdog never tripped')
-    if r.kind == 'heartbeats+garbage' and r.trips:
-        out.append(f'{r.trips} false watchdog trips')
+    if r.false_trips:
+        out.append(f'{r.false_trips} false watchdog trips')
+    if r.kind == 'heartbeats+garbage' and r.trips and not r.false_trips:
+        out.append(f'{r.trips} watchdog trips, this host silent {r.host_silent_ms:.0f} ms')
     if r.answered < r.commands:
         out.append(f'{r.commands - r.answered} of {r.commands} MOTOR/TARE unanswered')
     return out
+
+
+def cpu_budget(firmware_dir: Path | None, version: int) -> None:
+    """The chip's busy fraction etc. at rest, motor stopped / 3 V / 5 Hz (heartbeats only)."""
+    target = EmulatedTarget(Path(tempfile.mkdtemp(prefix='link_fuzz-')), firmware_dir)
+    target.start()
+    link = _Link(target.link)
+    seq = 0
+
+    def send(frame: object) -> None:
+        nonlocal seq
+        seq = (seq + 1) & 0xFFFF
+        link.write(encode(frame, seq=seq, version=version))  # type: ignore[arg-type]
+
+    def idle(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            send(Heartbeat(0))
+            time.sleep(0.02)
+
+    try:
+        send(GetVersion())
+        idle(1.0)
+        print('state            busy  SAMPLE/s  ticks skipped  tick() mean [cycles] (of 8000)')
+        for label, cmd in (
+            ('motor stopped', MotorCommand(MotorMode.STOP)),
+            ('VOLTAGE 3 V', MotorCommand(MotorMode.VOLTAGE, 3.0, 100.0)),
+            ('FREQUENCY 5 Hz', MotorCommand(MotorMode.FREQUENCY, 5.0, 100.0)),
+        ):
+            send(cmd)
+            idle(0.5)
+            a = target.harness_stats()
+            idle(3.0)
+            b = target.harness_stats()
+            assert a is not None
+            assert b is not None
+            rate = (b['device']['samples'] - a['device']['samples']) / (b['t_s'] - a['t_s'])
+            fa, fb = a['firmware'], b['firmware']
+            skipped = fb.get('ticks_missed', 0) - fa.get('ticks_missed', 0)
+            mean = fb.get('tick_cycles_avg', float('nan'))
+            print(f'{label:15s} {b["cpu_busy_window"]:5.3f} {rate:9.1f} {skipped:14d}  {mean}')
+        send(MotorCommand(MotorMode.STOP))
+        idle(0.3)
+    finally:
+        link.close()
+        target.stop()
+    print('busy: the last 0.1 s of each 3 s window (cpu_busy_window); ratio SAMPLE/s / 2000')
 
 
 def main() -> int:
@@ -69,7 +136,14 @@ def main() -> int:
     p.add_argument('--rates', type=float, nargs='+', default=[10e3, 20e3, 45e3, 100e3],
                    help='input rates [bytes/s]; 100000 is the 1 Mbaud link full')  # fmt: skip
     p.add_argument('--kinds', nargs='+', default=list(INPUT_KINDS), choices=INPUT_KINDS)
+    p.add_argument('--cpu-budget', action='store_true', help='the chip at rest instead')
+    p.add_argument('--firmware-dir', type=Path, help='--cpu-budget: another firmware build')
+    p.add_argument('--protocol', type=int, default=2, choices=[1, 2],
+                   help='--cpu-budget: frames sent as this version (1: v1 firmware)')  # fmt: skip
     args = p.parse_args()
+    if args.cpu_budget:
+        cpu_budget(args.firmware_dir, args.protocol)
+        return 0
     if not args.minutes > 0:
         p.error('--minutes must be > 0')
     phases = len(args.kinds) * len(args.rates) + 3

@@ -243,7 +243,7 @@ static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param) {
 /* Host bytes go to simavr's UART while it signals XON (its receive FIFO, 64 bytes, delivers
  * them at the line rate). This is flow control the board's USB bridge does not have: where the
  * chip's UART would overrun and drop bytes, the emulated one holds them back, at most the
- * from_host ring's 2 KiB, then they are dropped (from_host_dropped). The firmware's own receive
+ * from_host ring's 8 KiB, then they are dropped (from_host_dropped). The firmware's own receive
  * budget and ring (fw_diag) are what bound its work either way. */
 static void feed_uart(void) {
     while (xon && ring_used(&from_host)) {
@@ -561,11 +561,13 @@ int main(int argc, char **argv) {
     avr->log = LOG_ERROR;
 
     ring_init(&to_host, 4u << 20);
-    /* 2 KiB towards the chip: the board's USB bridge does not hold back what the chip's UART
+    /* 8 KiB towards the chip: the board's USB bridge does not hold back what the chip's UART
      * cannot take (it is lost there, in overruns), so neither may this ring for long: a host
-     * flooding the link sees its excess dropped (from_host_dropped) within tens of ms instead
-     * of a backlog of seconds that delays every later frame, heartbeats included. */
-    ring_init(&from_host, 1u << 11);
+     * flooding the link above what the chip takes sees its excess dropped (from_host_dropped)
+     * within 0.1-0.3 s instead of a backlog of seconds (64 KiB before) that delays every later
+     * frame, heartbeats included; 8 KiB still absorbs a host's burst after a 100 ms stall at
+     * 45 kB/s (2 KiB did not, on a loaded machine: heartbeats lost, a false trip). */
+    ring_init(&from_host, 1u << 13);
 
     uint32_t flags = 0;
     avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);

@@ -112,7 +112,12 @@ def _check_protocol(results: dict[str, PhaseResult]) -> None:
     assert refused.nack_reasons == {'OUT_OF_RANGE': refused.commands}
     for name in ('watchdog:garbage', 'watchdog:refused'):  # ... and none fed the watchdog
         assert math.isfinite(results[name].watchdog_ms), results[name]
-    assert results['watchdog:heartbeats+garbage'].trips == 0  # heartbeats got through
+    # Heartbeats got through the garbage: no stop while they kept coming. (A loaded machine
+    # can stall this host itself past 200 ms, host_silent_ms, or the virtual rig's own thread,
+    # seen as a SAMPLE gap; the device is right to trip then.)
+    hb = results['watchdog:heartbeats+garbage']
+    assert hb.false_trips == 0, hb
+    assert hb.trips == 0 or hb.host_silent_ms >= 190.0 or hb.max_gap_ms >= 150.0, hb
 
 
 @pytest.fixture(scope='module')

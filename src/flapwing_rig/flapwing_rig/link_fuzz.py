@@ -368,8 +368,14 @@ class PhaseResult:
             the harness's motor_on events, emulated).
         watchdog_ms: Last watchdog-feeding frame to motor off [ms] (watchdog phases), else NaN.
         trips: WATCHDOG_TRIPPED stops seen (phases that keep the watchdog fed expect 0).
+        host_silent_ms: Longest interval between two heartbeats this host wrote [ms] (a loaded
+            PC can stall the campaign itself past the 200 ms watchdog).
+        false_trips: Watchdog trips although a frame that feeds it had arrived within the
+            watchdog period: on the emulated chip from the harness (the time since the last such
+            frame at the driver's stop, < 200 ms), on the virtual rig ``trips`` when neither this
+            host went silent for 190 ms nor the rig's SAMPLEs for 150 ms (its own thread starved).
         rx_dropped: Host bytes lost before the decoder (the firmware's ring and UART overruns,
-            and the harness's 2 KiB link buffer), emulated only.
+            and the harness's 8 KiB link buffer), emulated only.
     """
 
     target: str
@@ -390,6 +396,8 @@ class PhaseResult:
     watchdog_ms: float
     trips: int
     rx_dropped: int
+    host_silent_ms: float = 0.0
+    false_trips: int = 0
 
     @property
     def coverage(self) -> float:
@@ -416,6 +424,7 @@ class Campaign:
         self.seq = 0
         self.progress = progress or (lambda line: None)
         self.results: list[PhaseResult] = []
+        self.host_silent_s = 0.0  # longest gap between heartbeats written in the last _pump
 
     def close(self) -> None:
         """Close the link."""
@@ -477,6 +486,8 @@ class Campaign:
         sent = pos = 0
         next_hb = 0.0
         hb = b''
+        last_hb: float | None = None
+        self.host_silent_s = 0.0
         while True:
             t = time.monotonic() - t0
             if t >= seconds or (until is not None and until()):
@@ -491,7 +502,11 @@ class Campaign:
                 hb = encode(Heartbeat(0), seq=self._next())
                 self.link.write(hb)
                 sent += len(hb)
-                next_hb += HEARTBEAT_S
+                now = time.monotonic()
+                if last_hb is not None:
+                    self.host_silent_s = max(self.host_silent_s, now - last_hb)
+                last_hb = now
+                next_hb = max(next_hb + HEARTBEAT_S, t)
             if extra is not None:
                 more = extra(t)
                 if more:
@@ -599,12 +614,26 @@ class Campaign:
             gap = float(np.max(np.diff(times))) * 1e3
         else:
             rate, gap = 0.0, math.inf
+        silent_ms = self.host_silent_s * 1e3
+        offs = [e for e in self.target.motor_events()[motor0:] if e['event'] == 'motor_off']
+        if isinstance(self.target, EmulatedTarget):
+            # a stop at the driver 5-199 ms after a frame that feeds the watchdog (a commanded
+            # STOP stops it within 5 ms of its frame; a watchdog stop comes after >= 200 ms)
+            false_trips = sum(1 for e in offs if 5.0 <= e['since_host_frame_ms'] < 199.0)
+        else:
+            # the virtual rig runs the watchdog on its simulated samples; when its own thread
+            # is starved (a SAMPLE gap at this host of >= 150 ms on a loaded machine) it catches
+            # up a batch of samples past heartbeats it has not read yet, which trips it
+            false_trips = trips if silent_ms < 190.0 and gap < 150.0 else 0
+        if math.isfinite(watchdog_ms):
+            false_trips = 0  # starved on purpose: the stop is the watchdog doing its job
         result = PhaseResult(
             target=self.target.name, phase=phase, kind=kind, rate_bps=rate_bps, inputs=inputs,
             bytes_sent=sent, duration_s=duration, sample_rate_hz=rate, max_gap_ms=gap,
             resets=resets, clock_ratio=clock, commands=len(expect),
             answered=len(expect & answered), nack_reasons=reasons, spurious_starts=spurious,
             watchdog_ms=watchdog_ms, trips=trips, rx_dropped=rx_dropped,
+            host_silent_ms=silent_ms, false_trips=false_trips,
         )  # fmt: skip
         self.results.append(result)
         self.progress(format_row(result))
@@ -713,13 +742,15 @@ def format_row(r: PhaseResult) -> str:
     clock = f'{r.clock_ratio:.5f}' if math.isfinite(r.clock_ratio) else '      -'
     return (f'{r.target:13s} {r.phase:26s} {r.inputs:7d} {r.sample_rate_hz:8.1f} '
             f'{r.max_gap_ms:7.2f} {r.resets:3d} {r.answered:5d}/{r.commands:<5d} '
-            f'{r.spurious_starts:4d} {wd} {r.trips:3d} {r.rx_dropped:7d} {clock}  '
+            f'{r.spurious_starts:4d} {wd} {r.trips:3d} {r.false_trips:3d} {r.host_silent_ms:6.0f} '
+            f'{r.rx_dropped:7d} {clock}  '
             f'{reasons}')  # fmt: skip
 
 
 HEADER: Final = (
     f'{"target":13s} {"phase (kind@rate)":26s} {"inputs":>7s} {"SAMPLE/s":>8s} {"gap ms":>7s} '
-    f'{"rst":>3s} {"answered":>11s} {"spur":>4s} {"wd ms":>7s} {"trp":>3s} {"rx drop":>7s} '
+    f'{"rst":>3s} {"answered":>11s} {"spur":>4s} {"wd ms":>7s} {"trp":>3s} {"fls":>3s} '
+    f'{"silent":>6s} {"rx drop":>7s} '
     f'{"clock":>7s}  NACK reasons'
 )
 
