@@ -461,12 +461,19 @@ class SettleDetector:
         self.k = k
         self.abs_tol = np.asarray(abs_tol_counts, dtype=float)
         self._windows: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], int]] = []
-        self._buf: list[tuple[float, float]] = []
+        self._buf: list[tuple[float, ...]] = []
         self._t0: float | None = None
         self._wstart: float | None = None
         self.settled = False
 
-    def update(self, times_s: Sequence[float], counts: Sequence[tuple[float, float]]) -> bool:
+    @property
+    def last_window(
+        self,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], int] | None:
+        """``(mean, std, samples)`` of the newest complete window (None before the first)."""
+        return self._windows[-1] if self._windows else None
+
+    def update(self, times_s: Sequence[float], counts: Sequence[tuple[float, ...]]) -> bool:
         """Feed samples (device times [s], counts); returns whether the step has settled."""
         for t, c in zip(times_s, counts, strict=True):
             if self._t0 is None:

@@ -83,9 +83,13 @@ _MOTOR_ENABLED = int(Status.MOTOR_ENABLED)
 _TARED = int(Status.TARED)
 _SATURATION = int(Status.SATURATION_X | Status.SATURATION_Z)
 _U32 = 1 << 32
-LOAD_LATENCY_S = 0.06
-"""Time from a load change to its counts, beyond which samples count [s]: the virtual rig
-polls its load file every 20 ms of device time and sends batches every 4 ms."""
+CHANGE_SE = 8.0
+"""A step whose load differs from the previous one settles only on counts that differ from the
+previous step's mean by more than this many standard errors (plus 1 count) on some channel."""
+LOAD_LATENCY_S = 0.1
+"""Samples taken this long after a load was applied count [s]: the virtual rig polls its load
+file every 20 ms of device time; the margin also covers the smallest delivery latency (batches
+of 4 ms, the rig's 10 ms polls), which :meth:`RigLink.generated_after` cannot see."""
 
 
 class _InterruptedError(Exception):
@@ -162,6 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
         help='wait this long for an active rig node [s] (default 15)',
     )
     p.add_argument('--rig-name', default='rig', help="the rig node's name (default rig)")
+    p.add_argument(
+        '--tach-pulses-per-cycle',
+        type=int,
+        default=1,
+        help="tachometer pulses per flap cycle (the rig's calibration.tach_pulses_per_cycle)",
+    )
     return p
 
 
@@ -179,7 +189,7 @@ class RigLink:
 
     def __init__(self, node: Any, executor: Any, rig_name: str = 'rig') -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from flapwing_msgs.msg import FlapState, MotorCommand
+        from flapwing_msgs.msg import MotorCommand
         from lifecycle_msgs.srv import GetState
         from std_msgs.msg import Float64MultiArray
         from std_srvs.srv import Trigger
@@ -188,25 +198,17 @@ class RigLink:
 
         self.node, self.executor = node, executor
         self.rows: collections.deque[tuple[float, ...]] = collections.deque()
-        # (stamp [s], frequency [Hz]) of rig/flap_state
-        self.frequencies: collections.deque[tuple[float, float]] = collections.deque(maxlen=20000)
         self.device: dict[str, str] = {}
         self.motor: dict[str, str] = {}
         ns = node.get_namespace().rstrip('/')
         self._fqn = f'{ns}/{rig_name}'
         self._last_us: int | None = None
+        self.lag_min_s = math.inf  # smallest reception - device time [s]
+        self.last_mean = np.full(11, math.nan)  # of the last step's rows
         self._wrap = 0
         self._subs = [
             node.create_subscription(
                 Float64MultiArray, f'{rig_name}/raw', self._on_raw, sample_qos(4096)
-            ),
-            node.create_subscription(
-                FlapState,
-                f'{rig_name}/flap_state',
-                lambda m: self.frequencies.append(
-                    (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.frequency)
-                ),
-                sample_qos(),
             ),
             node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10),
         ]
@@ -228,7 +230,8 @@ class RigLink:
     def _on_raw(self, msg: Any) -> None:
         from flapwing_rig.conversions import raw_rows
 
-        self.rows.extend(raw_rows(msg))
+        now = time.monotonic()
+        self.rows.extend((*row, now) for row in raw_rows(msg))
 
     def _on_diag(self, msg: Any) -> None:
         for status in msg.status:
@@ -317,15 +320,16 @@ class RigLink:
         return float(self.node.get_clock().now().nanoseconds) * 1e-9
 
     def drain(self) -> np.ndarray:
-        """Raw rows received since the last call, shape (n, 10) (conversions.RAW_FIELDS).
+        """Raw rows received since the last call, shape (n, 11).
 
-        The device time (column 0) is unwrapped [us].
+        Columns: conversions.RAW_FIELDS with the device time (column 0) unwrapped [us], then
+        this process's ``time.monotonic()`` at reception [s]. Updates :attr:`lag_min_s`.
         """
         rows = []
         while self.rows:
             rows.append(self.rows.popleft())
         if not rows:
-            return np.empty((0, 10))
+            return np.empty((0, 11))
         a = np.array(rows, dtype=float)
         for i in range(len(a)):
             us = int(a[i, 0])
@@ -333,7 +337,23 @@ class RigLink:
                 self._wrap += _U32
             self._last_us = us
             a[i, 0] = us + self._wrap
+        self.lag_min_s = min(self.lag_min_s, float(np.min(a[:, 10] - a[:, 0] * 1e-6)))
         return a
+
+    def generated_after(self, rows: np.ndarray, t_monotonic: float) -> np.ndarray:
+        """The rows the device sampled after ``t_monotonic`` (+ :data:`LOAD_LATENCY_S`).
+
+        A sample is received no earlier than it was taken, so the smallest ``reception -
+        device time`` seen (:attr:`lag_min_s`, reached by the most promptly delivered samples)
+        maps device time onto this clock from above: a sample whose device time is at least
+        ``t - lag_min_s`` was taken at ``t`` or later, however far behind the delivery is
+        (a backlog in the pty, the rig node or this subscriber). The rig's own stamps cannot
+        tell that: after a stall its clock offset is raised and stays raised.
+        """
+        if not math.isfinite(self.lag_min_s):
+            return rows[:0]
+        since_s = t_monotonic + LOAD_LATENCY_S - self.lag_min_s
+        return rows[rows[:, 0] * 1e-6 >= since_s]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -357,24 +377,42 @@ class Operator:
             input(f'  {instruction}, then press Enter ')
 
 
+def _changed(window: tuple[np.ndarray, np.ndarray, int], previous: np.ndarray) -> bool:
+    """Whether a window's mean differs from the previous step's mean by > CHANGE_SE errors."""
+    mean, std, n = window
+    se = np.sqrt(2.0 * std**2 / max(n, 1))
+    return bool(np.any(np.abs(mean - previous) > CHANGE_SE * se + 1.0))
+
+
 def _measure(
-    link: RigLink, label: str, dwell_s: float, settle_timeout_s: float, *, load_step: bool
+    link: RigLink,
+    label: str,
+    dwell_s: float,
+    settle_timeout_s: float,
+    *,
+    load_step: bool,
+    previous: np.ndarray | None = None,
+    columns: tuple[int, int] = (1, 3),
 ) -> np.ndarray:
     """Wait for settled counts, then average ``dwell_s``: the rows of the dwell.
 
-    Only samples stamped after the load was applied count (a subscriber that lags behind on a
-    loaded machine would otherwise see the previous load's steady counts as settled).
+    Two guards against counts taken before the change (a subscriber that lags behind on a
+    loaded machine sees the previous load's steady counts first): only samples the device took
+    after the load was applied count (:meth:`RigLink.generated_after`), and with ``previous``
+    (the previous step's mean of ``columns``, when the load differs) a settled window must also
+    differ from it by more than :data:`CHANGE_SE` standard errors on some channel.
     """
-    since = link.now_s() + LOAD_LATENCY_S
+    applied = time.monotonic()
     det = SettleDetector()
     t0 = time.monotonic()
+    waited_for_change = False
     kept: list[np.ndarray] = []
     span = 0.0
     got_any = False
     while True:
         link.spin(0.05)
         rows = link.drain()
-        rows = rows[rows[:, 9] >= since]
+        rows = link.generated_after(rows, applied)
         if len(rows):
             got_any = True
             if load_step and np.any(rows[:, 8].astype(np.int64) & _MOTOR_ENABLED):
@@ -388,7 +426,15 @@ def _measure(
                 raise StepError(msg)
         if not det.settled:
             if len(rows):
-                det.update(list(rows[:, 0] * 1e-6), list(map(tuple, rows[:, 1:3])))
+                lo, hi = columns
+                det.update(list(rows[:, 0] * 1e-6), list(map(tuple, rows[:, lo:hi])))
+                window = det.last_window
+                stale = previous is not None and window is not None
+                if det.settled and stale and not _changed(window, previous):  # type: ignore[arg-type]
+                    det = SettleDetector()  # the old load's counts: keep waiting
+                    if not waited_for_change:
+                        print('  waiting for the counts to change (delivery behind)', flush=True)
+                        waited_for_change = True
             if time.monotonic() - t0 > settle_timeout_s:
                 why = 'no raw samples (rig/raw)' if not got_any else 'the counts kept moving'
                 msg = f'step {label!r} did not settle within {settle_timeout_s:g} s: {why}'
@@ -404,6 +450,7 @@ def _measure(
             all_rows = np.concatenate(kept)
             span = (all_rows[-1, 0] - all_rows[0, 0]) * 1e-6
             if span >= dwell_s:
+                link.last_mean = all_rows.mean(axis=0)
                 return all_rows
         if time.monotonic() - t0 > settle_timeout_s + 3 * dwell_s + 5.0:
             msg = f'step {label!r}: raw samples stopped arriving'
@@ -429,6 +476,7 @@ def _measure_loads(
         f'{zero.noise_counts[0]:.1f}, {zero.noise_counts[1]:.1f} counts rms',
         flush=True,
     )
+    last = (0.0, 0.0)
     for i, step in enumerate(plan.loads, start=2):
         print(
             f'step {i}/{n} {step.label}: F = ({step.force_n[0]:.5g}, {step.force_n[1]:.5g}) N',
@@ -438,7 +486,11 @@ def _measure_loads(
             'remove every load' if step.force_n == (0.0, 0.0) else f'hang {step.label} (only that)'
         )
         op.apply(instruction, AppliedLoad(*step.force_n))
-        rows = _measure(link, step.label, step.dwell_s, args.settle_timeout, load_step=True)
+        previous = np.asarray(points[-1].counts) if step.force_n != last else None
+        rows = _measure(
+            link, step.label, step.dwell_s, args.settle_timeout, load_step=True, previous=previous
+        )
+        last = step.force_n
         p = _point(step.force_n, rows, step.label)
         points.append(p)
         print(f'  counts {p.counts[0]:.1f}, {p.counts[1]:.1f} ({p.samples} samples)', flush=True)
@@ -450,13 +502,24 @@ def _measure_flap(
 ) -> tuple[FlapFit, list[dict[str, Any]]]:
     assert plan.flap is not None
     f = plan.flap
-    means, out = [], []
+    means: list[tuple[float, float]] = []
+    out: list[dict[str, Any]] = []
     for name, deg in (('upper', f.up_deg), ('lower', f.down_deg)):
         print(f'flap: wing at the {name} stroke stop ({deg:g} deg)', flush=True)
         op.apply(
             f'hold the wing at its {name} stroke stop ({deg:g} deg)', AppliedLoad(flap_deg=deg)
         )
-        rows = _measure(link, f'flap {name}', f.dwell_s, args.settle_timeout, load_step=True)
+        # the upper stop against the wing's rest angle, the lower one against the upper stop
+        previous = np.array([means[-1][0]] if means else [link.last_mean[3]])
+        rows = _measure(
+            link,
+            f'flap {name}',
+            f.dwell_s,
+            args.settle_timeout,
+            load_step=True,
+            previous=previous,
+            columns=(3, 4),
+        )
         c = rows[:, 3]
         mean, se = float(c.mean()), float(c.std(ddof=1) / math.sqrt(len(c)))
         means.append((mean, se))
@@ -469,7 +532,7 @@ def _measure_flap(
 
 
 def _measure_motor(
-    link: RigLink, plan: Plan, op: Operator
+    link: RigLink, plan: Plan, op: Operator, tach_per_cycle: int = 1
 ) -> tuple[MotorFit, list[dict[str, Any]]]:
     assert plan.motor is not None
     m = plan.motor
@@ -485,21 +548,29 @@ def _measure_motor(
         for v in m.voltages_v:
             print(f'motor: {v:g} V, settling {m.settle_s:g} s', flush=True)
             refresh = functools.partial(link.command, VOLTAGE, v)
-            start = link.now_s() + m.settle_s + v / 5.0  # the ramp at the rig's 5 V/s default
-            end = start + m.dwell_s
-            # until a state stamped after the dwell has arrived (a lagging subscriber), bounded
-            deadline = time.monotonic() + m.settle_s + v / 5.0 + m.dwell_s + 10.0
-            while time.monotonic() < deadline and not (
-                link.frequencies and link.frequencies[-1][0] >= end
-            ):
+            # Samples the device took from settle_s (plus the ramp at the rig's default 5 V/s)
+            # after the command, over dwell_s of device time (RigLink.generated_after: a
+            # lagging delivery does not matter); frequency from the tachometer period.
+            start = time.monotonic() + m.settle_s + v / 5.0
+            deadline = start + m.dwell_s + 30.0
+            kept: list[np.ndarray] = []
+            span = 0.0
+            while time.monotonic() < deadline and span < m.dwell_s:
                 link.spin(0.1, refresh=refresh)
-            freqs = np.array([f for t, f in link.frequencies if start <= t < end], dtype=float)
-            link.frequencies.clear()
+                rows = link.drain()
+                if time.monotonic() < start:
+                    continue
+                rows = link.generated_after(rows, start - LOAD_LATENCY_S)
+                if len(rows):
+                    kept.append(rows)
+                    span = (kept[-1][-1, 0] - kept[0][0, 0]) * 1e-6
+            period = np.concatenate(kept)[:, 5] if kept else np.empty(0)
+            freqs = np.where(period > 0, 1e6 / np.maximum(period, 1.0), 0.0) / tach_per_cycle
             if link.motor.get('trip_reason'):
                 msg = f'motor step: the rig stopped the motor ({link.motor["trip_reason"]})'
                 raise StepError(msg)
             if not freqs.size:
-                msg = 'motor step: no rig/flap_state received'
+                msg = f'motor step: no raw samples at {v:g} V within {m.dwell_s + 30:g} s'
                 raise StepError(msg)
             f_mean = float(np.mean(freqs))
             out.append(
@@ -750,7 +821,7 @@ def run(args: argparse.Namespace, node: Any, executor: Any) -> int:
         op.apply('remove every load', AppliedLoad())
         motor = None
         if plan.motor is not None and not args.skip_motor:
-            motor = _measure_motor(link, plan, op)
+            motor = _measure_motor(link, plan, op, args.tach_pulses_per_cycle)
             mf = motor[0]
             print(
                 f'  motor_hz_per_v {mf.motor_hz_per_v:.4f} ({mf.motor_hz_per_v_se:.1e}), '
