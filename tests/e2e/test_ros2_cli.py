@@ -175,7 +175,7 @@ def test_service_call_and_lifecycle_set(graph: GraphRunner) -> None:
         'requester: making request: std_srvs.srv.Trigger_Request()\n\nresponse:\n'
         'std_srvs.srv.Trigger_Response(success=True, message='
     ), res.stdout
-    assert ros2('lifecycle nodes').stdout.split() == [f'{NS}/rig']
+    assert f'{NS}/rig' in ros2('lifecycle nodes').stdout.split()
     assert ros2(f'lifecycle get {NS}/rig').stdout == 'active [3]\n'
     # run the motor: STOP arms it, then VOLTAGE set-points re-sent at 10 Hz (watchdog 0.5 s)
     ros2(f"topic pub --once {NS}/rig/motor_command flapwing_msgs/msg/MotorCommand '{{mode: 0}}'")

@@ -317,6 +317,11 @@ class GraphRunner:
             run.ready.set()
         threading.Thread(target=self._pump, args=(run, pattern), daemon=True).start()
         with self._lock:
+            if previous is not None and self._stopping:
+                # stop() began while this restart was on its way: it must not outlive the graph
+                proc.kill()
+                proc.wait()
+                return
             if previous is not None:
                 self._running[self._running.index(previous)] = run
             else:
@@ -449,8 +454,8 @@ class GraphRunner:
         Each gets SIGINT (what Ctrl-C sends to a ``ros2 run`` node), then SIGTERM and SIGKILL if
         it does not exit within ``timeout_s``. Returns the exit status of every process.
         """
-        self._stopping = True
         with self._lock:
+            self._stopping = True
             running = list(self._running)
         first = [r for r in running if r.spec.stop_first]
         rest = [r for r in reversed(running) if not r.spec.stop_first]

@@ -345,6 +345,8 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
             print(f'{tag} settling', flush=True)
             dwell_limit = math.inf
             last_cycle = time.monotonic()
+            # from standstill the ramp takes f/ramp to reach the set-point, then a cycle
+            spin_up_s = f / args.ramp if args.ramp > 0 else 0.0
             rig_up = True
             stalled = False
 
@@ -372,9 +374,19 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
                 rig_up = up
                 if inbox:
                     last_cycle, stalled = now, False
-                elif not stalled and now - last_cycle > 2.0 / f + 1.0:
+                elif now - last_cycle > spin_up_s + 2.0 / f + 1.0:
+                    # No cycles: the motor does not turn. A stop the programme did not command
+                    # (the rig node's trips, a restarted rig node) leaves the rig disarmed: STOP
+                    # re-arms it and the step is commanded again, once per stalled interval.
+                    if not stalled:
+                        disturb(f'no rig/cycle for {now - last_cycle:.1f} s (motor stopped?)')
                     stalled = True
-                    disturb(f'no rig/cycle for {now - last_cycle:.1f} s (rig node gone?)')
+                    last_cycle = now
+                    for _ in range(ARMING_STOPS):
+                        send(STOP)
+                        spin_for(ARMING_S / ARMING_STOPS, refresh=False)
+                    send(FREQUENCY, f, args.ramp)
+                    last_sent[0] = time.monotonic()
                 for msg in inbox:
                     near = abs(msg.frequency - f) <= args.tolerance * f
                     if not (msg.settled and near):
