@@ -373,15 +373,14 @@ def _run(args: argparse.Namespace, freqs: list[float]) -> int:
                     last_sent[0] = time.monotonic()
                 rig_up = up
                 if inbox:
-                    last_cycle, stalled = now, False
-                elif now - last_cycle > spin_up_s + 2.0 / f + 1.0:
-                    # No cycles: the motor does not turn. A stop the programme did not command
-                    # (the rig node's trips, a restarted rig node) leaves the rig disarmed: STOP
-                    # re-arms it and the step is commanded again, once per stalled interval.
-                    if not stalled:
-                        disturb(f'no rig/cycle for {now - last_cycle:.1f} s (motor stopped?)')
-                    stalled = True
                     last_cycle = now
+                elif not stalled and now - last_cycle > spin_up_s + 2.0 / f + 1.0:
+                    # No cycles: the motor does not turn. A stop the programme did not command
+                    # (a trip, a restarted rig node) leaves the rig disarmed: STOP re-arms it and
+                    # the step is commanded again, once per step (as between steps: a trip that
+                    # repeats is not overridden again and again).
+                    disturb(f'no rig/cycle for {now - last_cycle:.1f} s (motor stopped?)')
+                    stalled = True
                     for _ in range(ARMING_STOPS):
                         send(STOP)
                         spin_for(ARMING_S / ARMING_STOPS, refresh=False)
