@@ -14,6 +14,7 @@ ROS_FREE_MODULES = [
     'flapwing_rig.protocol',
     'flapwing_rig.safety',
     'flapwing_rig.signal_chain',
+    'flapwing_rig.calibration',
     'flapwing_rig.graph',
 ]
 
