@@ -154,7 +154,8 @@ def cmd_record(args: argparse.Namespace, ros_args: list[str]) -> int:
     def p(name: str, value: str) -> None:
         params.extend(['-p', f'{name}:={value}'])
 
-    p('topics', '[' + ','.join(args.topics) + ']' if args.topics else "['']")
+    if args.topics:  # the recorder's default is none (then -a or --regex says what)
+        p('topics', '[' + ','.join(args.topics) + ']')
     if args.all:
         p('regex', '.*')
     elif args.regex:
