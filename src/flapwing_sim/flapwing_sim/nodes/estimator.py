@@ -1032,10 +1032,14 @@ class EstimatorNode(Node):
         return rep
 
     def destroy_node(self) -> None:
-        """Stop the timers, wait for a running fit, release the node's entities."""
+        """Stop the timers and the fit worker (a running fit is dropped), release the entities."""
         self._timer.cancel()
         self._diagnostics.destroy()
         if self._pool is not None:
+            # A running fit is not waited for (seconds of CPU at nice 5 on a loaded machine:
+            # a supervisor's SIGINT-then-SIGKILL would kill the node first): end the worker.
+            for proc in list(getattr(self._pool, '_processes', {}).values()):
+                proc.terminate()
             self._pool.shutdown(wait=True, cancel_futures=True)
         super().destroy_node()
 
