@@ -300,3 +300,41 @@ def test_missing_or_malformed_calibration_file_refuses_to_configure(
     with pytest.raises(ValueError, match='singular'):
         apply_calibration_file(node.config)
     node.destroy_node()
+
+
+def test_motor_step_recovers_the_feed_forward_map(
+    ros_context: Any, executor: Any, namespace: str, tmp_path: Path
+) -> None:
+    """The virtual motor: f = 1.25 (V - 1) above the dead band (MotorParams defaults)."""
+    load_file = tmp_path / 'load.json'
+    out = tmp_path / 'calibration.yaml'
+    rig = _rig(ros_context, executor, namespace, bench_params(load_file))
+    tool = _tool(ros_context, executor, namespace)
+    plan = tmp_path / 'plan.yaml'
+    plan.write_text(
+        yaml.safe_dump(
+            {
+                'zero_dwell_s': 0.5,
+                'dwell_s': 0.5,
+                'points': [
+                    {'axis': 'x', 'value': 50, 'unit': 'g'},
+                    {'axis': 'z', 'value': 500, 'unit': 'g'},
+                    {'axis': 'zero'},
+                ],
+                'motor': {'voltages_v': [3.0, 5.0, 6.0], 'settle_s': 1.5, 'dwell_s': 1.0},
+            }
+        )
+    )
+    assert (
+        _run(tool, executor, '--out', str(out), '--load-file', str(load_file), '--plan', str(plan))
+        == 0
+    )
+    doc = yaml.safe_load(out.read_text())
+    cal, unc = doc['calibration'], doc['uncertainty']
+    assert cal['motor_hz_per_v'] == pytest.approx(1.25, rel=0.01)
+    assert cal['motor_deadband_v'] == pytest.approx(1.0, abs=0.05)
+    assert unc['motor_hz_per_v'] is not None
+    assert [s['voltage_v'] for s in doc['motor']['steps']] == [3.0, 5.0, 6.0]
+    # the motor is stopped and the rig disarmed again afterwards
+    assert spin_until(executor, lambda: not rig.device.rig.state.motor_enabled, timeout=5.0)
+    assert not rig.supervisor.armed
