@@ -83,6 +83,8 @@ _MOTOR_ENABLED = int(Status.MOTOR_ENABLED)
 _TARED = int(Status.TARED)
 _SATURATION = int(Status.SATURATION_X | Status.SATURATION_Z)
 _U32 = 1 << 32
+LAG_WINDOW_S = 10.0
+"""Receptions over which the smallest delivery lag is taken [s] (RigLink.generated_after)."""
 CHANGE_SE = 8.0
 """A step whose load differs from the previous one settles only on counts that differ from the
 previous step's mean by more than this many standard errors (plus 1 count) on some channel."""
@@ -203,7 +205,8 @@ class RigLink:
         ns = node.get_namespace().rstrip('/')
         self._fqn = f'{ns}/{rig_name}'
         self._last_us: int | None = None
-        self.lag_min_s = math.inf  # smallest reception - device time [s]
+        self.lag_min_s = math.inf  # smallest reception - device time [s] over LAG_WINDOW_S
+        self._lags: collections.deque[tuple[float, float]] = collections.deque()
         self.last_mean = np.full(11, math.nan)  # of the last step's rows
         self._wrap = 0
         self._subs = [
@@ -337,18 +340,24 @@ class RigLink:
                 self._wrap += _U32
             self._last_us = us
             a[i, 0] = us + self._wrap
-        self.lag_min_s = min(self.lag_min_s, float(np.min(a[:, 10] - a[:, 0] * 1e-6)))
+        now = float(a[-1, 10])
+        self._lags.append((now, float(np.min(a[:, 10] - a[:, 0] * 1e-6))))
+        while self._lags and self._lags[0][0] < now - LAG_WINDOW_S:
+            self._lags.popleft()
+        self.lag_min_s = min(lag for _, lag in self._lags)
         return a
 
     def generated_after(self, rows: np.ndarray, t_monotonic: float) -> np.ndarray:
         """The rows the device sampled after ``t_monotonic`` (+ :data:`LOAD_LATENCY_S`).
 
         A sample is received no earlier than it was taken, so the smallest ``reception -
-        device time`` seen (:attr:`lag_min_s`, reached by the most promptly delivered samples)
-        maps device time onto this clock from above: a sample whose device time is at least
-        ``t - lag_min_s`` was taken at ``t`` or later, however far behind the delivery is
-        (a backlog in the pty, the rig node or this subscriber). The rig's own stamps cannot
-        tell that: after a stall its clock offset is raised and stays raised.
+        device time`` over the last :data:`LAG_WINDOW_S` (:attr:`lag_min_s`, reached by the
+        most promptly delivered samples) maps device time onto this clock from above: a sample
+        whose device time is at least ``t - lag_min_s`` was taken at ``t`` or later, however far
+        behind the delivery is (a backlog in the pty, the rig node or this subscriber), as long
+        as some delivery in the window was prompt. The window follows a device clock that runs
+        slow (the emulated chip at 0.8x real time). The rig's own stamps cannot tell that:
+        after a stall its clock offset is raised and stays raised.
         """
         if not math.isfinite(self.lag_min_s):
             return rows[:0]
