@@ -136,6 +136,9 @@ def graph_specs(args: argparse.Namespace, out: Path) -> list[Any]:
         'dwell_cycles': str(DWELL_CYCLES),
         'sweep_json': str(out / 'sweep.json'),
         'use_mcu': 'true' if args.mcu else 'false',
+        # A crashed simulator, estimator, recorder or live node is restarted (as ROS 2 launch's
+        # respawn, bounded): the soak goes on and counts it (the summary lists every restart).
+        'respawn': 'true',
     }
     if args.mcu:  # as scripts/demo.py --mcu
         values |= {
@@ -328,7 +331,7 @@ def _tree(pid: int) -> list[psutil.Process]:
 
 
 def sample_processes(
-    pids: dict[str, int], last: dict[str, tuple[float, float]], t_min: float
+    pids: dict[str, int], last: dict[tuple[str, int], tuple[float, float]], t_min: float
 ) -> list[ProcSample]:
     """RSS, CPU over the last interval, fds and threads of every process (with children)."""
     out = []
@@ -347,9 +350,9 @@ def sample_processes(
                     threads += p.num_threads()
             except psutil.Error:
                 continue
-        t0, c0 = last.get(name, (now, cpu))
+        t0, c0 = last.get((name, pid), (now, cpu))  # a restarted process starts again
         pct = 100.0 * (cpu - c0) / (now - t0) if now > t0 else math.nan
-        last[name] = (now, cpu)
+        last[(name, pid)] = (now, cpu)
         out.append(ProcSample(t_min, name, rss / 1e6, pct, fds, threads))
     return out
 
@@ -494,7 +497,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 client = LiveClient(live_port[0])
             pids = runner.pids()
             pids['soak'] = os.getpid()
-            last: dict[str, tuple[float, float]] = {}
+            last: dict[tuple[str, int], tuple[float, float]] = {}
             sample_processes(pids, last, 0.0)  # CPU baseline
             receiver.take_latencies()
             print(f'soak: {args.minutes:g} min, a sample every {args.interval:g} s; out {out}')
@@ -509,6 +512,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     state = runner.poll()
                     time.sleep(0.2)
                 t_min = (time.monotonic() - t0) / 60.0
+                pids = {**runner.pids(), 'soak': os.getpid()}  # new pids after a restart
                 rows = sample_processes(pids, last, t_min)
                 samples.extend(rows)
                 for s in rows:
@@ -549,6 +553,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f'graph stopped ({state}); exit status: ' + ', '.join(f'{k}={v}' for k, v in codes.items())
     )
+    restarts = [
+        (time.strftime('%H:%M:%S', time.localtime(t)), name, rc) for t, name, rc in runner.respawns
+    ]
+    print(f'restarts: {restarts or "none"}')
     return finish(args, out, samples, graph_rows, receiver, client, state, t_stop, warmup)
 
 
