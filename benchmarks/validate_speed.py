@@ -14,16 +14,26 @@ directory first: bench loads = the bench set's settled cycles at 3 m/s, delayed 
 offsets and 2 % noise, stepped 2-8 Hz (8 s dwells, 0.5 s ramps), plus rig/flap_state and
 sim/wrench, all at 640 Hz.
 
+With ``--against REV`` the default ``validate`` of the git revision ``REV`` (its
+``src/flapwing_sim`` exported to a temporary directory) runs on the same bags in a child
+process, twice (the first run compiles that copy's kernels), and the ratio of the second run to
+this tree's is printed: issue 27's time budget is "no more than 20 % slower than before".
+
 Run (after ``source scripts/env.sh``)::
 
     python benchmarks/validate_speed.py
     python benchmarks/validate_speed.py --bag bags/steady_5hz --no-synthetic
+    python benchmarks/validate_speed.py --against 3711fdc --no-baseline --bag DEMO/bag
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -106,6 +116,43 @@ def timed(bag: Path, **options: object) -> tuple[float, float, dict]:
     return time.perf_counter() - w0, time.process_time() - c0, val.report
 
 
+_CHILD = """
+import json, sys, time
+from pathlib import Path
+from flapwing_sim.core.params import find_config, load_params
+from flapwing_sim.tools.validate import ValidationOptions, validate_bag
+prm = load_params(find_config('bench_vehicle.yaml'))
+out = []
+for _ in range(2):
+    w0, c0 = time.perf_counter(), time.process_time()
+    validate_bag(Path(sys.argv[1]), params=prm, options=ValidationOptions(figures=False))
+    out.append((time.perf_counter() - w0, time.process_time() - c0))
+print(json.dumps(out[-1]))
+"""
+
+
+def timed_at(rev: str, bag: Path, tmp: Path) -> tuple[float, float]:
+    """``validate`` of revision ``rev`` on ``bag`` in a child process: (wall, CPU) [s]."""
+    root = tmp / f'rev_{rev}'
+    if not root.is_dir():
+        root.mkdir()
+        archive = subprocess.run(
+            ['git', '-C', str(REPO), 'archive', rev, 'src/flapwing_sim/flapwing_sim'],
+            check=True, capture_output=True,
+        )  # fmt: skip
+        subprocess.run(['tar', '-x', '-C', str(root)], input=archive.stdout, check=True)
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(
+        [str(root / 'src' / 'flapwing_sim'), env.get('PYTHONPATH', '')]
+    )
+    proc = subprocess.run(
+        [sys.executable, '-c', _CHILD, str(bag)], env=env, check=True, capture_output=True,
+        text=True,
+    )  # fmt: skip
+    wall, cpu = json.loads(proc.stdout.strip().splitlines()[-1])
+    return float(wall), float(cpu)
+
+
 def main() -> int:
     """Run the benchmark; prints one block per bag."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -120,6 +167,11 @@ def main() -> int:
         '--no-synthetic', action='store_true', help='skip the 60 s, 3-topic, 640 Hz bag'
     )
     parser.add_argument('--no-baseline', action='store_true', help='time the new pipeline only')
+    parser.add_argument(
+        '--against', default=None, metavar='REV',
+        help="also time the default validate of git revision REV (e.g. the commit before a "
+        'change) on the same bags, in a child process',
+    )  # fmt: skip
     args = parser.parse_args()
     bags = args.bag or [REPO / 'bags' / 'sweep_2_8hz']
     with tempfile.TemporaryDirectory() as tmp:
@@ -129,6 +181,7 @@ def main() -> int:
             write_640hz_bag(path)
             bags.append(path)
         for bag in bags:
+            timed(bag)  # warm: kernels, model tables, imports (the child warms the same way)
             wall, cpu, rep = timed(bag)
             u = rep['identification'].get('flight.forward_speed', {})
             print(f'{bag.name}: new (joint identification): {wall:.2f} s wall, {cpu:.2f} s CPU;'
@@ -142,6 +195,13 @@ def main() -> int:
                 print(
                     f'{bag.name}: ratio baseline / new: {bwall / wall:.2f} (wall), '
                     f'{bcpu / cpu:.2f} (CPU); target: new < 10 s'
+                )
+            if args.against:
+                rwall, rcpu = timed_at(args.against, bag, Path(tmp))
+                print(
+                    f'{bag.name}: validate at {args.against}: {rwall:.2f} s wall, {rcpu:.2f} s '
+                    f'CPU; ratio new / {args.against}: {wall / rwall:.2f} (wall), '
+                    f'{cpu / rcpu:.2f} (CPU); target: <= 1.20'
                 )
     return 0
 

@@ -132,34 +132,64 @@ def bench_file(args: argparse.Namespace) -> Path:
 
 
 def identification_summary(report: dict[str, Any], truth: dict[str, float] | None) -> list[str]:
-    """Identified parameters (and the virtual bench's truth beside them); last line: U."""
+    """Identified parameters with their 95 % intervals and the virtual bench's truth; last: U.
+
+    Values are printed with the digits their standard error supports; ``in 95 %`` says whether
+    the truth lies in ``value +- 1.96 stderr`` (the claim the ± makes).
+    """
+    from flapwing_sim.core.identify.format import format_interval, format_value
+
     ident = report.get('identification') or {}
     if 'error' in ident:
         return [f'identification: not available ({ident["error"]})']
-    lines = [f'{"parameter":30s} {"identified":>24s} {"truth":>10s}  status']
+    lines = [
+        (
+            f'{"parameter":30s} {"identified":>24s} {"95 % interval":>26s} {"truth":>11s} '
+            f'{"in 95 %":>7s}  status'
+        )
+    ]
+    inside_count = total = 0
     for key, p in ident.items():
         if not isinstance(p, dict) or 'identified' not in p or p.get('fixed'):
             continue
-        val = (f'{_fmt(p.get("value"), ".5g")} ± {_fmt(p.get("stderr"), ".2g")}'
-               if p['identified'] else 'not identified')  # fmt: skip
-        tru = _fmt(truth.get(key), '.5g') if truth else '-'
-        status = 'ok' if p['identified'] else str(p.get('reason'))
-        lines.append(f'{key:30s} {val:>24s} {tru:>10s}  {status}')
-    walk = truth.get('bench.random_walk_n_per_sqrt_s', 0.0) if truth else 0.0
-    duration = report.get('duration')
-    if walk > 0.0 and isinstance(duration, (int, float)) and duration > 0:
-        # docs/validation.md, known issue 6: the fit estimates the run's effective offset and
-        # drift; the truth file holds their values at the start, before the walk moved them.
+        value, stderr = p.get('value'), p.get('stderr')
+        tru = truth.get(key) if truth else None
+        interval, inside = '-', '-'
+        if p['identified'] and value is not None and stderr:
+            val = format_value(value, stderr)
+            interval, lo, hi = format_interval(value, stderr)
+            if tru is not None and math.isfinite(lo):
+                ok = lo <= tru <= hi
+                inside = 'yes' if ok else 'NO'
+                inside_count += ok
+                total += 1
+        else:
+            val = 'not identified'
+        tru_s = _fmt(tru, '.5g') if tru is not None else '-'
+        status = 'identified' if p['identified'] else str(p.get('reason'))
+        lines.append(f'{key:30s} {val:>24s} {interval:>26s} {tru_s:>11s} {inside:>7s}  {status}')
+    if total:
         lines.append(
-            f'(offsets and drifts: the truth is their value at the start; the bench offset '
-            f'random walk of {walk:.2g} N/sqrt(s) moves them by about '
-            f'{walk * math.sqrt(duration):.1g} N over this {duration:.0f} s bag, beyond their ±)'
+            f'truth inside the 95 % interval for {inside_count} of {total} identified terms'
         )
+    diag = ident.get('diagnosis')
+    if diag:
+        from flapwing_sim.tools.validate_report import diagnosis_sentence
+
+        lines.append(f'diagnosis ({diag.get("criterion")}): {diagnosis_sentence(diag)}')
     u = ident.get('flight.forward_speed', {})
     truth_u = f'{truth["flight.forward_speed"]:.3f} m/s' if truth else 'unknown'
-    if u.get('identified'):
-        value = f'{_fmt(u.get("value"), ".3f")} ± {_fmt(u.get("stderr"), ".3f")}'
-        last = f'identified forward speed: {value} m/s (virtual bench truth: {truth_u})'
+    if u.get('identified') and u.get('stderr'):
+        value = format_value(u['value'], u['stderr'])
+        interval, lo, hi = format_interval(u['value'], u['stderr'])
+        where = ''
+        if truth:
+            tu = truth['flight.forward_speed']
+            where = (
+                ', inside the 95 % interval' if lo <= tu <= hi else ', OUTSIDE the 95 % interval'
+            )
+        last = (f'identified forward speed: {value} m/s, 95 % interval {interval} m/s '
+                f'(virtual bench truth: {truth_u}{where})')  # fmt: skip
     else:
         last = (f'forward speed NOT identified ({u.get("reason")}) '
                 f'(virtual bench truth: {truth_u})')  # fmt: skip

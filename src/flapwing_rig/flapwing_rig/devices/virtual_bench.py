@@ -165,8 +165,9 @@ class VirtualBench:
         nominal sensitivities, ``C`` the true cross-talk and ``o``, ``r`` the offsets and drifts
         [N]. The identification's bench is ``diag(g') [[1, c_xz], [c_zx, 1]]`` with offsets
         and drifts in the calibrated frame, so its truth is ``R = M diag(g) C``: gains
-        ``R_xx``, ``R_zz``, residual cross-talk ``R_xz / R_xx``, ``R_zx / R_zz``, and ``M o``,
-        ``M r``. With the calibration matching the bench, ``R`` is the gains alone.
+        ``R_xx``, ``R_zz``, residual cross-talk ``R_xz / R_xx``, ``R_zx / R_zz``, drifts ``M r``
+        and offsets 0 (the tare at rest takes ``o`` off). With the calibration matching the
+        bench, ``R`` is the gains alone.
 
         Args:
             calibration: The calibration the data went through (default: config/rig.yaml's,
@@ -181,8 +182,12 @@ class VirtualBench:
         g = np.array([b['gain_x'], b['gain_z']]) * k_nom * scale
         c = np.array([[1.0, b['crosstalk_xz']], [b['crosstalk_zx'], 1.0]])
         r = m @ np.diag(g) @ c
-        off = m @ (g * np.array([b['offset_x_n'], b['offset_z_n']]))
         drift = m @ (g * np.array([b['drift_x_n_per_s'], b['drift_z_n_per_s']]))
+        # The rig tares at rest before it flaps (record_steps at 0.1-0.2 s, the demo before its
+        # sweep): the file's offsets are taken off with the zero load, and what is left at t = 0
+        # is the drift's -r t_tare, below 5e-5 N here (the identification's offset error is
+        # 2e-4-5e-4 N), so 0.
+        off = np.zeros(2)
         return {
             'bench.gain_x': float(r[0, 0]),
             'bench.gain_z': float(r[1, 1]),

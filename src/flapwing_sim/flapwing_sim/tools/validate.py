@@ -182,6 +182,9 @@ class ValidationOptions:
         figure_frequency: The overlays show the step nearest this frequency [Hz] (the paper's
             Figs. 16-17 are at 5 Hz).
         figures: Write PNG figures.
+        free: Keys the identification fits beyond its default set (``--free``: wing keys of
+            :data:`~flapwing_sim.core.identify.CANDIDATE_WING_KEYS` or fixed bench terms).
+        diagnose: When the residual check fails, refit with each candidate key freed in turn.
     """
 
     namespace: str | None = None
@@ -196,8 +199,17 @@ class ValidationOptions:
     plot_cycles: float = 4.0
     figure_frequency: float = 5.0
     figures: bool = True
+    free: tuple[str, ...] = ()
+    diagnose: bool = True
 
     def __post_init__(self) -> None:
+        from flapwing_sim.core.identify import valid_free_keys
+
+        valid = valid_free_keys()
+        unknown = [k for k in self.free if k not in valid]
+        if unknown:
+            msg = f'--free: unknown key(s) {", ".join(unknown)}; valid keys: {", ".join(valid)}'
+            raise ValueError(msg)
         checks = (
             ('rel_tol', self.rel_tol, 0.0, 0.5),
             ('abs_tol', self.abs_tol, 0.0, 10.0),
@@ -484,7 +496,7 @@ def validate_bag(
         try:
             if not usable:
                 raise IdentifyError('no step has two or more cycles without a gap')
-            ident = identify_run(usable, prm, IdentifyOptions(), progress=say)
+            ident = identify_run(usable, prm, identify_options(opts), progress=say)
         except IdentifyError as err:
             ident_error = str(err)
             say(f'identification failed: {err}')
@@ -528,6 +540,19 @@ def validate_bag(
                      tuple(sdata), ident_error)  # fmt: skip
     report = build_report(val, opts, timing)
     return replace(val, report=report)
+
+
+def identify_options(opts: ValidationOptions) -> IdentifyOptions:
+    """The identification's options for a validation (``--free`` keys added to the fit)."""
+    from flapwing_sim.core.identify import CANDIDATE_WING_KEYS, DEFAULT_FREE_BENCH
+
+    wing = tuple(k for k in opts.free if k in CANDIDATE_WING_KEYS)
+    bench = tuple(k for k in opts.free if k not in CANDIDATE_WING_KEYS)
+    return IdentifyOptions(
+        free_wing=wing,
+        free_bench=(*DEFAULT_FREE_BENCH, *(k for k in bench if k not in DEFAULT_FREE_BENCH)),
+        diagnose=opts.diagnose,
+    )
 
 
 def _model_curves(
@@ -745,6 +770,7 @@ def build_report(
             'trim': options.trim,
             'per_step_trim': options.per_step_trim,
             'trim_max_cycles': options.trim_max_cycles,
+            'free': list(options.free),
         },
         'figures': {},
         'warnings': warnings,
@@ -805,6 +831,20 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument('--no-figures', action='store_true', help='do not write PNG figures')
     p.add_argument(
+        '--free',
+        default='',
+        metavar='KEY[,KEY]',
+        help='fit these keys too (e.g. vehicle.cg_fraction; wing keys '
+        'vehicle.cg_fraction, vehicle.areal_density, vehicle.ac_fraction, '
+        'kinematics.stroke_amplitude_deg, aero.cl_max, or a bench term such as '
+        'bench.residual_crosstalk_xz; an unknown key is an error naming the valid ones)',
+    )
+    p.add_argument(
+        '--no-diagnosis',
+        action='store_true',
+        help='when the residual check fails, do not refit with each candidate key freed',
+    )
+    p.add_argument(
         '--namespace',
         default=None,
         help='namespace of the recorded topics, e.g. /flapwing (default: any)',
@@ -863,6 +903,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             plot_cycles=args.plot_cycles,
             figure_frequency=args.figure_frequency,
             figures=not args.no_figures,
+            free=tuple(k.strip() for k in args.free.split(',') if k.strip()),
+            diagnose=not args.no_diagnosis,
         )
     except (ParameterError, ValueError, OSError) as err:
         print(f'validate: error: {err}', file=sys.stderr)

@@ -20,10 +20,17 @@ from typing import Any
 
 import numpy as np
 
+from flapwing_sim.core.identify.format import format_value
 from flapwing_sim.core.signals import SignalError
 from flapwing_sim.tools.validate import StepResult, Validation, ValidationOptions
 
-__all__ = ['format_identification', 'format_steps_table', 'render_markdown', 'write_outputs']
+__all__ = [
+    'diagnosis_sentence',
+    'format_identification',
+    'format_steps_table',
+    'render_markdown',
+    'write_outputs',
+]
 
 
 def _fmt(x: Any, spec: str = '.4g') -> str:
@@ -37,9 +44,12 @@ def _fmt(x: Any, spec: str = '.4g') -> str:
 
 
 def _pm(value: Any, err: Any, spec: str = '.4g') -> str:
+    """``value ± err`` with the digits the error supports (``spec`` without an error)."""
     if value is None:
         return '–'
-    return f'{_fmt(value, spec)} ± {_fmt(err, ".2g")}' if err is not None else _fmt(value, spec)
+    if isinstance(err, float | int) and math.isfinite(float(err)) and float(err) > 0:
+        return format_value(float(value), float(err))
+    return _fmt(value, spec)
 
 
 def format_identification(report: dict[str, Any], *, markdown: bool = False) -> list[str]:
@@ -59,15 +69,24 @@ def format_identification(report: dict[str, Any], *, markdown: bool = False) -> 
             status = 'identified'
         else:
             status = f'NOT identified: {p["reason"]}'
-        value = _fmt(p['value'], '.5g') if (p['identified'] or p['fixed']) else '–'
-        err = _fmt(p['stderr'], '.2g') if p['identified'] else '–'
+        if p['identified'] and p.get('stderr'):
+            value, err = format_value(p['value'], p['stderr']).split(' ± ', 1)
+        else:
+            value = _fmt(p['value'], '.5g') if p['fixed'] else '–'
+            err = '–'
         if markdown:
             lines.append(f'| `{key}` | {value} | {err} | {p["unit"]} | {status} |')
         else:
-            lines.append(f'  {key:30s} {value:>11s} ± {err:<8s} {p["unit"]:<6s} {status}')
+            lines.append(f'  {key:30s} {value:>13s} ± {err:<10s} {p["unit"]:<6s} {status}')
     check = ident.get('residual_check', {})
     lines.append(f'{bar}residual check: {"ok" if check.get("ok") else "FAILED"}: '
                  f'{check.get("note", "")}')  # fmt: skip
+    power = ident.get('power') or {}
+    if power.get('note'):
+        lines.append(f'{bar}power: {power["note"]}')
+    diag = ident.get('diagnosis')
+    if diag:
+        lines.append(f'{bar}diagnosis ({diag["criterion"]}): {diagnosis_sentence(diag)}')
     head = ('f [Hz]', 'bench thrust [N]', 'identified [N]', 'diff', 'thrust NRMSE',
             'lift NRMSE', 'excluded cycles (gap/transient)')  # fmt: skip
     rows = []
@@ -86,6 +105,24 @@ def format_identification(report: dict[str, Any], *, markdown: bool = False) -> 
         lines.append('  '.join(c.rjust(w) for c, w in zip(head, widths, strict=True)))
         lines += ['  '.join(x.rjust(w) for x, w in zip(r, widths, strict=True)) for r in rows]
     return lines
+
+
+def diagnosis_sentence(diag: dict[str, Any]) -> str:
+    """The report's ``identification.diagnosis`` as one line."""
+    cands = diag.get('candidates') or {}
+    chosen = diag.get('chosen')
+    if chosen is None:
+        tried = ', '.join(cands) or 'none'
+        return f'no candidate key restores the residual check (tried {tried})'
+    c = cands.get(chosen, {})
+    delta = c.get('delta')
+    others = [k for k in cands if k != chosen]
+    value = format_value(diag.get('value'), diag.get('stderr'))
+    return (
+        f'freeing {chosen} explains the data: {value}'
+        f' (Δ{diag["criterion"]} {_fmt(delta, ".3g")}); the others do not'
+        + (f' ({", ".join(others)})' if others else '')
+    )
 
 
 def render_markdown(report: dict[str, Any]) -> str:

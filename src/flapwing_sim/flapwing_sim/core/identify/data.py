@@ -317,6 +317,9 @@ def _walk_moments(
     if bstarts.size < 5:
         return ()
     dur = float(np.median(t[ends - 1] - t[bstarts])) + float(np.median(np.diff(t)))
+    unit = _lag_gain(n_b.size) * dur
+    if not unit > 0:
+        return ()
     out = []
     for ch in range(2):
         means = np.add.reduceat(resid[:, ch], bstarts)[: n_b.size] / n_b
@@ -324,10 +327,35 @@ def _walk_moments(
         d2 = means[2:] - means[:-2]
         v1 = float(np.var(d1, ddof=1))
         v2 = float(np.var(d2, ddof=1))
-        q = (v2 - v1) / dur
-        # Weight: the estimate's variance grows with the square of the white part (v1).
-        out.append((q, d2.size / max(v1, 1e-300) ** 2, dur))
+        q = (v2 - v1) / unit
+        # Weight: more differences and a larger walk share per block make a steadier estimate
+        # (not 1 / v1^2: a weight from the same data would bias the average).
+        out.append((q, d2.size * unit * unit, dur))
     return tuple(out)
+
+
+def _lag_gain(nb: int, points: int = 8) -> float:
+    """``E[Var d_2 - Var d_1]`` of a unit random walk over ``nb`` unit blocks, detrended.
+
+    Without the step's own mean and slope fitted out it would be 1 (``5/3 - 2/3``); with them
+    (the residual of the step's fit is what the blocks average) it is smaller, by how much this
+    computes: the walk's covariance ``min(t_i, t_j)`` on ``points`` points per block, projected
+    off ``[1, t]``, averaged per block, and the two centred difference variances' expectations.
+    """
+    tg = (np.arange(nb * points) + 0.5) / points
+    k = np.minimum.outer(tg, tg)
+    x = np.column_stack([np.ones_like(tg), tg])
+    proj = np.eye(tg.size) - x @ np.linalg.pinv(x)
+    avg = np.kron(np.eye(nb), np.ones((1, points)) / points)
+    c = avg @ proj @ k @ proj.T @ avg.T
+
+    def expected(lag: int) -> float:
+        d = np.eye(nb)[lag:] - np.eye(nb)[:-lag]
+        n = d.shape[0]
+        centre = np.eye(n) - np.ones((n, n)) / n
+        return float(np.trace(d.T @ centre @ d @ c)) / (n - 1)
+
+    return expected(2) - expected(1)
 
 
 def estimate_walk(summaries: Sequence[StepSummary]) -> tuple[float, float]:
@@ -336,10 +364,13 @@ def estimate_walk(summaries: Sequence[StepSummary]) -> tuple[float, float]:
     For a random walk ``W`` (Brownian, ``Var W(t) = q t``) the means of blocks of length ``T``
     differ, one block apart, by ``q 2T / 3``, two blocks apart by ``q 5T / 3``; noise
     independent from block to block (white noise, cycle-to-cycle scatter) adds the same to
-    both. So ``q = (Var d_2 - Var d_1) / T`` over each step's residual (the periodic part of
+    both. So ``q = (Var d_2 - Var d_1) / (g T)`` over each step's residual (the periodic part of
     the loads fitted out first, so the wing does not enter; differences centred, so a linear
-    drift does not either), blocks of whole cycles at least :data:`WALK_BLOCK_S` long, averaged
-    over the steps with weights ``1 / Var(d_1)^2``.
+    drift does not either; ``g`` is what the step's own fitted mean and slope leave of the
+    walk's share, :func:`_lag_gain`), blocks of whole cycles at least :data:`WALK_BLOCK_S`
+    long, averaged over the steps with weights ``n (g T)^2``. The estimate scatters (a
+    few steps of a few blocks); the fit raises it when the steps' means need more
+    (:func:`flapwing_sim.core.identify.fit._calibrate_walk`).
 
     Returns:
         ``(q_x, q_z)``, each >= 0 (0 when no step has five blocks).

@@ -2,11 +2,13 @@
 
 The fixed model (the prior's wing keys, the bench terms the joint fit holds) is refitted with
 each candidate key freed in turn (:func:`candidate_keys`: the wing keys of
-:data:`~.specs.CANDIDATE_WING_KEYS` and every load-bench term not already free), from the fixed
-model's own solution. A candidate explains the data when its refit passes the residual check;
-of those, the one with the lowest information criterion (BIC ``chi^2 + p ln n`` by default,
-AIC ``chi^2 + 2 p``; the residuals are whitened, so ``chi^2 = -2 ln L + const``) is chosen when
-it is below the fixed model's. A refit that fails is reported with its error, never raised.
+:data:`~.specs.CANDIDATE_WING_KEYS` and every load-bench term not already free): a bench term
+from the fixed model's own solution, a wing key from a new scan over (U, GJ) and the key
+(:data:`SCAN_FRACTIONS` of its range and the prior's value). A candidate explains the data
+when its refit passes the residual check; of those, the one with the lowest information
+criterion (BIC ``chi^2 + p ln n`` by default, AIC ``chi^2 + 2 p``; the residuals are whitened,
+so ``chi^2 = -2 ln L + const``) is chosen when it is below the fixed model's. A refit that
+fails is reported with its error, never raised.
 
 numpy/scipy/stdlib only.
 """
@@ -19,17 +21,22 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from flapwing_sim.core.identify.fit import Prepared, _prior_value, fit_prepared
 from flapwing_sim.core.identify.results import Diagnosis, Identification, IdentifyOptions
 from flapwing_sim.core.identify.specs import (
     CANDIDATE_WING_KEYS,
     LOAD_BENCH_KEYS,
+    SPECS,
     IdentifyError,
 )
 from flapwing_sim.core.params import ModelParams
 
-__all__ = ['candidate_keys', 'diagnose']
+__all__ = ['SCAN_FRACTIONS', 'candidate_keys', 'diagnose']
+
+SCAN_FRACTIONS = (0.15, 0.35, 0.65, 0.85)
+"""Where in a candidate wing key's range the diagnosis's scan starts (and at the prior)."""
 
 
 def candidate_keys(options: IdentifyOptions) -> tuple[str, ...]:
@@ -58,17 +65,23 @@ def diagnose(
     candidates: dict[str, dict[str, Any]] = {}
     base_keys = list(base.fitted_keys)
     base_p = np.array([base.parameters[k].value for k in base_keys])
-    n_wing = sum(1 for k in base_keys if not k.startswith('bench.'))
     for key in candidate_keys(opt):
         say(f'identify: diagnosis: refitting with {key} free')
+        grid: dict[str, list[float]] | None = None
+        start: npt.NDArray[np.float64] | None = None
         if key.startswith('bench.'):
             cand = replace(opt, free_bench=(*opt.free_bench, key), diagnose=False)
             start = np.concatenate([base_p, [getattr(opt.bench, key.split('.', 1)[1])]])
         else:
+            # A wing key: the fixed model's solution may be far from the freed one (it bent
+            # U and the bench to fit a wrong wing), so the scan starts again, over the key too.
             cand = replace(opt, free_wing=(*opt.free_wing, key), diagnose=False)
-            start = np.concatenate([base_p[:n_wing], [_prior_value(prior, key)], base_p[n_wing:]])
+            spec = SPECS[key]
+            span = spec.high - spec.low
+            values = {_prior_value(prior, key), *(spec.low + span * f for f in SCAN_FRACTIONS)}
+            grid = {key: sorted(values)}
         try:
-            res = fit_prepared(prep, prior, options=cand, start=start)
+            res = fit_prepared(prep, prior, options=cand, start=start, extra_grid=grid)
         except IdentifyError as err:
             candidates[key] = {
                 'criterion': None, 'delta': None, 'residual_check': False, 'value': None,

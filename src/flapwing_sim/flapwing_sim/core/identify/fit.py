@@ -7,6 +7,7 @@ numpy/scipy/stdlib only.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -23,7 +24,7 @@ from flapwing_sim.core.identify.data import (
     estimate_walk,
     summarise_step,
 )
-from flapwing_sim.core.identify.power import fit_power
+from flapwing_sim.core.identify.power import fit_power, robust_inverse
 from flapwing_sim.core.identify.problem import Problem, diff_steps
 from flapwing_sim.core.identify.results import (
     Identification,
@@ -173,6 +174,7 @@ def fit_prepared(
     *,
     options: IdentifyOptions | None = None,
     start: FloatArray | None = None,
+    extra_grid: dict[str, list[float]] | None = None,
     say: Callable[[str], None] = lambda _text: None,
 ) -> Identification:
     """The fit over prepared data (``options``: e.g. a diagnosis's with one more key free).
@@ -182,17 +184,18 @@ def fit_prepared(
         prior: The model prior.
         options: Overrides ``prep.options`` (same harmonics).
         start: Start of the parameter vector (wing keys then bench keys): skips the scan.
+        extra_grid: Values of extra wing keys the scan adds to its (U, GJ) grid.
         say: Progress.
     """
     opt = options or prep.options
     prob = _problem(prep, prior, opt)
     if start is None:
-        p0, scan_best = _global_start(prob, opt, say)
+        p0, scan_best = _global_start(prob, opt, say, extra_grid)
     else:
         p0 = np.clip(np.asarray(start, dtype=float), prob.lower, prob.upper)
         scan_best = prob.wing_of(p0)[:2]
     p = _local_fit(prob, p0, say)
-    if opt.model_walk and prob.walk_unit is not None:
+    if opt.model_walk and prob.walk_unit is not None and _harmonics_ok(prob, p, opt):
         q = _calibrate_walk(prob, p)
         if any(qn > 1.2 * qo + 1e-30 for qn, qo in zip(q, prob.walk_q, strict=True)):
             say(
@@ -202,6 +205,18 @@ def fit_prepared(
             prob.set_walk(q)
             p = _local_fit(prob, p, say)
     return _finish(prob, p, prep.steps, prep.summaries, opt, (scan_best[0], scan_best[1]), say)
+
+
+def _harmonics_ok(prob: Problem, p: FloatArray, opt: IdentifyOptions) -> bool:
+    """The residual check at ``p``.
+
+    The walk is calibrated only on a model that fits (a misfit of the step means must fail the
+    check, not widen the walk until it passes).
+    """
+    (waves,) = prob.waves_for([prob.wing_of(p)])
+    r = prob.residual_with(waves, p)
+    chi2 = float(np.sum(r**2)) / max(r.size - p.size, 1)
+    return residual_check(prob, waves, prob.bench_of(p), chi2, opt)[0]
 
 
 def _calibrate_walk(prob: Problem, p: FloatArray) -> tuple[float, float]:
@@ -247,31 +262,53 @@ def _calibrate_walk(prob: Problem, p: FloatArray) -> tuple[float, float]:
 
 
 def _global_start(
-    prob: Problem, opt: IdentifyOptions, say: Callable[[str], None]
+    prob: Problem,
+    opt: IdentifyOptions,
+    say: Callable[[str], None],
+    extra_grid: dict[str, list[float]] | None = None,
 ) -> tuple[FloatArray, tuple[float, ...]]:
-    """A scan over (U, GJ), fitting the bench at each point (no model runs beyond the grid)."""
+    """A scan over (U, GJ) (and ``extra_grid``'s wing keys), fitting the bench at each point.
+
+    A grid value of an extra key at which the model fails is skipped (a candidate of the
+    diagnosis may reach a corner where the wing diverges); when every point fails the error is
+    raised.
+    """
     nw = len(prob.wing_keys)
     bench0 = np.array([getattr(opt.bench, k.split('.', 1)[1]) for k in prob.bench_keys])
     speeds = list(opt.scan_speeds)
     fit_gj = GJ_KEY in prob.wing_keys
     gj0 = prob.start[GJ_KEY]
     stiff = [gj0 * k for k in opt.scan_stiffness] if fit_gj else [gj0]
+    extras = [{}] if not extra_grid else [
+        dict(zip(extra_grid, combo, strict=True))
+        for combo in itertools.product(*extra_grid.values())
+    ]  # fmt: skip
     grid = [(u, g) for u in speeds for g in stiff]
-    say(f'identify: scanning {len(grid)} (U, GJ) points x {len(prob.summaries)} steps')
+    say(f'identify: scanning {len(grid) * len(extras)} wing points x {len(prob.summaries)} steps')
 
-    def wing_vec(u: float, g: float) -> FloatArray:
-        vals = {**prob.start, U_KEY: u, GJ_KEY: g}
+    def wing_vec(u: float, g: float, extra: dict[str, float]) -> FloatArray:
+        vals = {**prob.start, U_KEY: u, GJ_KEY: g, **extra}
         return np.array([vals[k] for k in prob.wing_keys])
 
-    vecs = [wing_vec(u, g) for u, g in grid]
-    grid_waves = prob.waves_for([prob.wing_of(np.concatenate([v, bench0])) for v in vecs])
     best: tuple[float, FloatArray] | None = None
-    for wing, waves in zip(vecs, grid_waves, strict=True):
-        p_b = _fit_bench(prob, waves, wing, bench0)
-        cost = float(np.sum(prob.residual_with(waves, np.concatenate([wing, p_b])) ** 2))
-        if best is None or cost < best[0]:
-            best = (cost, np.concatenate([wing, p_b]))
-    assert best is not None
+    last_error: IdentifyError | None = None
+    for extra in extras:
+        vecs = [wing_vec(u, g, extra) for u, g in grid]
+        try:
+            grid_waves = prob.waves_for([prob.wing_of(np.concatenate([v, bench0])) for v in vecs])
+        except IdentifyError as err:
+            if not extra:
+                raise
+            last_error = err
+            continue
+        for wing, waves in zip(vecs, grid_waves, strict=True):
+            p_b = _fit_bench(prob, waves, wing, bench0)
+            cost = float(np.sum(prob.residual_with(waves, np.concatenate([wing, p_b])) ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, np.concatenate([wing, p_b]))
+    if best is None:
+        assert last_error is not None
+        raise last_error
     p0 = np.clip(best[1], prob.lower, prob.upper)
     scan_best = prob.wing_of(p0)
     # Multi-start of the bench at the best scan point: the load cell's natural frequency,
@@ -464,14 +501,18 @@ def _finish(
     chi2 = chi2_total / dof
     # Covariance of the whitened problem, widened by the misfit: a reduced chi-square above 1
     # says the errors are larger than the summaries' (a misfit the models do not carry).
+    # A direction the data do not constrain gives its parameters an infinite error (a
+    # pseudo-inverse would give them 0: "identified" to any precision).
     jtj = jac.T @ jac
     try:
-        cov = np.linalg.pinv(jtj, rcond=1e-12) * max(chi2, 1.0)
+        cov = robust_inverse(jtj) * max(chi2, 1.0)
     except np.linalg.LinAlgError:
         cov = np.full((p.size, p.size), np.nan)
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    diag = np.diag(cov)
+    se = np.where(np.isfinite(diag), np.sqrt(np.abs(diag)), np.inf)
     denom = np.outer(se, se)
-    corr = np.divide(cov, denom, out=np.full_like(cov, np.nan), where=denom > 0)
+    ok_d = np.isfinite(denom) & (denom > 0)
+    corr = np.divide(cov, denom, out=np.full_like(cov, np.nan), where=ok_d)
 
     residual_ok, _, fracs, note = residual_check(prob, waves, bench, chi2, opt)
     say(f'identify: {note}')

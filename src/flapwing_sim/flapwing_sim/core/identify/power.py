@@ -15,8 +15,10 @@ the limit carry nothing about either and are left out and counted:
 3. Standard errors from the cluster sandwich over cycles of all steps (the misfit of a cycle
    is one draw), widened by sqrt(reduced chi-square) when above 1.
 
-``f_on`` is held at the configured value: with every step well above it (0.5 Hz against 2-8 Hz)
-``1 - exp(-f / f_on)`` is 1 to 0.02 % and the data cannot tell it from ``P_f``.
+``f_on`` is fitted too (a profile over a log grid, then a golden-section search): its error
+propagates into the other two, and when every step is well above it (0.5 Hz against 2-8 Hz,
+``1 - exp(-f / f_on)`` is 1 to 0.02 %) the data cannot tell it from ``P_f`` and it is reported
+not identified.
 
 numpy/scipy/stdlib only.
 """
@@ -80,6 +82,68 @@ def _fixed(bench: BenchParams, reason: str, n_steps: int) -> PowerFit:
     return PowerFit(params, bench, (math.nan,) * n_steps, 0, 0, reason)
 
 
+def _onset(f: float, f_on: float) -> float:
+    return 1.0 - math.exp(-f / f_on)
+
+
+Kept = list[tuple[FloatArray, float, FloatArray, float]]
+# (wing power / sigma, f, measured / sigma, 1 / sigma) per step
+
+
+def _design(kept: Kept, f_on: float, fric: float) -> tuple[FloatArray, FloatArray]:
+    """Whitened design (samples, 3): d/d(1 / eta), d/d P_f, d/d f_on; and the data."""
+    cols = []
+    for pw, f, _, w in kept:
+        on = _onset(f, f_on)
+        d_on = -math.exp(-f / f_on) * f / (f_on * f_on) * fric
+        cols.append(np.column_stack([pw, np.full(pw.size, on * w), np.full(pw.size, d_on * w)]))
+    return np.concatenate(cols), np.concatenate([k[2] for k in kept])
+
+
+def _profile_onset(kept: Kept) -> tuple[FloatArray, float]:
+    """``(1 / eta, P_f)`` and ``f_on`` minimising the misfit (log grid, then golden search)."""
+
+    def solve(f_on: float) -> tuple[float, FloatArray]:
+        a, y = _design(kept, f_on, 0.0)
+        c, *_ = np.linalg.lstsq(a[:, :2], y, rcond=None)
+        return float(np.sum((y - a[:, :2] @ c) ** 2)), np.asarray(c, dtype=float)
+
+    spec = SPECS_BY_KEY['bench.friction_onset_hz']
+    grid = np.geomspace(max(spec.low, 0.01), min(spec.high, 20.0), 25)
+    costs = [solve(float(g))[0] for g in grid]
+    i = int(np.argmin(costs))
+    lo, hi = math.log(grid[max(i - 1, 0)]), math.log(grid[min(i + 1, grid.size - 1)])
+    gr = (math.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(30):
+        m1, m2 = hi - gr * (hi - lo), lo + gr * (hi - lo)
+        if solve(math.exp(m1))[0] < solve(math.exp(m2))[0]:
+            hi = m2
+        else:
+            lo = m1
+    f_on = math.exp(0.5 * (lo + hi))
+    return solve(f_on)[1], f_on
+
+
+def robust_inverse(a: FloatArray, rcond: float = 1e-10) -> FloatArray:
+    """Inverse of a symmetric normal matrix; unconstrained directions give infinite variance.
+
+    The matrix is scaled to unit diagonal first; an eigenvalue below ``rcond`` times the
+    largest is a direction the data do not constrain, and every parameter that loads on it
+    (|component| > 1e-3) gets an infinite variance (a pseudo-inverse would report 0).
+    """
+    d = np.sqrt(np.maximum(np.diag(a), 0.0))
+    zero = d <= 0
+    d[zero] = 1.0
+    w, v = np.linalg.eigh(a / np.outer(d, d))
+    good = w > rcond * max(float(w.max()), 1e-300)
+    inv = (v[:, good] / w[good]) @ v[:, good].T / np.outer(d, d)
+    loose = zero | np.any(np.abs(v[:, ~good]) > 1e-3, axis=1)
+    inv[loose, :] = np.nan
+    inv[:, loose] = np.nan
+    inv[loose, loose] = np.inf
+    return np.asarray(inv)
+
+
 def _noise(p: FloatArray) -> float:
     d = np.diff(p)
     mad = float(np.median(np.abs(d - np.median(d))))
@@ -99,7 +163,7 @@ def fit_power(
     Args:
         steps: The steps (their ``power_w``; None: no power recorded).
         waves: The identified wing's cycle at each step (its power harmonics).
-        bench: The identified bench (``friction_onset_hz`` is used as is).
+        bench: The identified bench (its power terms are the start).
         enabled: False: both terms are reported fixed.
         residual_failed: The load fit's residual-check note when it failed (then the wing power
             is not supported either, and neither term is identified).
@@ -116,12 +180,11 @@ def fit_power(
         ok = np.isfinite(p) & np.isfinite(theta)
         if np.count_nonzero(ok) < 32:
             continue
-        coef = w.power[: POWER_HARMONICS + 1]
-        pw = synthesise(coef, theta[ok])
-        onset = 1.0 - math.exp(-s.frequency_hz / bench.friction_onset_hz)
+        harm = w.power[: POWER_HARMONICS + 1]
+        pw = synthesise(harm, theta[ok])
         cyc = np.floor(np.unwrap(theta[ok]) / TWO_PI).astype(np.int64)
         t = np.asarray(s.time_s, dtype=float)[ok]
-        rows.append((j, p[ok], pw, onset, _noise(p[ok]), cyc, t))
+        rows.append((j, p[ok], pw, float(s.frequency_hz), _noise(p[ok]), cyc, t))
     if not rows:
         return _fixed(bench, 'no electrical power recorded', n_steps)
     if len(rows) < 2 or np.ptp([float(np.mean(r[2])) for r in rows]) < 0.05 * max(
@@ -141,13 +204,15 @@ def fit_power(
         cap = float(np.median(p[below])) if np.count_nonzero(below) >= 3 else math.inf
         # A block-averaged stream smears the limit's edges over about 2 ms each side.
         caps.append((cap, max(1, math.ceil(0.002 / max(float(np.median(np.diff(t))), 1e-6)))))
-    # 2. The joint linear fit over the samples below the limit.
+    # 2. The joint fit over the samples below the limit: linear in (1 / eta, P_f) at each
+    #    friction onset f_on, profiled over a log grid of f_on and refined.
     coef = np.array([1.0 / bench.mechanism_efficiency, bench.friction_power_w])
+    f_on = bench.friction_onset_hz
     masks: list[npt.NDArray[np.bool_]] = []
     for _ in range(3):
         masks = []
-        for (_, p, pw, on, sig, _, _), (cap, spread) in zip(rows, caps, strict=True):
-            pred = coef[0] * pw + coef[1] * on
+        for (_, p, pw, f, sig, _, _), (cap, spread) in zip(rows, caps, strict=True):
+            pred = coef[0] * pw + coef[1] * _onset(f, f_on)
             if math.isfinite(cap):
                 hit = pred >= cap - _LIMIT_SIGMAS * sig
                 if spread > 0 and hit.any():
@@ -155,32 +220,31 @@ def fit_power(
                 masks.append(~hit)
             else:
                 masks.append(np.ones(p.size, dtype=bool))
-        a_all = np.concatenate(
-            [np.column_stack([r[2][m], np.full(np.count_nonzero(m), r[3])]) / r[4]
-             for r, m in zip(rows, masks, strict=True)]
-        )  # fmt: skip
-        y_all = np.concatenate([r[1][m] / r[4] for r, m in zip(rows, masks, strict=True)])
-        if y_all.size < 8:
+        kept = [
+            (r[2][m] / r[4], r[3], r[1][m] / r[4], 1.0 / r[4])
+            for r, m in zip(rows, masks, strict=True)
+        ]
+        if sum(k[0].size for k in kept) < 8:
             return _fixed(bench, 'every power sample is at the current limit', n_steps)
-        coef, *_ = np.linalg.lstsq(a_all, y_all, rcond=None)
+        coef, f_on = _profile_onset(kept)
     limited = int(sum(np.count_nonzero(~m) for m in masks))
+    # 3. Cluster sandwich over (step, cycle), three terms (1 / eta, P_f, f_on).
+    a_all, y_all = _design(kept, f_on, coef[1])
     used = int(y_all.size)
-    # 3. Cluster sandwich over (step, cycle).
-    resid = y_all - a_all @ coef
+    resid = y_all - a_all[:, :2] @ coef
     cl = np.concatenate(
         [r[5][m] + 1_000_000 * i for i, (r, m) in enumerate(zip(rows, masks, strict=True))]
     )
     order = np.argsort(cl, kind='stable')
-    cl_s = cl[order]
-    starts = np.flatnonzero(np.r_[True, np.diff(cl_s) != 0])
+    starts = np.flatnonzero(np.r_[True, np.diff(cl[order]) != 0])
     scores = np.add.reduceat(a_all[order] * resid[order, None], starts, axis=0)
     g = starts.size
-    bread = np.linalg.inv(a_all.T @ a_all)
+    bread = robust_inverse(a_all.T @ a_all)
     meat = (g / max(g - 1, 1)) * (scores.T @ scores)
-    chi2 = float(np.sum(resid**2) / max(used - 2, 1))
+    chi2 = float(np.sum(resid**2) / max(used - 3, 1))
     # The larger of the sandwich and the white-noise error (widened by the misfit), per term.
     var = np.maximum(np.diag(bread @ meat @ bread), np.diag(bread) * max(chi2, 1.0))
-    se_inv, se_fric = (float(x) for x in np.sqrt(np.maximum(var, 0.0)))
+    se_inv, se_fric, se_on = (float(x) for x in np.sqrt(np.maximum(var, 0.0)))
     inv_eta, fric = float(coef[0]), float(coef[1])
     eta = 1.0 / inv_eta if inv_eta > 0 else math.nan
     se_eta = se_inv / inv_eta**2 if inv_eta > 0 else math.nan
@@ -189,7 +253,7 @@ def fit_power(
     for r, m in zip(rows, masks, strict=True):
         if np.count_nonzero(m) == 0:
             continue
-        pred = inv_eta * r[2][m] + fric * r[3]
+        pred = inv_eta * r[2][m] + fric * _onset(r[3], f_on)
         # Against the step's mean power over all its samples (the samples kept below a current
         # limit may average near zero).
         scale = max(abs(float(np.mean(r[1]))), 1e-9)
@@ -198,6 +262,7 @@ def fit_power(
     for key, value, se in (
         ('bench.mechanism_efficiency', eta, se_eta),
         ('bench.friction_power_w', fric, se_fric),
+        ('bench.friction_onset_hz', f_on, se_on),
     ):
         spec = SPECS_BY_KEY[key]
         reasons = []
@@ -220,10 +285,14 @@ def fit_power(
         )
     out_bench = bench
     if all(params[k].identified for k in POWER_KEYS):
-        out_bench = replace(bench, mechanism_efficiency=eta, friction_power_w=fric)
+        out_bench = replace(
+            bench, mechanism_efficiency=eta, friction_power_w=fric,
+            friction_onset_hz=f_on if params['bench.friction_onset_hz'].identified
+            else bench.friction_onset_hz,
+        )  # fmt: skip
     means = [math.nan] * n_steps
-    for (j, _, pw, on, *_), (cap, _) in zip(rows, caps, strict=True):
-        pred = np.minimum(inv_eta * pw + fric * on, cap)
+    for (j, _, pw, f, *_), (cap, _) in zip(rows, caps, strict=True):
+        pred = np.minimum(inv_eta * pw + fric * _onset(f, f_on), cap)
         means[j] = float(np.mean(pred))
     note = (
         f'{used} power samples fitted, {limited} left out at the current limit '
