@@ -40,6 +40,12 @@ def test_demo_short_mode_end_to_end(tmp_path: Path) -> None:
     last = proc.stdout.strip().splitlines()[-1]
     assert 'forward speed' in last, last
     assert 'virtual bench truth: 2.750 m/s' in last, last
+    # ... with its 95 % interval, and the summary says whether the truth lies in it (issue 27:
+    # the ± is a claim; on the default bench the truth must be inside).
+    assert '95 % interval [' in last, last
+    assert 'inside the 95 % interval' in last, last
+    assert 'truth inside the 95 % interval for' in proc.stdout
+    assert '± 0.000 ' not in proc.stdout  # numbers carry the digits their error supports
 
     report = json.loads((out / 'report' / 'report.json').read_text())
     steps = report['steps']
