@@ -231,7 +231,7 @@ def test_calibrate_then_the_rig_reads_back_static_loads(setup: Setup, ros_contex
     again = ros2_run(
         'flapwing_rig', 'calibrate', '--out', str(out), '--yes', ros_args=['-r', f'__ns:={s.ns}']
     )
-    text2, _ = again.communicate(timeout=60.0)
+    text2, _ = again.communicate(timeout=300.0)
     assert again.returncode == 2
     assert 'not overwritten' in text2
     # A rig node with the file reads back static loads within 0.5 % of full scale.

@@ -917,6 +917,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(own)
     if args.settle_timeout <= 0 or args.wait_rig <= 0 or args.tolerance <= 0:
         parser.error('--settle-timeout, --wait-rig and --tolerance must be positive')
+    # Bad input is refused before ROS starts (run() checks the same for in-process callers).
+    try:
+        if args.check is None and args.out.exists() and not args.force:
+            msg = f'{args.out} exists: not overwritten (use --force)'
+            raise CalibrationError(msg)
+        if args.check is None:
+            _plan(args, None)
+    except CalibrationError as err:
+        print(f'calibrate: {err}', file=sys.stderr)
+        return 2
     init_ros(args=['calibrate', *args_in], signal_handler_options=SignalHandlerOptions.NO)
     previous = {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     node = rclpy.create_node('calibrate')
