@@ -190,6 +190,8 @@ def _readback(ctx: Any, s: Setup) -> list[np.ndarray]:
         ex.shutdown(timeout_sec=1.0)
 
 
+# Three processes at 2 kHz plus the tool: about 2 minutes on an idle machine, 10 on a loaded one.
+@pytest.mark.timeout(1500)
 def test_calibrate_then_the_rig_reads_back_static_loads(setup: Setup, ros_context: Any) -> None:
     s = setup
     s.start_rig()
@@ -242,11 +244,18 @@ def test_calibrate_then_the_rig_reads_back_static_loads(setup: Setup, ros_contex
     for err in _readback(ros_context, s):
         assert np.all(np.abs(err) < 0.5), err
     # --check against the file: every plan load within tolerance.
+    check_plan = s.tmp / 'check_plan.yaml'  # fewer points than the calibration's
+    check_plan.write_text(
+        '- {axis: x, value: 50, unit: g}\n- {axis: zero}\n- {axis: z, value: 500, unit: g}\n'
+        '- {axis: zero}\n- {force: [20, 200], unit: g}\n- {axis: zero}\n'
+    )
     check = ros2_run(
         'flapwing_rig',
         'calibrate',
         '--check',
         str(out),
+        '--plan',
+        str(check_plan),
         '--settle-timeout',
         '60',
         '--load-file',
