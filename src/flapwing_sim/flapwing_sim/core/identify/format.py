@@ -18,9 +18,15 @@ def decimals_for(stderr: float, digits: int = 2) -> int | None:
 
 
 def _fixed(x: float, places: int) -> str:
-    if places > 8 or abs(x) >= 1e6:
-        return f'{x:.{max(places - 6, 1)}e}' if places > 8 else f'{x:.4g}'
     return f'{x:.{places}f}'
+
+
+def _scaled(value: float, se: float, unit: str) -> str:
+    """``(v ± s)eN`` with ``N`` the larger of the value's and the error's exponents."""
+    exp = math.floor(math.log10(max(abs(value), se)))
+    scale = 10.0**exp
+    places = decimals_for(se / scale) or 0
+    return f'({value / scale:.{places}f} ± {se / scale:.{places}f})e{exp}{unit}'
 
 
 def format_value(value: float | None, stderr: float | None, unit: str = '') -> str:
@@ -38,11 +44,8 @@ def format_value(value: float | None, stderr: float | None, unit: str = '') -> s
     places = decimals_for(se)
     if places is None:
         return f'{value:.4g}{u}'
-    if places > 8:  # tiny numbers: one exponent for both
-        exp = math.floor(math.log10(se)) + 1
-        scale = 10.0**exp
-        p = max(0, 1 - math.floor(math.log10(se / scale)))
-        return f'({value / scale:.{p}f} ± {se / scale:.{p}f})e{exp}{u}'
+    if places > 8 or max(abs(value), se) >= 1e6:  # one exponent for both
+        return _scaled(value, se, u)
     return f'{_fixed(value, places)} ± {_fixed(se, places)}{u}'
 
 
@@ -52,6 +55,6 @@ def format_interval(value: float, stderr: float, z: float = 1.96) -> tuple[str, 
     places = decimals_for(stderr)
     if places is None:
         return 'n/a', math.nan, math.nan
-    if places > 8:
-        return f'[{lo:.3g}, {hi:.3g}]', lo, hi
+    if places > 8 or max(abs(lo), abs(hi)) >= 1e6:
+        return f'[{lo:.4g}, {hi:.4g}]', lo, hi
     return f'[{_fixed(lo, places)}, {_fixed(hi, places)}]', lo, hi
