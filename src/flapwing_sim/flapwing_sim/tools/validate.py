@@ -719,6 +719,8 @@ def build_report(
             warnings.append(f'{key} not identified: {reason}')
         if not val.identification.residual_ok:
             warnings.append(f'identification: {val.identification.residual_note}')
+        if val.identification.diagnosis is not None:
+            warnings.append(f'identification diagnosis: {val.identification.diagnosis.sentence()}')
     elif not options.trim:
         identification = {'error': 'identification disabled (--no-trim)'}
     elif not options.identify:
