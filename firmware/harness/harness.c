@@ -15,7 +15,8 @@
  *   - Pacing: simavr's own sleep is replaced; each batch is held to the wall clock
  *     (absolute schedule, so a late batch is caught up, never skipped).
  *   - Events (JSON lines on stdout): ready, motor_on, motor_off (with the time since the last
- *     host byte), stats (firmware diagnostics read from RAM at --diag-addr), late.
+ *     host byte), stats (firmware diagnostics read from RAM at --diag-addr), late, reset
+ *     (SIGUSR2 resets the chip as its RESET pin would: MCUSR EXTRF).
  *
  * Message layouts (little-endian, native structs below): Python -> harness: in_msg_t per batch;
  * harness -> Python: out_msg_t per batch.
@@ -145,6 +146,7 @@ static void on_host_command(const proto_command_t *c, void *ctx) {
 }
 static uint64_t host_bytes, device_bytes;
 static volatile sig_atomic_t stop_requested;
+static volatile sig_atomic_t reset_requested; /* SIGUSR2: an external reset (the RESET pin) */
 static double physics_wait_s; /* wall time spent waiting for the physics side */
 static avr_cycle_count_t sleep_cycles; /* AVR cycles spent asleep (idle between ticks) */
 
@@ -227,8 +229,21 @@ static void track_device_byte(uint8_t b) {
         dev.need = PROTO_HEADER + length + PROTO_CRC;
     }
     if (dev.len > PROTO_HEADER && dev.len == dev.need) {
-        on_device_frame(dev.buf, dev.len);
+        uint16_t crc = proto_crc16(dev.buf + 2, (uint16_t)(dev.len - 4), 0xFFFFu);
+        if (crc == (uint16_t)(dev.buf[dev.len - 2] | (dev.buf[dev.len - 1] << 8))) {
+            on_device_frame(dev.buf, dev.len);
+            dev.len = 0;
+            return;
+        }
+        /* a frame cut by a reset of the chip: resume at the next sync pair inside it */
+        unsigned i = 1;
+        while (i + 1 < dev.len && !(dev.buf[i] == PROTO_SYNC0 && dev.buf[i + 1] == PROTO_SYNC1)) i++;
+        unsigned keep = i + 1 < dev.len ? dev.len - i : 0;
+        memmove(dev.buf, dev.buf + i, keep);
         dev.len = 0;
+        uint8_t again[PROTO_MAX_FRAME];
+        memcpy(again, dev.buf, keep);
+        for (unsigned j = 0; j < keep; j++) track_device_byte(again[j]);
     }
 }
 
@@ -349,6 +364,11 @@ static void no_sleep(avr_t *a, avr_cycle_count_t how_long) {
      * same avr_run call as the SLEEP instruction, right after this hook: count them here (the
      * state before a call does not tell, so counting by it reported the chip ~100 % busy). */
     sleep_cycles += how_long;
+}
+
+static void on_reset_signal(int sig) {
+    (void)sig;
+    reset_requested = 1;
 }
 
 static void on_signal(int sig) {
@@ -536,6 +556,7 @@ int main(int argc, char **argv) {
     if (diag >= 0x800000u) diag -= 0x800000u; /* avr-nm prints SRAM symbols at 0x800000 + addr */
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
+    signal(SIGUSR2, on_reset_signal);
     signal(SIGPIPE, SIG_IGN);
 
     elf_firmware_t fw;
@@ -612,6 +633,15 @@ int main(int argc, char **argv) {
            batch, lead);
     fflush(stdout);
     for (uint32_t k = 0; !stop_requested; k++) {
+        if (reset_requested) { /* the RESET pin: the chip restarts, MCUSR says external */
+            reset_requested = 0;
+            avr_reset(avr);
+            dev.len = 0; /* a frame the reset cut short never ends */
+            avr_regbit_clear(avr, avr->reset_flags.porf);
+            avr_regbit_set(avr, avr->reset_flags.extrf);
+            printf("{\"event\": \"reset\", \"t_s\": %.6f, \"reason\": \"external\"}\n", sim_s());
+            fflush(stdout);
+        }
         in_msg_t *in = &inputs[k % (uint32_t)(lead + 1)];
         double w0 = wall_s();
         if (read_full(phys_fd, in, sizeof *in) < 0) break; /* physics side closed: done */

@@ -546,6 +546,12 @@ static void feed_watchdog(void) {
     SREG = sreg;
 }
 
+/* After any (re)start, a run command is refused (NACK FAULT) until a STOP has arrived: a host
+ * that has not yet seen this start's HELLO may still be sending the set-point of before the
+ * reset (or re-sending it, unacknowledged), and the motor must not start from that (hosts send
+ * STOP when they connect; the rig node does). */
+static uint8_t stop_seen;
+
 /* Every MOTOR and TARE is answered (protocol 5.4): STOP acts whatever its other fields hold;
  * then an unknown mode is NACK BAD_MODE, a NaN/inf value or ramp NACK BAD_VALUE, a value or
  * ramp outside the limits NACK OUT_OF_RANGE, all without touching the motor or feeding the
@@ -576,6 +582,7 @@ static void execute(const proto_command_t *c, void *ctx) {
         if (c->mode == MODE_STOP) {
             motor_stop(0);
             feed_watchdog();
+            stop_seen = 1;
             send_ack(c);
             break;
         }
@@ -591,6 +598,10 @@ static void execute(const proto_command_t *c, void *ctx) {
         float rmax = c->mode == MODE_VOLTAGE ? LIMIT_RAMP_V_PER_S : LIMIT_RAMP_HZ_PER_S;
         if (!(c->value >= 0.0f && c->value <= vmax && c->ramp_rate > 0.0f && c->ramp_rate <= rmax)) {
             send_nack(c, NACK_OUT_OF_RANGE);
+            break;
+        }
+        if (!stop_seen) {
+            send_nack(c, NACK_FAULT);
             break;
         }
         feed_watchdog();

@@ -255,6 +255,7 @@ def test_hello_fields_and_an_uninterrupted_2khz_stream(bench: Bench, listener: L
     assert dev['sample_rate_hz'] == '2000'
     assert dev['device_watchdog_ms'] == '200'
     assert dev['device_id'] == str(0x2560)
+    assert dev['reset_reason'] == 'power_on'  # protocol v2: MCUSR at start-up (simavr: PORF)
     listener.stamps.clear()
     # At least 5 s of device time (10000 samples at 2 kHz) received here.
     assert listener.wait(
@@ -366,6 +367,33 @@ def test_over_force_trips_the_motor(bench: Bench, listener: Listener) -> None:
     listener.spin(0.5, (STOP, 0.0, 0.0))
     assert listener.wait(lambda: 'SATURATION_X' not in listener.flags(), 5.0)
     assert 'OVER_FORCE' in listener.flags()  # latched until a new MOTOR command
+
+
+def test_a_device_reset_is_a_stop_that_disarms_and_says_why(
+    bench: Bench, listener: Listener
+) -> None:
+    # The chip's RESET pin (emulated_mcu SIGUSR2) while the motor runs: the firmware starts
+    # again with the driver off and a HELLO of sequence number 0 that says why (external
+    # reset); the node counts it in /diagnostics and disarms, so the command stream that goes
+    # on never restarts the motor by itself (issue 31).
+    cmd = (VOLTAGE, 3.0, 10.0)
+    listener.spin(0.3, (STOP, 0.0, 0.0))
+    n_on = len(bench.mcu.read_events('motor_on'))
+    assert listener.wait(lambda: len(bench.mcu.read_events('motor_on')) > n_on, 20.0, cmd)
+    before = int(listener.status['device'].get('device_resets', '0'))
+    bench.mcu.proc.send_signal(signal.SIGUSR2)
+    assert listener.wait(lambda: len(bench.mcu.read_events('reset')) == 1, 20.0, cmd)
+    n_on = len(bench.mcu.read_events('motor_on'))
+
+    def reset_seen() -> bool:
+        return int(listener.status['device'].get('device_resets', '0')) == before + 1
+
+    assert listener.wait(reset_seen, 20.0, cmd), listener.status
+    assert listener.status['device']['reset_reason'] == 'external'
+    assert listener.wait(lambda: listener.status['motor'].get('armed') == 'False', 10.0, cmd)
+    listener.spin(1.0, cmd)  # the old set-point keeps coming: rejected, disarmed
+    assert len(bench.mcu.read_events('motor_on')) == n_on  # the motor never started again
+    listener.spin(0.5, (STOP, 0.0, 0.0))  # STOP re-arms it for the tests after this one
 
 
 # ------------------------------------------------------------------ garbage from the host

@@ -541,3 +541,23 @@ def test_tare_of_zero_samples_is_nacked_out_of_range() -> None:
         (77, NackReason.OUT_OF_RANGE)
     ]
     assert not rig.state.tare_offset_counts[0]
+
+
+def test_heartbeats_get_through_garbage() -> None:
+    # 45 kB/s of random bytes with a HEARTBEAT every 20 ms, motor at 3 V: no watchdog trip, and
+    # the heartbeats are the frames decoded (issue 31, item 3).
+    rig = rig_with()
+    host = Host(rig)
+    host.send(MotorCommand(MotorMode.VOLTAGE, 3.0, ramp_rate=100.0))
+    rng = np.random.default_rng(31)
+    samples: list[Sample] = []
+    for k in range(500):  # 1 s in 2 ms steps: 90 bytes of garbage each
+        rig.receive(rng.integers(0, 256, 90, dtype=np.uint8).tobytes())
+        if k % 10 == 0:
+            host.send(Heartbeat())
+        frames = host.decoder.feed(rig.advance(4))
+        samples += [f for f in frames if isinstance(f, Sample)]
+    assert len(samples) == 2000
+    assert all(s.status & Status.MOTOR_ENABLED for s in samples[10:])
+    assert not any(s.status & Status.WATCHDOG_TRIPPED for s in samples)
+    assert rig.stats.watchdog_trips == 0

@@ -12,7 +12,9 @@ Both binaries are built by ``make firmware`` (and by the set-up); they are looke
 The harness's events (JSON lines: pty, ready, motor_on/motor_off with the time since the last
 host byte, stats with the firmware's decoder counters read from RAM, exit) are logged to stderr
 and, with ``--events FILE``, written to FILE. The first line on stdout is the port path.
-SIGUSR1 pins load channel x at the ADC rail (again: releases it), e.g. to see the firmware's
+SIGUSR2 resets the chip as its reset pin would (MCUSR: external reset), to see the firmware
+announce the restart and the host treat it as a stop. SIGUSR1 pins load channel x at the ADC
+rail (again: releases it), e.g. to see the firmware's
 over-force trip and saturation bits.
 
 Examples::
@@ -274,9 +276,17 @@ def _serve(args: argparse.Namespace, paths: FirmwarePaths, bench: McuBench) -> i
         del signum, frame
         bench.toggle_saturation()
 
+    harness: list[subprocess.Popen[str]] = []
+
+    def _on_usr2(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        if harness:
+            harness[0].send_signal(signal.SIGUSR2)  # the harness resets the chip
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
     signal.signal(signal.SIGUSR1, _on_usr1)
+    signal.signal(signal.SIGUSR2, _on_usr2)
     ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
     cmd = [
         str(paths.harness),
@@ -291,6 +301,7 @@ def _serve(args: argparse.Namespace, paths: FirmwarePaths, bench: McuBench) -> i
     ]  # fmt: skip
     sink = args.events.open('w') if args.events is not None else None
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, pass_fds=(theirs.fileno(),))
+    harness.append(proc)
     theirs.close()
     assert proc.stdout is not None
     pump = _EventPump(proc.stdout, sink)
