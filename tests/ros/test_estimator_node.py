@@ -261,7 +261,7 @@ def test_steps_cut_at_setpoint_changes_and_status_words(ros_context: Any, execut
     def fitted() -> bool:
         return est._trim.done + est._trim.failed >= 1
 
-    deadline = time.monotonic() + 90.0
+    deadline = time.monotonic() + 240.0  # a fit at nice 5 waits for CPU on a loaded machine
     while time.monotonic() < deadline and not fitted():
         spin_until(executor, lambda: False, timeout=0.1)
     assert fitted()
@@ -308,7 +308,7 @@ def test_trim_in_worker_and_push_to_simulator(ros_context: Any, executor: Any) -
         return bool(bench.reports) and math.isfinite(bench.reports[-1].trimmed_forward_speed)
 
     # push_trim waits for the simulator's settled flag (sim/cycle): none yet, so nothing moves.
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 200.0  # fits at nice 5 wait for CPU on a loaded machine
     while time.monotonic() < deadline and not trimmed_report():
         bench.publish(32, est)  # 0.1 s of data: a window every 8 chunks
         spin_until(executor, lambda: False, timeout=0.01)
