@@ -232,7 +232,10 @@ def test_bad_input_is_refused_and_nothing_is_overwritten(
     tool = _tool(ros_context, executor, namespace)
     # No rig node: exit 3.
     assert _run(tool, executor, '--out', str(out), '--yes', '--wait-rig', '1') == 3
-    rig = _rig(ros_context, executor, namespace, bench_params(load_file, watchdog_timeout_s=5.0))
+    # Both watchdogs relaxed: the motor must keep running while _measure spins (a starved
+    # executor on a loaded machine let the 0.2 s device watchdog stop it)
+    relaxed = {'watchdog_timeout_s': 5.0, 'device.virtual.firmware.watchdog_s': 5.0}
+    rig = _rig(ros_context, executor, namespace, bench_params(load_file, **relaxed))
     # A plan that cannot determine the matrix: exit 2 before any step.
     plan = tmp_path / 'plan.yaml'
     plan.write_text('- {axis: x, value: 10, unit: g}\n- {axis: x, value: 20, unit: g}\n')
@@ -308,7 +311,14 @@ def test_motor_step_recovers_the_feed_forward_map(
     """The virtual motor: f = 1.25 (V - 1) above the dead band (MotorParams defaults)."""
     load_file = tmp_path / 'load.json'
     out = tmp_path / 'calibration.yaml'
-    rig = _rig(ros_context, executor, namespace, bench_params(load_file))
+    # Watchdogs and ACK timeout relaxed: not about them (a starved in-process executor on a
+    # loaded machine tripped the 0.5 s ones while the motor ran)
+    relaxed = {
+        'watchdog_timeout_s': 5.0,
+        'device.virtual.firmware.watchdog_s': 5.0,
+        'ack_timeout_s': 5.0,
+    }
+    rig = _rig(ros_context, executor, namespace, bench_params(load_file, **relaxed))
     tool = _tool(ros_context, executor, namespace)
     plan = tmp_path / 'plan.yaml'
     plan.write_text(
