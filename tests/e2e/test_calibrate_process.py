@@ -239,7 +239,12 @@ def test_calibrate_then_the_rig_reads_back_static_loads(setup: Setup, ros_contex
     # A rig node with the file reads back static loads within 0.5 % of full scale.
     s.stop_rig()
     # rig/wrench as block means of 20 samples (100 Hz): this Python subscriber keeps up
-    s.start_rig(f'calibration_file:={out}', 'publish_decimation:=20', log='rig2.log')
+    s.start_rig(
+        f'calibration_file:={out}',
+        'publish_decimation:=20',
+        'tare.timeout_s:=60.0',
+        log='rig2.log',
+    )
     assert 'calibration from' in s.rig_log.read_text()
     for err in _readback(ros_context, s):
         assert np.all(np.abs(err) < 0.5), err
