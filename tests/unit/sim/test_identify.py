@@ -26,7 +26,13 @@ import pytest
 from scipy.signal import iirpeak, lfilter
 
 from flapwing_rig.devices.virtual_bench import load_virtual_bench, record_steps
-from flapwing_sim.core.identify import IdentifyError, StepData, drop_transient_cycles, identify
+from flapwing_sim.core.identify import (
+    IdentifyError,
+    IdentifyOptions,
+    StepData,
+    drop_transient_cycles,
+    identify,
+)
 from flapwing_sim.core.params import find_config, load_params
 
 SWEEP = (2.0, 3.5, 5.0, 6.5, 8.0)
@@ -129,7 +135,9 @@ def test_an_effect_the_models_lack_is_flagged_not_absorbed_into_the_speed() -> N
         return thrust + 0.8 * lfilter(b, a, thrust - np.mean(thrust)), lift
 
     steps = record_steps(bench, SWEEP, settle_s=2.0, step_s=2.0, seed=5, distort=resonance)
-    res = identify(steps, _prior())
+    # The diagnosis (five refits; tests/unit/sim/test_identify_diagnosis.py) is not what this
+    # checks.
+    res = identify(steps, _prior(), IdentifyOptions(diagnose=False))
     u = res.parameters['flight.forward_speed']
     assert not res.residual_ok, res.residual_note
     assert 'does not explain' in res.residual_note

@@ -31,6 +31,7 @@ def _prior():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)  # five refits: about 40 s of CPU, several minutes on a loaded machine
 def test_shifted_centre_of_gravity_is_diagnosed() -> None:
     bench = load_virtual_bench(overrides={'vehicle.cg_fraction': 0.3})
     steps = record_steps(bench, FREQS, settle_s=2.0, step_s=2.0, seed=3)
@@ -61,6 +62,7 @@ def test_shifted_centre_of_gravity_is_diagnosed() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_a_correct_model_needs_no_key() -> None:
     steps = record_steps(load_virtual_bench(), FREQS, settle_s=2.0, step_s=2.0, seed=4)
     prior = _prior()
