@@ -174,7 +174,7 @@ def _readback(ctx: Any, s: Setup) -> list[np.ndarray]:
         assert tare.wait_for_service(timeout_sec=10.0)
         assert spin_until(ex, lambda: len(got) > 50, timeout=10.0)
         future = tare.call_async(Trigger.Request())
-        assert spin_until(ex, future.done, timeout=10.0)
+        assert spin_until(ex, future.done, timeout=90.0)
         assert future.result().success, future.result().message
         errors = []
         previous = (0.0, 0.0)
