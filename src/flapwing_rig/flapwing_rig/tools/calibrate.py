@@ -393,6 +393,17 @@ def _changed(window: tuple[np.ndarray, np.ndarray, int], previous: np.ndarray) -
     return bool(np.any(np.abs(mean - previous) > CHANGE_SE * se + 1.0))
 
 
+def _halves_agree(rows: np.ndarray, columns: tuple[int, int]) -> bool:
+    """Whether the two halves of an average agree (the settling test's tolerance)."""
+    lo, hi = columns
+    n = len(rows) // 2
+    if n < 2:
+        return True
+    a, b = rows[:n, lo:hi], rows[n:, lo:hi]
+    se = np.sqrt(a.var(axis=0, ddof=1) / len(a) + b.var(axis=0, ddof=1) / len(b))
+    return bool(np.all(np.abs(a.mean(axis=0) - b.mean(axis=0)) <= 4.0 * se + 40.0))
+
+
 def _measure(
     link: RigLink,
     label: str,
@@ -459,8 +470,16 @@ def _measure(
             all_rows = np.concatenate(kept)
             span = (all_rows[-1, 0] - all_rows[0, 0]) * 1e-6
             if span >= dwell_s:
-                link.last_mean = all_rows.mean(axis=0)
-                return all_rows
+                if _halves_agree(all_rows, columns):
+                    link.last_mean = all_rows.mean(axis=0)
+                    return all_rows
+                # the counts moved during the average (a change that arrived late): again
+                print('  the counts changed while averaging; measuring again', flush=True)
+                det = SettleDetector()
+                kept = []
+                span = 0.0
+                t0 = time.monotonic()
+                continue
         if time.monotonic() - t0 > settle_timeout_s + 3 * dwell_s + 5.0:
             msg = f'step {label!r}: raw samples stopped arriving'
             raise StepError(msg)
