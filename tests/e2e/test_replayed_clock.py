@@ -49,6 +49,7 @@ class Probe:
 
     reports: list[tuple[float, Any]] = field(default_factory=list)  # (monotonic, report)
     clock_ns: int = 0
+    clock_max_ns: int = 0  # the latest clock of all, across backwards jumps
     clock_ticks: int = 0
     sim: list[tuple[float, int, int]] = field(default_factory=list)  # (monotonic, stamp, clock)
 
@@ -131,11 +132,12 @@ def _probe(ctx: Any, executor: Any) -> tuple[Probe, Any]:
 
     def on_clock(msg: Clock) -> None:
         probe.clock_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        probe.clock_max_ns = max(probe.clock_max_ns, probe.clock_ns)
         probe.clock_ticks += 1
 
     def on_sim(raw: bytes) -> None:
         ns, _, _ = conv.wrench_from_cdr(raw)
-        probe.sim.append((time.monotonic(), ns, probe.clock_ns))
+        probe.sim.append((time.monotonic(), ns, probe.clock_max_ns))
 
     node.create_subscription(
         ValidationReport,
@@ -194,7 +196,11 @@ def _trims(reports: list[tuple[float, Any]]) -> list[tuple[float, float]]:
 
 
 def _check_sim_clock(probe: Probe) -> None:
-    """No sim/wrench sample stamped ahead of the clock the simulator could have seen."""
+    """No sim/wrench sample stamped ahead of every clock the player has published.
+
+    Compared with the latest clock of all: after a backwards jump (a restart, --loop), samples
+    published before it may still be queued in the probe behind the new, earlier clock.
+    """
     # The probe's clock can lag the simulator's by one tick (both take the same /clock); a
     # tick is 1 / CLOCK_HZ of wall time, i.e. rate / CLOCK_HZ of bag time (at most 40 ms).
     allowance_ns = round(4.0 / CLOCK_HZ * 1e9) + 5_000_000
