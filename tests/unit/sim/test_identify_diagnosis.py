@@ -74,6 +74,12 @@ def test_a_correct_model_needs_no_key() -> None:
     diag = diagnose(prep, prior, res)
     assert diag.chosen is None, diag.to_dict()
     assert 'no candidate key' in diag.sentence()
+    # Freed, each wing key comes out at its true (the prior's) value.
+    truth = {'vehicle.cg_fraction': 0.5, 'vehicle.areal_density': 0.2,
+             'vehicle.ac_fraction': 0.25, 'kinematics.stroke_amplitude_deg': 30.0,
+             'aero.cl_max': 1.2}  # fmt: skip
+    for key, value in truth.items():
+        assert diag.candidates[key]['value'] == pytest.approx(value, rel=0.01), key
 
 
 def test_free_of_an_unknown_key_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:

@@ -7,7 +7,8 @@ from the fixed model's own solution, a wing key from a new scan over (U, GJ) and
 (:data:`SCAN_FRACTIONS` of its range and the prior's value). A candidate explains the data
 when its refit passes the residual check; of those, the one with the lowest information
 criterion (BIC ``chi^2 + p ln n`` by default, AIC ``chi^2 + 2 p``; the residuals are whitened,
-so ``chi^2 = -2 ln L + const``) is chosen when it is below the fixed model's. A refit that
+so ``chi^2 = -2 ln L + const``) is chosen when it is below the fixed model's and the fixed
+model failed the check (when it passes, none is chosen). A refit that
 fails is reported with its error, never raised.
 
 numpy/scipy/stdlib only.
@@ -101,7 +102,10 @@ def diagnose(
         k: c for k, c in candidates.items()
         if c['residual_check'] and c['delta'] is not None and c['delta'] < 0
     }  # fmt: skip
-    chosen = min(ok, key=lambda k: ok[k]['criterion']) if ok else None
+    # Nothing is chosen when the fixed model passes: a freed key then only trades a little
+    # misfit against its penalty (on a correct model a refit may find 0.25001 for a true 0.25
+    # and a slightly lower BIC; that is not a diagnosis).
+    chosen = min(ok, key=lambda k: ok[k]['criterion']) if ok and not base.residual_ok else None
     value = stderr = math.nan
     if chosen is not None:
         value, stderr = candidates[chosen]['value'], candidates[chosen]['stderr']
