@@ -237,6 +237,29 @@ def cmd_load(args: argparse.Namespace, ros_args: list[str]) -> int:
     return 1 if failed else 0
 
 
+def _node_verb(verbs: Any, name: str, help_: str) -> Any:
+    """A ``ros2 param`` verb on one node: the common options, ``node_name``, hidden nodes."""
+    v = verbs.add_parser(name, help=help_)
+    add_common_arguments(v)
+    v.add_argument('node_name', help='Name of the ROS node')
+    v.add_argument(
+        '--include-hidden-nodes', action='store_true', help='Consider hidden nodes as well'
+    )
+    return v
+
+
+def _add_timeout(v: Any, func: Any) -> None:
+    """The verb's ``--timeout`` (last, as in ros2cli) and its handler."""
+    v.add_argument(
+        '--timeout',
+        metavar='N',
+        type=int,
+        default=1,
+        help='Wait for N seconds until node becomes available (default %(default)s sec)',
+    )
+    v.set_defaults(func=func)
+
+
 def register(sub: Any) -> None:
     """Add ``ros2 param`` and its verbs."""
     p = sub.add_parser('param', help='Various param related sub-commands')
@@ -263,88 +286,28 @@ def register(sub: Any) -> None:
     )
     v.set_defaults(func=cmd_list)
 
-    v = verbs.add_parser('get', help='Get parameter')
-    add_common_arguments(v)
-    v.add_argument('node_name', help='Name of the ROS node')
-    v.add_argument(
-        '--include-hidden-nodes', action='store_true', help='Consider hidden nodes as well'
-    )
+    v = _node_verb(verbs, 'get', 'Get parameter')
     v.add_argument('parameter_name', help='Name of the parameter')
     v.add_argument('--hide-type', action='store_true', help='Hide the type information')
-    v.add_argument(
-        '--timeout',
-        metavar='N',
-        type=int,
-        default=1,
-        help='Wait for N seconds until node becomes available (default %(default)s sec)',
-    )
-    v.set_defaults(func=cmd_get)
+    _add_timeout(v, cmd_get)
 
-    v = verbs.add_parser('set', help='Set parameter')
-    add_common_arguments(v)
-    v.add_argument('node_name', help='Name of the ROS node')
-    v.add_argument(
-        '--include-hidden-nodes', action='store_true', help='Consider hidden nodes as well'
-    )
+    v = _node_verb(verbs, 'set', 'Set parameter')
     v.add_argument('parameter_name', help='Name of the parameter')
     v.add_argument('value', help='Value of the parameter')
-    v.add_argument(
-        '--timeout',
-        metavar='N',
-        type=int,
-        default=1,
-        help='Wait for N seconds until node becomes available (default %(default)s sec)',
-    )
-    v.set_defaults(func=cmd_set)
+    _add_timeout(v, cmd_set)
 
-    v = verbs.add_parser('describe', help='Show descriptive information about declared parameters')
-    add_common_arguments(v)
-    v.add_argument('node_name', help='Name of the ROS node')
-    v.add_argument(
-        '--include-hidden-nodes', action='store_true', help='Consider hidden nodes as well'
-    )
+    v = _node_verb(verbs, 'describe', 'Show descriptive information about declared parameters')
     v.add_argument('parameter_names', nargs='+', help='Names of the parameters')
-    v.add_argument(
-        '--timeout',
-        metavar='N',
-        type=int,
-        default=1,
-        help='Wait for N seconds until node becomes available (default %(default)s sec)',
-    )
-    v.set_defaults(func=cmd_describe)
+    _add_timeout(v, cmd_describe)
 
-    v = verbs.add_parser('dump', help='Show all of the parameters of a node in a YAML file format')
-    add_common_arguments(v)
-    v.add_argument('node_name', help='Name of the ROS node')
-    v.add_argument(
-        '--include-hidden-nodes', action='store_true', help='Consider hidden nodes as well'
-    )
-    v.add_argument(
-        '--timeout',
-        metavar='N',
-        type=int,
-        default=1,
-        help='Wait for N seconds until node becomes available (default %(default)s sec)',
-    )
-    v.set_defaults(func=cmd_dump)
+    v = _node_verb(verbs, 'dump', 'Show all of the parameters of a node in a YAML file format')
+    _add_timeout(v, cmd_dump)
 
-    v = verbs.add_parser('load', help='Load parameter file for a node')
-    add_common_arguments(v)
-    v.add_argument('node_name', help='Name of the ROS node')
-    v.add_argument(
-        '--include-hidden-nodes', action='store_true', help='Consider hidden nodes as well'
-    )
+    v = _node_verb(verbs, 'load', 'Load parameter file for a node')
     v.add_argument('parameter_file', help='Parameter file')
     v.add_argument(
         '--no-use-wildcard',
         action='store_true',
         help="Do not load parameters in the '/**' namespace into the node",
     )
-    v.add_argument(
-        '--timeout',
-        metavar='N',
-        type=int,
-        default=1,
-        help='Wait for N seconds until node becomes available (default %(default)s sec)',
-    )
-    v.set_defaults(func=cmd_load)
+    _add_timeout(v, cmd_load)
