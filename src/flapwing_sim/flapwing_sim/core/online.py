@@ -154,7 +154,10 @@ def fit_steps(
     Args:
         steps: The settled steps so far, in time order.
         prior: Model prior (the node's ``params_file``).
-        options: Identification options (default: ``validate``'s, ``IdentifyOptions()``).
+        options: Identification options (default: ``validate``'s without the diagnosis,
+            ``IdentifyOptions(diagnose=False)``: a live fit that fails its residual check is
+            reported not identified at once; the diagnosis's refits, each a whole fit, are
+            left to ``validate`` on the bag).
         start: ``(U [m/s], GJ [N m^2])`` of a previous fit over fewer of these steps: the global
             scan is replaced by that one point (the same model, cost and local fit; the scan
             only finds the basin, and 12 scan points cost most of a fit). GJ still starts from
@@ -164,7 +167,7 @@ def fit_steps(
         IdentifyError: The identification could not be run.
     """
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    opt = options or IdentifyOptions()
+    opt = options or IdentifyOptions(diagnose=False)
     if start is not None:
         gj0 = prior.vehicle.torsional_stiffness
         factor = start[1] / gj0 if math.isfinite(start[1]) and gj0 > 0 else 1.0
