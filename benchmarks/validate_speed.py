@@ -15,9 +15,10 @@ offsets and 2 % noise, stepped 2-8 Hz (8 s dwells, 0.5 s ramps), plus rig/flap_s
 sim/wrench, all at 640 Hz.
 
 With ``--against REV`` the default ``validate`` of the git revision ``REV`` (its
-``src/flapwing_sim`` package and config exported to a temporary directory) runs on the same bags in a child
-process, twice (the first run compiles that copy's kernels), and the ratio of the second run to
-this tree's is printed: issue 27's time budget is "no more than 20 % slower than before".
+``src/flapwing_sim`` package and config exported to a temporary directory) runs on the same
+bags in a child process, twice (the first run compiles that copy's kernels), and the ratio
+of the second run to this tree's is printed: issue 27's time budget is "no more than 20 %
+slower than before".
 
 Run (after ``source scripts/env.sh``)::
 

@@ -12,8 +12,9 @@ ROS. The offline ``validate`` tool and the live node share the analysis:
   for a bag (bench loads, flap phase and angle, electrical power).
 * :func:`fit_steps` runs the joint identification of ``validate``
   (:func:`~flapwing_sim.core.pipeline.identify_run` with the default
-  :class:`~flapwing_sim.core.identify.IdentifyOptions` less the diagnosis) over every settled step so far, in a
-  worker process, and returns a picklable :class:`RunFit` with the CPU time it took.
+  :class:`~flapwing_sim.core.identify.IdentifyOptions` less the diagnosis) over every settled
+  step so far, in a worker process, and returns a picklable :class:`RunFit` with the CPU
+  time it took.
 * :func:`trim_status` says whether a fit's forward speed is reliable, in the words the
   node's reports use: ``identified``, or ``not identified: <reason>``.
 
