@@ -21,7 +21,6 @@ KNOWN_CYCLES: frozenset[frozenset[str]] = frozenset(
         frozenset({'flapwing_sim.tools.validate', 'flapwing_sim.tools.validate_report'}),
         frozenset({'flapwing_sim.core.identify.diagnosis', 'flapwing_sim.core.identify.fit'}),
         frozenset({'flapwing_rig.graph', 'flapwing_rig.launch_file'}),
-        frozenset({'flapwing_rig.cli', 'flapwing_rig.cli.service', 'flapwing_rig.cli.topic'}),
     }
 )
 

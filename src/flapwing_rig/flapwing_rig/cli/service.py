@@ -9,7 +9,8 @@ from typing import Any
 
 import yaml
 
-from . import msgfmt
+import flapwing_rig.cli.msgfmt as msgfmt
+
 from .common import (
     CliError,
     CliNode,

@@ -14,7 +14,8 @@ from typing import Any
 
 import yaml
 
-from . import msgfmt
+import flapwing_rig.cli.msgfmt as msgfmt
+
 from .common import CliError, CliNode, add_common_arguments, cli_node, closest, is_hidden
 
 DEFAULT_HZ_WINDOW = 10000
