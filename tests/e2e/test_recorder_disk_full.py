@@ -100,7 +100,6 @@ class Watcher:
         # The rig comes up disarmed: a STOP arms it, then the set-point (re-sent at 10 Hz).
         self._stop_cmd = MotorCommand(mode=MotorCommand.STOP)
         self._cmd = MotorCommand(mode=MotorCommand.VOLTAGE, value=MOTOR_V, ramp_rate=20.0)
-        self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -109,7 +108,12 @@ class Watcher:
         next_cmd = 0.0
         while not self._stop.is_set():
             if time.monotonic() >= next_cmd:
-                early = time.monotonic() - self._t0 < 3.0 or not self.flap
+                # STOP until 1.5 s after the rig's first flap state: a STOP sent before the
+                # node is active (or before its subscription matched ours) does not arm it, and
+                # a rig that took over 3 s to start would otherwise never see one.
+                with self.lock:
+                    first = self.flap[0][0] if self.flap else None
+                early = first is None or time.monotonic() - first < 1.5
                 self.cmd.publish(self._stop_cmd if early else self._cmd)
                 next_cmd = time.monotonic() + 0.1
             self.executor.spin_once(timeout_sec=0.01)

@@ -233,9 +233,18 @@ def test_steps_cut_at_setpoint_changes_and_status_words(ros_context: Any, execut
     n_before = len(bench.reports)
     for _ in range(chunks):
         bench.publish(per_chunk, est)
-    assert spin_until(executor, lambda: len(bench.reports) >= n_before + 2, timeout=5.0)
-    # Reports published before the command was taken may still be in flight: from the first
-    # report that knows of the set-point on, every one waits for the step to end.
+
+    # Reports published before the command was taken may still be in flight (on a loaded
+    # machine the first several): wait for one that knows of the set-point; from it on, every
+    # one waits for the step to end.
+    def knows_setpoint() -> bool:
+        return any(
+            r.status.startswith('pending: no settled step yet') for r in bench.reports[n_before:]
+        )
+
+    assert spin_until(executor, knows_setpoint, timeout=10.0), [
+        r.status for r in bench.reports[n_before:]
+    ]
     words = [r.status for r in bench.reports[n_before:]]
     first = next(i for i, w in enumerate(words) if w.startswith('pending: no settled step yet'))
     assert all(w.startswith('pending: no settled step yet') for w in words[first:]), words

@@ -18,6 +18,8 @@ import flapwing_rig.cli.msgfmt as msgfmt
 
 from .common import CliError, CliNode, add_common_arguments, cli_node, closest, is_hidden
 
+#: How long a command waits for a topic it names to appear in the graph [s].
+TOPIC_WAIT_S = 5.0
 DEFAULT_HZ_WINDOW = 10000
 DEFAULT_BW_WINDOW = 100
 # ros2cli subscribes with the sensor_data profile (depth 5). A Python subscriber descheduled
@@ -148,7 +150,9 @@ def topic_types(node: CliNode, include_hidden: bool = True) -> dict[str, list[st
     }
 
 
-def resolve_topic(node: CliNode, topic: str, type_name: str | None, wait_s: float = 5.0) -> Any:
+def resolve_topic(
+    node: CliNode, topic: str, type_name: str | None, wait_s: float = TOPIC_WAIT_S
+) -> Any:
     """The message class of ``topic``: from ``type_name`` or from the graph.
 
     Raises:
@@ -234,8 +238,16 @@ def cmd_list(args: argparse.Namespace, ros_args: list[str]) -> int:
 def cmd_info(args: argparse.Namespace, ros_args: list[str]) -> int:
     """``ros2 topic info``."""
     with cli_node(ros_args) as node:
-        known = topic_types(node)
-        if args.topic_name not in known:
+        known: dict[str, list[str]] = {}
+
+        def found() -> bool:
+            nonlocal known
+            known = topic_types(node)
+            return args.topic_name in known
+
+        # Without a daemon the graph is what this process discovered: a busy node's endpoints
+        # can arrive after the quiet period, so a named topic is waited for (as nodes are).
+        if not node.wait_for(found, TOPIC_WAIT_S):
             raise CliError(
                 f"Unknown topic '{args.topic_name}'"
                 + closest(args.topic_name, [t for t in known if not is_hidden(t)])
