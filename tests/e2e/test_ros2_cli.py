@@ -106,7 +106,9 @@ def test_node_list_and_info_layout(graph: GraphRunner) -> None:
 
 
 def test_topic_list_info_echo_layout(graph: GraphRunner) -> None:
-    res = ros2_until('topic list -t', lambda r: f'{NS}/sim/wrench' in r.stdout)
+    # The simulator may still be loading its kernels when the first listing runs (twice in
+    # fresh-clone suites): list until it is there, up to about a minute.
+    res = ros2_until('topic list -t', lambda r: f'{NS}/sim/wrench' in r.stdout, tries=15)
     assert f'{NS}/sim/wrench [geometry_msgs/msg/WrenchStamped]' in res.stdout.splitlines()
     info = ros2(f'topic info {NS}/sim/wrench')
     assert re.fullmatch(
